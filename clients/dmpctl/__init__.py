@@ -1,0 +1,1 @@
+"""dmpctl: the command-line client of the dmpd daemon."""
