@@ -29,8 +29,7 @@ def _markdown(sections: list[dict]) -> str:
     out = [
         "# dmpd benchmarks",
         "",
-        f"Python {platform.python_version()} on {platform.machine()}, "
-        f"{time.strftime('%Y-%m-%d %H:%M:%S')}",
+        f"Python {platform.python_version()} on {platform.machine()}, {time.strftime('%Y-%m-%d %H:%M:%S')}",
         "",
     ]
     for sec in sections:
