@@ -1,0 +1,89 @@
+# dmpd configuration. Every key is optional; the values below are the defaults.
+# Units: metres, seconds, radians, robot base frame (except names ending in _ms).
+# An unknown key or a bad value stops the daemon at start with a message naming the key.
+zenoh:
+  # prefix of every key (dmp/goal, dmp/play, ...)
+  prefix: dmp
+  # zenoh session mode of the daemon
+  mode: peer
+  # endpoints the daemon listens on
+  listen: ['tcp/127.0.0.1:7447']
+  # endpoints (routers, peers) the daemon connects to
+  connect: []
+  # multicast scouting; off so the robot PC does not chatter
+  multicast_scouting: false
+  # a zenoh JSON5 config merged underneath these settings (TLS, user/password, ACL)
+  config_file: null
+store:
+  # motion library directory; empty: $STATE_DIRECTORY/motions under systemd, else ~/.local/state/dmpd/motions
+  path: ''
+robot:
+  # sim: the simulated controller in-process; melfa: MXT over UDP (a real one or dmpd-melfa-sim)
+  backend: sim
+  # controller address (melfa backend)
+  host: 127.0.0.1
+  # controller UDP port (melfa backend)
+  port: 10000
+  # control cycle in s: 0.0071 (CRn-500, CR750/CR800-Q), 0.0035 (CR800-R/D)
+  cycle: 0.0071
+  # consecutive missing replies that make a lost link
+  lost_after: 5
+  # Mxt filter time constant of the simulated controller, ms
+  filter_ms: 10
+limits:
+  # max Cartesian velocity per axis, m/s
+  velocity: [0.25, 0.25, 0.25]
+  # max acceleration per axis, m/s^2
+  acceleration: [2.0, 2.0, 2.0]
+  # max jerk per axis, m/s^3
+  jerk: [20.0, 20.0, 20.0]
+workspace:
+  # lower corner of the workspace box, m (robot base frame)
+  min: [0.15, -0.35, 0.05]
+  # upper corner of the workspace box, m (robot base frame)
+  max: [0.55, 0.35, 0.6]
+generator:
+  # SCHED_FIFO priority of the generator process; 0: do not ask
+  priority: 50
+  # CPU the generator is pinned to; null: no pinning
+  cpu: null
+  # dmp/state publication rate, Hz
+  state_rate: 50.0
+  # time constant of the goal filter, s
+  goal_filter: 0.1
+  # a_e of phase stopping, 1/m^2: the phase halves its speed at 1 cm tracking error
+  phase_stop_gain: 10000.0
+  # distance to the goal that counts as arrived, m
+  settle_tolerance: 0.0005
+camera:
+  # demo (the shipped recording), a recording directory, or live
+  source: demo
+  # live: left camera device index or path
+  left: '0'
+  # live: right camera device index or path; empty with side_by_side
+  right: '1'
+  # live: one device delivering left|right in one frame
+  side_by_side: false
+  # live: frame width per camera, px
+  width: 640
+  # live: frame height, px
+  height: 480
+  # stereo calibration YAML; null: the recording's calibration.yaml
+  calibration: null
+  # HSV lower threshold (OpenCV ranges); null: from the sample region
+  hsv_lower: null
+  # HSV upper threshold; hue below lower means it wraps around 0
+  hsv_upper: null
+  # x, y, w, h of the ball in the first left frame; null: default red thresholds
+  sample_region: null
+teach:
+  # live recording length for a teach, s
+  seconds: 6.0
+  # basis functions; null: chosen from the demonstration
+  n_bases: null
+  # spring constant of the transformation system
+  K: 150.0
+  # damping; null: 2 sqrt(K) (critically damped)
+  D: null
+  # basis centres equally spaced in time or in phase
+  spacing: time

@@ -1,0 +1,97 @@
+"""Zenoh key expressions of the dmpd interface (DESIGN.md, "Zenoh interface"), under a configurable prefix."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Every key of the interface for one prefix (default ``dmp``).
+
+    ========== ============== =====================================================================
+    key        how            effect
+    ========== ============== =====================================================================
+    goal       put            new goal ``[x, y, z]`` (m) for the running motion and the next play
+    tau        put            new duration (s) of the running motion
+    stop       put or get     smooth stop within the limits, then hold
+    obstacles  put            point obstacles ``[[x, y, z], ...]``; ``[]`` clears
+    play       get            approach (if a start is given) and play a stored motion
+    teach      get            record, track, reconstruct, learn and store a motion
+    motions/*  get/put/delete read, import, remove stored motions; ``motions/*`` lists
+    status     get            mode, motion, phase, robot link, limits, version
+    state      pub            telemetry at about 50 Hz
+    events     pub            state changes, rejected inputs, faults
+    alive      liveliness     present while the daemon runs
+    ========== ============== =====================================================================
+    """
+
+    prefix: str = "dmp"
+
+    def __post_init__(self) -> None:
+        p = self.prefix
+        if not p or p.startswith("/") or p.endswith("/") or any(c in p for c in "*$?#"):
+            raise ValueError(f"zenoh.prefix: {p!r} is not a plain key prefix (no wildcards, no edge '/')")
+
+    def _k(self, name: str) -> str:
+        return f"{self.prefix}/{name}"
+
+    @property
+    def goal(self) -> str:
+        return self._k("goal")
+
+    @property
+    def tau(self) -> str:
+        return self._k("tau")
+
+    @property
+    def stop(self) -> str:
+        return self._k("stop")
+
+    @property
+    def obstacles(self) -> str:
+        return self._k("obstacles")
+
+    @property
+    def play(self) -> str:
+        return self._k("play")
+
+    @property
+    def teach(self) -> str:
+        return self._k("teach")
+
+    @property
+    def ack(self) -> str:
+        """get: acknowledge a fault so that playing is allowed again (an addition to DESIGN.md's table)."""
+        return self._k("ack")
+
+    @property
+    def motions(self) -> str:
+        """The wildcard over every stored motion."""
+        return self._k("motions/*")
+
+    def motion(self, name: str) -> str:
+        return self._k(f"motions/{name}")
+
+    def motion_name(self, key: str) -> str:
+        """The motion name of a ``<prefix>/motions/<name>`` key (the part after ``motions/``)."""
+        head = self._k("motions/")
+        if not key.startswith(head):
+            raise ValueError(f"{key}: not a motion key")
+        return key[len(head) :]
+
+    @property
+    def status(self) -> str:
+        return self._k("status")
+
+    @property
+    def state(self) -> str:
+        return self._k("state")
+
+    @property
+    def events(self) -> str:
+        return self._k("events")
+
+    @property
+    def alive(self) -> str:
+        return self._k("alive")

@@ -1,0 +1,231 @@
+"""Parsing and validation of every payload on the bus.
+
+Payloads are JSON whatever the Zenoh encoding says (zenoh-cli sends ``zenoh/bytes``). Each parser either
+returns a clean value or raises :class:`PayloadError` naming the key, the field and the reason; it never
+changes anything itself, so a rejected input leaves the daemon as it was. The checks are cheap enough for the
+generator's cycle (a goal is three floats and six comparisons).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from dmpd.config import WorkspaceConfig
+
+MAX_PAYLOAD_BYTES = 1 << 20
+"""Largest payload accepted (an imported motion with its demonstration fits comfortably)."""
+MAX_OBSTACLES = 64
+TAU_MIN = 0.05
+TAU_MAX = 3600.0
+MAX_COORDINATE = 100.0
+"""Obstacles may lie outside the workspace, but not absurdly far (|x| <= 100 m)."""
+
+MOTION_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
+"""Motion names: 1-64 characters, letters, digits, '_' and '-', starting with a letter or digit. No
+separators, no dots (so no '..' and no hidden files), safe as a file name on every file system."""
+
+
+class PayloadError(ValueError):
+    """A payload was rejected. ``key`` is the bus key, ``field`` the offending part, ``reason`` why."""
+
+    def __init__(self, key: str, field: str, reason: str) -> None:
+        self.key = key
+        self.field = field
+        self.reason = reason
+        super().__init__(f"{key}: {field}: {reason}" if field else f"{key}: {reason}")
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def decode_json(key: str, payload: bytes | bytearray | memoryview | str) -> Any:
+    """Decode a JSON payload; NaN and Infinity literals are refused."""
+    if isinstance(payload, str):
+        text = payload
+    else:
+        raw = bytes(payload)
+        if len(raw) > MAX_PAYLOAD_BYTES:
+            raise PayloadError(key, "payload", f"{len(raw)} bytes, more than {MAX_PAYLOAD_BYTES}")
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise PayloadError(key, "payload", "not UTF-8 text") from None
+    if not text.strip():
+        raise PayloadError(key, "payload", "empty; expected JSON")
+    try:
+        return json.loads(text, parse_constant=_reject_constant)
+    except (ValueError, RecursionError) as e:
+        raise PayloadError(key, "payload", f"not valid JSON ({e})") from None
+
+
+def _number(key: str, field: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise PayloadError(key, field, f"expected a number, got {_show(v)}")
+    f = float(v)
+    if not math.isfinite(f):
+        raise PayloadError(key, field, "must be finite")
+    return f
+
+
+def _show(v: Any) -> str:
+    s = json.dumps(v) if _jsonable(v) else repr(v)
+    return s if len(s) <= 40 else s[:37] + "..."
+
+
+def _jsonable(v: Any) -> bool:
+    try:
+        json.dumps(v, allow_nan=False)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def parse_point(key: str, field: str, v: Any) -> np.ndarray:
+    """``[x, y, z]`` of finite numbers, as a float array of shape (3,)."""
+    if not isinstance(v, list | tuple) or len(v) != 3:
+        raise PayloadError(key, field, f"expected [x, y, z] in metres, got {_show(v)}")
+    return np.array([_number(key, f"{field}[{i}]", c) for i, c in enumerate(v)], dtype=float)
+
+
+def check_in_workspace(key: str, field: str, p: np.ndarray, ws: WorkspaceConfig) -> np.ndarray:
+    """Reject a point outside the workspace box, naming the first axis that is out."""
+    for i, axis in enumerate("xyz"):
+        if not ws.min[i] <= p[i] <= ws.max[i]:
+            raise PayloadError(
+                key,
+                field,
+                f"{axis} = {p[i]:.4f} m is outside the workspace [{ws.min[i]}, {ws.max[i]}]",
+            )
+    return p
+
+
+def parse_goal(key: str, v: Any, ws: WorkspaceConfig) -> np.ndarray:
+    """A goal: ``[x, y, z]`` metres inside the workspace box."""
+    return check_in_workspace(key, "goal", parse_point(key, "goal", v), ws)
+
+
+def parse_tau(key: str, v: Any, field: str = "tau") -> float:
+    """A duration in seconds, TAU_MIN..TAU_MAX."""
+    tau = _number(key, field, v)
+    if not TAU_MIN <= tau <= TAU_MAX:
+        raise PayloadError(key, field, f"{tau:g} s is outside {TAU_MIN}..{TAU_MAX} s")
+    return tau
+
+
+def parse_obstacles(key: str, v: Any) -> np.ndarray:
+    """Point obstacles ``[[x, y, z], ...]`` as an (m, 3) array; ``[]`` clears."""
+    if not isinstance(v, list):
+        raise PayloadError(key, "obstacles", f"expected a list of [x, y, z], got {_show(v)}")
+    if len(v) > MAX_OBSTACLES:
+        raise PayloadError(key, "obstacles", f"{len(v)} points, at most {MAX_OBSTACLES}")
+    pts = np.zeros((len(v), 3))
+    for i, p in enumerate(v):
+        pts[i] = parse_point(key, f"obstacles[{i}]", p)
+        if np.any(np.abs(pts[i]) > MAX_COORDINATE):
+            raise PayloadError(key, f"obstacles[{i}]", f"farther than {MAX_COORDINATE} m from the base")
+    return pts
+
+
+def check_motion_name(key: str, name: Any, field: str = "motion") -> str:
+    """A motion name safe as a file name: see :data:`MOTION_NAME`."""
+    if not isinstance(name, str):
+        raise PayloadError(key, field, f"expected a motion name (string), got {_show(name)}")
+    if not MOTION_NAME.fullmatch(name):
+        raise PayloadError(
+            key,
+            field,
+            f"{_show(name)} is not a valid motion name: 1-64 letters, digits, '_' or '-', "
+            "starting with a letter or digit",
+        )
+    return name
+
+
+def _object(key: str, v: Any, allowed: Sequence[str], required: Sequence[str]) -> Mapping[str, Any]:
+    if not isinstance(v, dict):
+        raise PayloadError(key, "payload", f"expected a JSON object, got {_show(v)}")
+    for k in v:
+        if k not in allowed:
+            raise PayloadError(key, str(k), f"unknown field (allowed: {', '.join(allowed)})")
+    for k in required:
+        if k not in v:
+            raise PayloadError(key, k, "missing")
+    return v
+
+
+@dataclass(frozen=True)
+class PlayRequest:
+    """A validated ``play`` request.
+
+    ``tau`` (or its synonym ``duration``) is the motion's duration in seconds; ``None`` keeps the learned one.
+    ``start`` is ``None`` (start where the robot is; the motion's shape is played from there),
+    ``"current"`` (the same, stated) or a point to approach first.
+    """
+
+    motion: str
+    goal: np.ndarray | None = None
+    tau: float | None = None
+    start: np.ndarray | str | None = None
+
+
+def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
+    if isinstance(v, str):  # `dmp/play` with a bare name is what people type first
+        v = {"motion": v}
+    d = _object(key, v, ("motion", "goal", "tau", "duration", "start"), ("motion",))
+    name = check_motion_name(key, d["motion"])
+    goal = parse_goal(key, d["goal"], ws) if d.get("goal") is not None else None
+    if d.get("tau") is not None and d.get("duration") is not None:
+        raise PayloadError(key, "duration", "give tau or duration (the same thing, seconds), not both")
+    tau = None
+    if d.get("tau") is not None:
+        tau = parse_tau(key, d["tau"])
+    elif d.get("duration") is not None:
+        tau = parse_tau(key, d["duration"], "duration")
+    start: np.ndarray | str | None = None
+    s = d.get("start")
+    if s == "current":
+        start = "current"
+    elif s is not None:
+        if isinstance(s, str):
+            raise PayloadError(key, "start", f'expected "current" or [x, y, z], got {_show(s)}')
+        start = check_in_workspace(key, "start", parse_point(key, "start", s), ws)
+    return PlayRequest(motion=name, goal=goal, tau=tau, start=start)
+
+
+@dataclass(frozen=True)
+class TeachRequest:
+    """A validated ``teach`` request: ``source`` is ``"camera"`` (the configured camera) or a directory."""
+
+    name: str
+    source: str = "camera"
+    seconds: float | None = None
+    overwrite: bool = False
+
+
+def parse_teach(key: str, v: Any) -> TeachRequest:
+    d = _object(key, v, ("name", "source", "seconds", "overwrite"), ("name",))
+    name = check_motion_name(key, d["name"], "name")
+    source = d.get("source", "camera")
+    if not isinstance(source, str) or not source or "\x00" in source:
+        raise PayloadError(key, "source", f'expected "camera" or a recording directory, got {_show(source)}')
+    seconds = None
+    if d.get("seconds") is not None:
+        seconds = _number(key, "seconds", d["seconds"])
+        if not 0.5 <= seconds <= 600:
+            raise PayloadError(key, "seconds", f"{seconds:g} s is outside 0.5..600 s")
+    overwrite = d.get("overwrite", False)
+    if not isinstance(overwrite, bool):
+        raise PayloadError(key, "overwrite", f"expected true or false, got {_show(overwrite)}")
+    return TeachRequest(name=name, source=source, seconds=seconds, overwrite=overwrite)
+
+
+def event(level: str, source: str, message: str, **extra: Any) -> bytes:
+    """An event payload for ``<prefix>/events``: ``{"level", "source", "message", ...}``."""
+    return json.dumps({"level": level, "source": source, "message": message, **extra}).encode()

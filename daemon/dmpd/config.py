@@ -1,0 +1,298 @@
+"""The daemon's YAML configuration: schema, defaults and validation.
+
+Every section is a frozen dataclass whose fields carry their documentation and check. ``load_config`` reads
+a YAML file, refuses unknown keys and bad values with a :class:`ConfigError` naming the key path and what is
+expected (``robot.port: expected an integer in 1..65535, got 'abc'``), and fills the rest with defaults.
+Units are SI (metres, seconds) except where a name says otherwise (``filter_ms``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import types
+import typing
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+Vec3 = tuple[float, float, float]
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown or invalid; the message names the key path."""
+
+
+def _opt(default: Any, doc: str, check: Callable[[Any], str | None] | None = None) -> Any:
+    """A dataclass field with its documentation and an optional check returning an error or None."""
+    if isinstance(default, list | dict):
+        raise TypeError("use tuples for defaults")
+    return field(default=default, metadata={"doc": doc, "check": check})
+
+
+def _positive(v: Any) -> str | None:
+    if isinstance(v, tuple):
+        return None if all(x > 0 for x in v) else "every component must be > 0"
+    return None if v > 0 else "must be > 0"
+
+
+def _range(lo: float, hi: float) -> Callable[[Any], str | None]:
+    def check(v: Any) -> str | None:
+        return None if lo <= v <= hi else f"must be in {lo}..{hi}"
+
+    return check
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    prefix: str = _opt("dmp", "prefix of every key (dmp/goal, dmp/play, ...)")
+    mode: Literal["peer", "client"] = _opt("peer", "zenoh session mode of the daemon")
+    listen: tuple[str, ...] = _opt(("tcp/127.0.0.1:7447",), "endpoints the daemon listens on")
+    connect: tuple[str, ...] = _opt((), "endpoints (routers, peers) the daemon connects to")
+    multicast_scouting: bool = _opt(False, "multicast scouting; off so the robot PC does not chatter")
+    config_file: str | None = _opt(
+        None, "a zenoh JSON5 config merged underneath these settings (TLS, user/password, ACL)"
+    )
+
+
+@dataclass(frozen=True)
+class StoreConfig:
+    path: str = _opt(
+        "",
+        "motion library directory; empty: $STATE_DIRECTORY/motions under systemd, "
+        "else ~/.local/state/dmpd/motions",
+    )
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    backend: Literal["sim", "melfa"] = _opt(
+        "sim", "sim: the simulated controller in-process; melfa: MXT over UDP (a real one or dmpd-melfa-sim)"
+    )
+    host: str = _opt("127.0.0.1", "controller address (melfa backend)")
+    port: int = _opt(10000, "controller UDP port (melfa backend)", _range(1, 65535))
+    cycle: float = _opt(0.0071, "control cycle in s: 0.0071 (CRn-500, CR750/CR800-Q), 0.0035 (CR800-R/D)")
+    lost_after: int = _opt(5, "consecutive missing replies that make a lost link", _range(1, 1000))
+    filter_ms: int = _opt(10, "Mxt filter time constant of the simulated controller, ms", _range(0, 1000))
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    velocity: Vec3 = _opt((0.25, 0.25, 0.25), "max Cartesian velocity per axis, m/s", _positive)
+    acceleration: Vec3 = _opt((2.0, 2.0, 2.0), "max acceleration per axis, m/s^2", _positive)
+    jerk: Vec3 = _opt((20.0, 20.0, 20.0), "max jerk per axis, m/s^3", _positive)
+
+
+@dataclass(frozen=True)
+class WorkspaceConfig:
+    min: Vec3 = _opt((0.15, -0.35, 0.05), "lower corner of the workspace box, m (robot base frame)")
+    max: Vec3 = _opt((0.55, 0.35, 0.60), "upper corner of the workspace box, m (robot base frame)")
+
+    def contains(self, p: typing.Sequence[float]) -> bool:
+        """True when the point lies inside the box (boundary included)."""
+        return all(lo <= x <= hi for lo, x, hi in zip(self.min, p, self.max, strict=True))
+
+
+@dataclass(frozen=True)
+class GeneratorConfig:
+    priority: int = _opt(50, "SCHED_FIFO priority of the generator process; 0: do not ask", _range(0, 99))
+    cpu: int | None = _opt(None, "CPU the generator is pinned to; null: no pinning", _range(0, 4095))
+    state_rate: float = _opt(50.0, "dmp/state publication rate, Hz", _range(1.0, 500.0))
+    goal_filter: float = _opt(0.1, "time constant of the goal filter, s", _positive)
+    phase_stop_gain: float = _opt(
+        1.0e4,
+        "a_e of phase stopping, 1/m^2: the phase halves its speed at 1 cm tracking error",
+        _range(0, 1e9),
+    )
+    settle_tolerance: float = _opt(0.0005, "distance to the goal that counts as arrived, m", _positive)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    source: str = _opt("demo", "demo (the shipped recording), a recording directory, or live")
+    left: str = _opt("0", "live: left camera device index or path")
+    right: str = _opt("1", "live: right camera device index or path; empty with side_by_side")
+    side_by_side: bool = _opt(False, "live: one device delivering left|right in one frame")
+    width: int = _opt(640, "live: frame width per camera, px", _range(16, 8192))
+    height: int = _opt(480, "live: frame height, px", _range(16, 8192))
+    calibration: str | None = _opt(None, "stereo calibration YAML; null: the recording's calibration.yaml")
+    hsv_lower: Vec3 | None = _opt(None, "HSV lower threshold (OpenCV ranges); null: from the sample region")
+    hsv_upper: Vec3 | None = _opt(None, "HSV upper threshold; hue below lower means it wraps around 0")
+    sample_region: tuple[int, int, int, int] | None = _opt(
+        None, "x, y, w, h of the ball in the first left frame; null: default red thresholds"
+    )
+
+
+@dataclass(frozen=True)
+class TeachConfig:
+    seconds: float = _opt(6.0, "live recording length for a teach, s", _range(0.5, 600.0))
+    n_bases: int | None = _opt(None, "basis functions; null: chosen from the demonstration", _range(2, 500))
+    K: float = _opt(150.0, "spring constant of the transformation system", _positive)
+    D: float | None = _opt(None, "damping; null: 2 sqrt(K) (critically damped)", _positive)
+    spacing: Literal["time", "phase"] = _opt("time", "basis centres equally spaced in time or in phase")
+
+
+@dataclass(frozen=True)
+class Config:
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    store: StoreConfig = field(default_factory=StoreConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
+    generator: GeneratorConfig = field(default_factory=GeneratorConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    teach: TeachConfig = field(default_factory=TeachConfig)
+
+    def store_path(self) -> Path:
+        """The motion library directory this config resolves to (see ``store.path``)."""
+        if self.store.path:
+            return Path(self.store.path).expanduser()
+        state = os.environ.get("STATE_DIRECTORY")
+        if state:
+            return Path(state.split(":")[0]) / "motions"
+        return Path("~/.local/state/dmpd/motions").expanduser()
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (lists for tuples), as YAML would hold it."""
+
+        def plain(v: Any) -> Any:
+            if isinstance(v, tuple):
+                return [plain(x) for x in v]
+            if isinstance(v, dict):
+                return {k: plain(x) for k, x in v.items()}
+            return v
+
+        return plain(dataclasses.asdict(self))
+
+
+def _describe(v: Any) -> str:
+    return repr(v) if not isinstance(v, str) or len(v) < 60 else repr(v[:57] + "...")
+
+
+def _convert(path: str, tp: Any, v: Any) -> Any:
+    """Convert the YAML value ``v`` to the annotated type ``tp`` or raise ConfigError naming ``path``."""
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if v is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _convert(path, inner, v)
+    if origin is Literal:
+        if v not in args:
+            choices = ", ".join(repr(a) for a in args)
+            raise ConfigError(f"{path}: expected one of {choices}, got {_describe(v)}")
+        return v
+    if origin is tuple:
+        if not isinstance(v, list | tuple):
+            raise ConfigError(f"{path}: expected a list, got {_describe(v)}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(f"{path}[{i}]", args[0], x) for i, x in enumerate(v))
+        if len(v) != len(args):
+            raise ConfigError(f"{path}: expected a list of {len(args)} values, got {len(v)}")
+        return tuple(_convert(f"{path}[{i}]", a, x) for i, (a, x) in enumerate(zip(args, v, strict=True)))
+    if tp is bool:
+        if not isinstance(v, bool):
+            raise ConfigError(f"{path}: expected true or false, got {_describe(v)}")
+        return v
+    if tp is int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(f"{path}: expected an integer, got {_describe(v)}")
+        return v
+    if tp is float:
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ConfigError(f"{path}: expected a finite number, got {_describe(v)}")
+        return float(v)
+    if tp is str:
+        if isinstance(v, int | float) and not isinstance(v, bool):
+            return str(v)  # camera indices may be written as numbers
+        if not isinstance(v, str):
+            raise ConfigError(f"{path}: expected a string, got {_describe(v)}")
+        return v
+    raise TypeError(f"unsupported config type {tp!r} at {path}")
+
+
+def _build(cls: type, path: str, data: Any) -> Any:
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{path or 'config'}: expected a mapping of keys, got {_describe(data)}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        where = f"{path}." if path else ""
+        known = ", ".join(fields)
+        raise ConfigError(f"{where}{unknown[0]}: unknown key (known here: {known})")
+    values: dict[str, Any] = {}
+    for name, f in fields.items():
+        key = f"{path}.{name}" if path else name
+        if name not in data:
+            continue
+        tp = hints[name]
+        if dataclasses.is_dataclass(tp):
+            values[name] = _build(tp, key, data[name])
+            continue
+        value = _convert(key, tp, data[name])
+        check = f.metadata.get("check")
+        if check is not None and value is not None:
+            problem = check(value)
+            if problem:
+                raise ConfigError(f"{key}: {problem}, got {_describe(data[name])}")
+        values[name] = value
+    return cls(**values)
+
+
+def config_from_dict(data: Mapping[str, Any] | None) -> Config:
+    """Validate plain data (as parsed from YAML) into a :class:`Config`."""
+    cfg = _build(Config, "", data)
+    ws = cfg.workspace
+    for i, axis in enumerate("xyz"):
+        if not ws.min[i] < ws.max[i]:
+            raise ConfigError(f"workspace.min[{i}]: must be below workspace.max[{i}] ({axis} axis)")
+    return cfg
+
+
+def load_config(path: str | os.PathLike[str] | None) -> Config:
+    """Read and validate a YAML config file; ``None`` gives the defaults."""
+    if path is None:
+        return Config()
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read the config file ({e.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{p}: not valid YAML ({e})") from None
+    try:
+        return config_from_dict(data)
+    except ConfigError as e:
+        raise ConfigError(f"{p}: {e}") from None
+
+
+def describe_schema() -> str:
+    """A commented YAML rendering of every key with its default and documentation."""
+    lines: list[str] = []
+
+    def walk(cls: type, indent: str) -> None:
+        for f in dataclasses.fields(cls):
+            if f.default_factory is not dataclasses.MISSING:  # a nested section
+                lines.append(f"{indent}{f.name}:")
+                walk(f.default_factory, indent + "  ")
+                continue
+            default = yaml.safe_dump(
+                list(f.default) if isinstance(f.default, tuple) else f.default,
+                default_flow_style=True,
+            ).strip()
+            default = default.removesuffix("...").strip()
+            lines.append(f"{indent}# {f.metadata['doc']}")
+            lines.append(f"{indent}{f.name}: {default}")
+
+    walk(Config, "")
+    return "\n".join(lines) + "\n"
