@@ -1,0 +1,384 @@
+"""MXT packet codec: the 196-byte datagram of MELFA real-time external control.
+
+One packet goes each way per control cycle over UDP. Every field is little-endian and fixed-width, so the
+layout is written with explicit ``'<'`` struct formats (never the C ``long`` of Mitsubishi's sample header,
+which is 8 bytes on 64-bit Linux).
+
+======  ======  ==========  ==========================================================================
+offset  type    field       meaning
+======  ======  ==========  ==========================================================================
+0       u16     Command     0 NULL, 1 MOVE, 255 END
+2       u16     SendType    type of ``dat``: command to the controller; in a reply equal to RecvType
+4       u16     RecvType    monitor type wanted in the reply's ``dat`` (codes in :class:`Monitor`)
+6       u16     reserve
+8       40 B    dat         a data slot (see below)
+48      u16     SendIOType  0 none, 1 output, 2 input
+50      u16     RecvIOType
+52      u16     BitTop      first signal bit
+54      u16     BitMask
+56      u16     IoData
+58      u16     TCount      reply: count of missed communication cycles
+60      u32     CCount      communication counter
+64      u16     RecvType1   + u16 reserve1 at 66, dat1 at 68
+108     u16     RecvType2   + u16 reserve2 at 110, dat2 at 112
+152     u16     RecvType3   + u16 reserve3 at 154, dat3 at 156; total 196
+======  ======  ==========  ==========================================================================
+
+A data slot is 40 bytes with three views (a C union):
+
+* POSE: f32 x, y, z (mm), a, b, c (rad, fixed XYZ angles: R = Rz(c) Ry(b) Rx(a)), l1, l2 (additional axes),
+  u32 sflg1, sflg2 (structural flags);
+* JOINT: f32 j1..j8 (rad), 8 bytes unused;
+* PULSE: i32 p1..p8 (encoder pulses, or motor current in % for CMDCUR/FBKCUR), 8 bytes unused.
+
+In a command the view of ``dat`` is given by SendType; in a reply by RecvType (the controller sets SendType
+to the same value). The view of ``datN`` is given by ``RecvTypeN`` in a reply; in a command dat1..dat3 are
+empty (zeros, decoded as None). Unused bytes encode as zeros.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import NamedTuple
+
+PACKET_SIZE = 196
+"""Bytes in one MXT datagram."""
+
+SLOT_SIZE = 40
+"""Bytes in one data slot (``dat``, ``dat1``..``dat3``)."""
+
+
+class Command(IntEnum):
+    """The ``Command`` field."""
+
+    NULL = 0
+    MOVE = 1
+    END = 255
+
+
+class Monitor(IntEnum):
+    """Data type codes of ``SendType``/``RecvType``/``RecvTypeN`` (0..3 are also the SendType codes)."""
+
+    NONE = 0
+    POSE = 1
+    JOINT = 2
+    PULSE = 3
+    FPOSE = 4
+    FJOINT = 5
+    FPULSE = 6
+    FB_POSE = 7
+    FB_JOINT = 8
+    FB_PULSE = 9
+    CMDCUR = 10
+    FBKCUR = 11
+
+
+class IOType(IntEnum):
+    """The ``SendIOType``/``RecvIOType`` codes."""
+
+    NONE = 0
+    OUTPUT = 1
+    INPUT = 2
+
+
+class Pose(NamedTuple):
+    """POSE view of a data slot: mm, rad, additional axes, structural flags."""
+
+    x: float
+    y: float
+    z: float
+    a: float
+    b: float
+    c: float
+    l1: float = 0.0
+    l2: float = 0.0
+    sflg1: int = 0
+    sflg2: int = 0
+
+
+class Joint(NamedTuple):
+    """JOINT view of a data slot: joint angles in rad (j7, j8 are additional axes)."""
+
+    j1: float
+    j2: float
+    j3: float
+    j4: float
+    j5: float
+    j6: float
+    j7: float = 0.0
+    j8: float = 0.0
+
+
+class Pulse(NamedTuple):
+    """PULSE view of a data slot: encoder pulses, or motor current in % for CMDCUR/FBKCUR."""
+
+    p1: int
+    p2: int
+    p3: int
+    p4: int
+    p5: int
+    p6: int
+    p7: int = 0
+    p8: int = 0
+
+
+Slot = Pose | Joint | Pulse | None
+
+
+class CodecError(ValueError):
+    """A datagram or packet that does not fit the MXT layout; the message names the field."""
+
+
+_POSE_CODES = frozenset((Monitor.POSE, Monitor.FPOSE, Monitor.FB_POSE))
+_JOINT_CODES = frozenset((Monitor.JOINT, Monitor.FJOINT, Monitor.FB_JOINT))
+_PULSE_CODES = frozenset((Monitor.PULSE, Monitor.FPULSE, Monitor.FB_PULSE, Monitor.CMDCUR, Monitor.FBKCUR))
+
+# The scalar fields of the whole packet in one pass, slots skipped ('40x' writes zeros).
+_FRAME = struct.Struct("<4H40x6HI2H40x2H40x2H40x")
+_POSE = struct.Struct("<8f2I")
+_JOINT = struct.Struct("<8f8x")
+_PULSE = struct.Struct("<8i8x")
+assert _FRAME.size == PACKET_SIZE
+assert _POSE.size == _JOINT.size == _PULSE.size == SLOT_SIZE
+
+DAT_OFFSET = 8
+SLOT_OFFSETS = (DAT_OFFSET, 68, 112, 156)
+"""Byte offsets of ``dat``, ``dat1``, ``dat2``, ``dat3``."""
+
+# view code -> (Struct, NamedTuple class)
+_VIEWS: dict[int, tuple[struct.Struct, type]] = {}
+for _code in _POSE_CODES:
+    _VIEWS[_code] = (_POSE, Pose)
+for _code in _JOINT_CODES:
+    _VIEWS[_code] = (_JOINT, Joint)
+for _code in _PULSE_CODES:
+    _VIEWS[_code] = (_PULSE, Pulse)
+
+
+def view_of(code: int) -> type | None:
+    """The slot view (``Pose``, ``Joint``, ``Pulse``) of a type code, None for NONE; CodecError if unknown."""
+    if code == Monitor.NONE:
+        return None
+    try:
+        return _VIEWS[code][1]
+    except KeyError:
+        raise CodecError(f"type code {code} is not an MXT monitor type (0..11)") from None
+
+
+@dataclass(slots=True)
+class Packet:
+    """One MXT packet, field by field (names follow Mitsubishi's, in snake case)."""
+
+    command: int = Command.NULL
+    send_type: int = Monitor.NONE
+    recv_type: int = Monitor.NONE
+    reserve: int = 0
+    dat: Slot = None
+    send_io_type: int = IOType.NONE
+    recv_io_type: int = IOType.NONE
+    bit_top: int = 0
+    bit_mask: int = 0
+    io_data: int = 0
+    tcount: int = 0
+    ccount: int = 0
+    recv_type1: int = Monitor.NONE
+    reserve1: int = 0
+    dat1: Slot = None
+    recv_type2: int = Monitor.NONE
+    reserve2: int = 0
+    dat2: Slot = None
+    recv_type3: int = Monitor.NONE
+    reserve3: int = 0
+    dat3: Slot = None
+
+
+def _pack_slot(buf: bytearray, offset: int, code: int, value: Slot, field: str) -> None:
+    if code == Monitor.NONE:
+        if value is not None:
+            raise CodecError(f"{field}: type NONE carries no data, got {type(value).__name__}")
+        return
+    try:
+        fmt, cls = _VIEWS[code]
+    except KeyError:
+        raise CodecError(f"{field}: type code {code} is not an MXT monitor type (0..11)") from None
+    if type(value) is not cls:
+        raise CodecError(f"{field}: type code {code} needs a {cls.__name__}, got {type(value).__name__}")
+    try:
+        fmt.pack_into(buf, offset, *value)
+    except struct.error as exc:
+        raise CodecError(f"{field}: {exc}") from None
+
+
+def encode_into(packet: Packet, buf: bytearray, *, reply: bool) -> None:
+    """Write ``packet`` into ``buf`` (at least 196 bytes); ``reply`` selects the view key of ``dat``.
+
+    Raises CodecError naming the field when a value does not fit its type; ``buf`` may then be partly written.
+    """
+    p = packet
+    try:
+        _FRAME.pack_into(
+            buf,
+            0,
+            p.command,
+            p.send_type,
+            p.recv_type,
+            p.reserve,
+            p.send_io_type,
+            p.recv_io_type,
+            p.bit_top,
+            p.bit_mask,
+            p.io_data,
+            p.tcount,
+            p.ccount,
+            p.recv_type1,
+            p.reserve1,
+            p.recv_type2,
+            p.reserve2,
+            p.recv_type3,
+            p.reserve3,
+        )
+    except struct.error:
+        _raise_scalar_error(p)
+        raise
+    if reply:
+        _pack_slot(buf, DAT_OFFSET, p.recv_type, p.dat, "dat")
+        _pack_slot(buf, 68, p.recv_type1, p.dat1, "dat1")
+        _pack_slot(buf, 112, p.recv_type2, p.dat2, "dat2")
+        _pack_slot(buf, 156, p.recv_type3, p.dat3, "dat3")
+        return
+    _pack_slot(buf, DAT_OFFSET, p.send_type, p.dat, "dat")
+    if p.dat1 is not None or p.dat2 is not None or p.dat3 is not None:
+        raise CodecError("dat1..dat3: a command carries no data there (they are the reply's monitor slots)")
+
+
+_U16_FIELDS = (
+    "command",
+    "send_type",
+    "recv_type",
+    "reserve",
+    "send_io_type",
+    "recv_io_type",
+    "bit_top",
+    "bit_mask",
+    "io_data",
+    "tcount",
+    "recv_type1",
+    "reserve1",
+    "recv_type2",
+    "reserve2",
+    "recv_type3",
+    "reserve3",
+)
+
+
+def _raise_scalar_error(p: Packet) -> None:
+    """Name the first scalar field out of its range (slow path, only after struct refused the packet)."""
+    for name in _U16_FIELDS:
+        value = getattr(p, name)
+        if not isinstance(value, int) or not 0 <= value <= 0xFFFF:
+            raise CodecError(f"{name}: {value!r} is not an unsigned 16-bit integer")
+    if not isinstance(p.ccount, int) or not 0 <= p.ccount <= 0xFFFFFFFF:
+        raise CodecError(f"ccount: {p.ccount!r} is not an unsigned 32-bit integer")
+
+
+def encode(packet: Packet, *, reply: bool) -> bytes:
+    """The 196 bytes of ``packet``. Inverse of :func:`decode`."""
+    buf = bytearray(PACKET_SIZE)
+    encode_into(packet, buf, reply=reply)
+    return bytes(buf)
+
+
+def _unpack_slot(data: bytes | bytearray | memoryview, offset: int, code: int, field: str) -> Slot:
+    if code == Monitor.NONE:
+        return None
+    try:
+        fmt, cls = _VIEWS[code]
+    except KeyError:
+        raise CodecError(f"{field}: type code {code} is not an MXT monitor type (0..11)") from None
+    return cls._make(fmt.unpack_from(data, offset))
+
+
+def decode(data: bytes | bytearray | memoryview, *, reply: bool) -> Packet:
+    """The packet in ``data`` (exactly 196 bytes); ``reply`` selects the view key of ``dat``.
+
+    Raises CodecError for a wrong length or an unknown type code.
+    """
+    if len(data) != PACKET_SIZE:
+        raise CodecError(f"datagram: {len(data)} bytes, an MXT packet has {PACKET_SIZE}")
+    (
+        command,
+        send_type,
+        recv_type,
+        reserve,
+        send_io_type,
+        recv_io_type,
+        bit_top,
+        bit_mask,
+        io_data,
+        tcount,
+        ccount,
+        recv_type1,
+        reserve1,
+        recv_type2,
+        reserve2,
+        recv_type3,
+        reserve3,
+    ) = _FRAME.unpack_from(data, 0)
+    if not reply:
+        # a command's monitor slots are empty, but the types it asks for must be valid codes.
+        for code, field in (
+            (recv_type, "recv_type"),
+            (recv_type1, "recv_type1"),
+            (recv_type2, "recv_type2"),
+            (recv_type3, "recv_type3"),
+        ):
+            if code not in _VIEWS and code != Monitor.NONE:
+                raise CodecError(f"{field}: type code {code} is not an MXT monitor type (0..11)")
+        return Packet(
+            command,
+            send_type,
+            recv_type,
+            reserve,
+            _unpack_slot(data, DAT_OFFSET, send_type, "dat"),
+            send_io_type,
+            recv_io_type,
+            bit_top,
+            bit_mask,
+            io_data,
+            tcount,
+            ccount,
+            recv_type1,
+            reserve1,
+            None,
+            recv_type2,
+            reserve2,
+            None,
+            recv_type3,
+            reserve3,
+            None,
+        )
+    return Packet(
+        command,
+        send_type,
+        recv_type,
+        reserve,
+        _unpack_slot(data, DAT_OFFSET, recv_type, "dat"),
+        send_io_type,
+        recv_io_type,
+        bit_top,
+        bit_mask,
+        io_data,
+        tcount,
+        ccount,
+        recv_type1,
+        reserve1,
+        _unpack_slot(data, 68, recv_type1, "dat1"),
+        recv_type2,
+        reserve2,
+        _unpack_slot(data, 112, recv_type2, "dat2"),
+        recv_type3,
+        reserve3,
+        _unpack_slot(data, 156, recv_type3, "dat3"),
+    )

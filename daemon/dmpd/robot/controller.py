@@ -1,0 +1,320 @@
+"""A simulated MELFA controller running a ``Mxt 1,0,<filter ms>`` program (mm, rad, one cycle per step).
+
+The model, per control cycle of length dt (the controller's clock):
+
+* command c: the last MOVE pose received (x, y, z mm; a, b, c rad), held when a cycle passes without one;
+* Mxt filter, first order with time constant T_f = filter_ms / 1000:
+  ``f_k = f_{k-1} + k_f (c - f_{k-1})``, ``k_f = 1 - exp(-dt / T_f)`` (k_f = 1 for filter 0), angles wrapped;
+* joints: ``q_k = IK(f_k)`` warm-started from ``q_{k-1}`` (RV-3SB, :mod:`dmpd.robot.kinematics`);
+* servo lag, first order with time constant T_s: ``qfb_k = qfb_{k-1} + k_s (q_k - qfb_{k-1})`` and the
+  encoder pose is ``FK(qfb_k)``.
+
+Alarms latch until :meth:`SimController.reset` and the arm refuses to move meanwhile (it holds the joints it
+had): ``speed_exceed`` when ``|q_k - q_{k-1}| / dt`` exceeds a joint's speed limit (a command jump the filter
+cannot smooth), ``out_of_reach`` when IK finds no solution, ``joint_range`` when the solution leaves a joint
+range, ``comm_timeout`` when more than ``timeout_cycles`` consecutive cycles pass without a packet (TCount
+counts every such cycle; the Mxt line then ends and the controller answers nothing until reset).
+
+The controller serves the first client address that sends a packet; packets from other addresses, and
+datagrams that are not MXT packets, are counted, logged and dropped. END releases the client (the simulated
+program loops back to ``Mxt``, so a new session may start). Alarms are reported on the controller's output
+signals: a client that asks for output signals (RecvIOType = 1) from bit ``alarm_bit_top`` gets the alarm
+number (:data:`dmpd.robot.state.ALARM_NUMBERS`) in IoData.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Hashable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import codec
+from .codec import Command, IOType, Joint, Monitor, Packet, Pose, Pulse
+from .kinematics import HOME_JOINTS, RV3SB, Arm, forward, inverse
+from .state import Alarm
+
+log = logging.getLogger("dmpd.robot.sim")
+
+PULSES_PER_RAD = 2**20 / (2 * math.pi)
+"""Nominal encoder resolution of the simulated servos (one 20-bit turn per joint revolution)."""
+
+DEFAULT_ALARM_BIT_TOP = 900
+"""First output signal bit on which the simulator reports its alarm number."""
+
+
+@dataclass
+class SimConfig:
+    """Parameters of the simulated controller (seconds, ms as MELFA names them, rad)."""
+
+    cycle: float = 0.0071
+    filter_ms: float = 10.0
+    servo_lag: float = 0.02
+    timeout_cycles: int = 20
+    speed_margin: float = 1.0
+    alarm_bit_top: int = DEFAULT_ALARM_BIT_TOP
+    structural_flags: tuple[int, int] = (7, 0)
+    initial_joints: tuple[float, ...] = tuple(HOME_JOINTS)
+    arm: Arm = field(default=RV3SB)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.cycle) and self.cycle > 0):
+            raise ValueError(f"cycle: must be a positive number of seconds, got {self.cycle!r}")
+        if not (math.isfinite(self.filter_ms) and self.filter_ms >= 0):
+            raise ValueError(f"filter_ms: must be >= 0 ms, got {self.filter_ms!r}")
+        if not (math.isfinite(self.servo_lag) and self.servo_lag >= 0):
+            raise ValueError(f"servo_lag: must be >= 0 s, got {self.servo_lag!r}")
+        if not isinstance(self.timeout_cycles, int) or self.timeout_cycles < -1:
+            raise ValueError(
+                f"timeout_cycles: must be an integer >= -1 (-1 = never), got {self.timeout_cycles!r}"
+            )
+        if not (math.isfinite(self.speed_margin) and self.speed_margin > 0):
+            raise ValueError(f"speed_margin: must be > 0, got {self.speed_margin!r}")
+        if not 0 <= self.alarm_bit_top <= 0xFFFF:
+            raise ValueError(f"alarm_bit_top: must fit 16 bits, got {self.alarm_bit_top!r}")
+        if len(self.initial_joints) != 6:
+            raise ValueError(f"initial_joints: needs 6 values (rad), got {len(self.initial_joints)}")
+        q = np.asarray(self.initial_joints, dtype=float)
+        if not np.all((q >= self.arm.q_min) & (q <= self.arm.q_max)):
+            raise ValueError("initial_joints: outside the arm's joint ranges")
+
+
+def _wrap(angle: float) -> float:
+    """Angle in [-pi, pi)."""
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+class SimController:
+    """The controller model: feed it MXT datagrams, get MXT replies (see the module docstring)."""
+
+    def __init__(self, config: SimConfig | None = None, **options: object) -> None:
+        if config is not None and options:
+            raise ValueError("SimController: give either a SimConfig or keyword options, not both")
+        self.config = config if config is not None else SimConfig(**options)  # type: ignore[arg-type]
+        cfg = self.config
+        self.k_filter = 1.0 if cfg.filter_ms == 0 else 1.0 - math.exp(-cfg.cycle / (cfg.filter_ms / 1000.0))
+        self.k_servo = 1.0 if cfg.servo_lag == 0 else 1.0 - math.exp(-cfg.cycle / cfg.servo_lag)
+        self._qd_limit = np.asarray(cfg.arm.qd_max) * cfg.speed_margin
+        self._received: list[tuple[float, float, float]] = []
+        self._reply_buf = bytearray(codec.PACKET_SIZE)
+        self.dropped_foreign = 0
+        self.dropped_malformed = 0
+        self.cycles = 0
+        self._restart()
+
+    # ----------------------------------------------------------------------------------------- state
+    def _restart(self) -> None:
+        cfg = self.config
+        if not hasattr(self, "q"):
+            self.q = np.array(cfg.initial_joints, dtype=float)
+            self.q_feedback = self.q.copy()
+        self.filtered = forward(cfg.arm, self.q)
+        self.command = self.filtered.copy()
+        self.extra = (0.0, 0.0)
+        self.flags = cfg.structural_flags
+        self.client: Hashable | None = None
+        self.moving = False
+        self.active = True
+        self.tcount = 0
+        self.missed_in_row = 0
+        self.alarm: Alarm | None = None
+
+    @property
+    def received(self) -> np.ndarray:
+        """Every MOVE position received, in order, as an (n, 3) array in metres."""
+        if not self._received:
+            return np.empty((0, 3))
+        return np.asarray(self._received) / 1000.0
+
+    @property
+    def received_mm(self) -> list[tuple[float, float, float]]:
+        """Every MOVE position received, in order, in mm as the packets carried them."""
+        return self._received
+
+    @property
+    def feedback_pose(self) -> np.ndarray:
+        """Encoder pose (mm, rad)."""
+        return forward(self.config.arm, self.q_feedback)
+
+    def reset(self) -> None:
+        """Clear a latched alarm (the operator's reset): a new NULL then starts a new session.
+
+        The arm stays where it stopped; the command, filter and counters restart from there.
+        """
+        if self.alarm is not None:
+            log.info("alarm reset: %s", self.alarm)
+        else:
+            log.info("reset (no alarm latched)")
+        self._restart()
+
+    # ----------------------------------------------------------------------------------------- cycle
+    def _raise(self, code: str, message: str) -> None:
+        self.alarm = Alarm(code, message)
+        log.error("ALARM %s: %s", code, message)
+
+    def step(self) -> None:
+        """Advance one control cycle towards the held command (filter, IK, checks, servo lag)."""
+        self.cycles += 1
+        arm = self.config.arm
+        if self.alarm is None and self.moving:
+            target = self.command
+            f = self.filtered.copy()
+            k = self.k_filter
+            for i in range(3):
+                f[i] += k * (target[i] - f[i])
+            for i in range(3, 6):
+                f[i] = _wrap(f[i] + k * _wrap(target[i] - f[i]))
+            if not np.all(np.isfinite(f)):
+                self._raise("out_of_reach", "the command pose is not a finite number")
+            else:
+                ik = inverse(arm, f, self.q)
+                if not ik.converged:
+                    self._raise(
+                        "out_of_reach",
+                        f"pose ({f[0]:.1f}, {f[1]:.1f}, {f[2]:.1f}) mm has no joint solution "
+                        f"(residual {ik.position_error:.2f} mm)",
+                    )
+                else:
+                    self._check_and_move(f, ik.q)
+        if self.k_servo == 1.0:
+            self.q_feedback[:] = self.q
+        else:
+            self.q_feedback += self.k_servo * (self.q - self.q_feedback)
+
+    def _check_and_move(self, filtered: np.ndarray, q: np.ndarray) -> None:
+        arm = self.config.arm
+        for i in range(6):
+            if not arm.q_min[i] <= q[i] <= arm.q_max[i]:
+                self._raise(
+                    "joint_range",
+                    f"J{i + 1} would be at {math.degrees(q[i]):.1f} deg, outside "
+                    f"{math.degrees(arm.q_min[i]):.0f}..{math.degrees(arm.q_max[i]):.0f} deg",
+                )
+                return
+        speed = np.abs(q - self.q) / self.config.cycle
+        over = speed > self._qd_limit
+        if over.any():
+            i = int(np.argmax(speed / self._qd_limit))
+            self._raise(
+                "speed_exceed",
+                f"J{i + 1} would move at {math.degrees(speed[i]):.0f} deg/s, limit "
+                f"{math.degrees(self._qd_limit[i]):.0f} deg/s",
+            )
+            return
+        self.filtered = filtered
+        self.q = q
+
+    def miss(self) -> None:
+        """One cycle passed without a packet from the client (the PC was late or silent).
+
+        Counted in TCount once the client is moving; after more than ``timeout_cycles`` consecutive misses
+        the comm_timeout alarm latches and the Mxt line ends (no more replies until reset).
+        """
+        if not (self.active and self.moving):
+            self.step()
+            return
+        self.tcount = (self.tcount + 1) & 0xFFFF
+        self.missed_in_row += 1
+        self.step()
+        limit = self.config.timeout_cycles
+        if limit >= 0 and self.missed_in_row > limit and self.alarm is None:
+            self._raise(
+                "comm_timeout", f"no packet for {self.missed_in_row} cycles (limit {limit}); Mxt ended"
+            )
+        if limit >= 0 and self.missed_in_row > limit:
+            self.active = False
+            self.client = None
+            self.moving = False
+
+    # ----------------------------------------------------------------------------------------- packets
+    def exchange(self, data: bytes | bytearray | memoryview, sender: Hashable) -> bytes | None:
+        """One datagram from ``sender``, one control cycle: the reply bytes, or None if unanswered."""
+        if not self.active:
+            log.debug("Mxt not running: datagram from %s ignored", sender)
+            return None
+        try:
+            packet = codec.decode(data, reply=False)
+            codec.view_of(packet.recv_type)
+        except codec.CodecError as exc:
+            self.dropped_malformed += 1
+            log.warning("dropped a datagram from %s: %s", sender, exc)
+            return None
+        if self.client is None:
+            self.client = sender
+            log.info("session opened by %s", sender)
+        elif sender != self.client:
+            self.dropped_foreign += 1
+            log.warning("dropped a packet from %s: the session belongs to %s", sender, self.client)
+            return None
+        self.missed_in_row = 0
+        if packet.command == Command.MOVE:
+            self._take_move(packet)
+        elif packet.command == Command.END:
+            self.step()
+            reply = self._reply(packet)
+            log.info("session ended by %s", sender)
+            self.client = None
+            self.moving = False
+            return reply
+        elif packet.command != Command.NULL:
+            log.warning("packet from %s has unknown command %d: treated as NULL", sender, packet.command)
+        self.step()
+        return self._reply(packet)
+
+    def _take_move(self, packet: Packet) -> None:
+        pose = packet.dat
+        if packet.send_type != Monitor.POSE or not isinstance(pose, Pose):
+            log.warning("MOVE with SendType %d ignored: Mxt 1,0 takes XYZ poses", packet.send_type)
+            return
+        self._received.append((pose.x, pose.y, pose.z))
+        if not self.moving:
+            log.info("first MOVE: the arm follows the commands")
+            self.moving = True
+        if self.alarm is None:
+            self.command[:] = (pose.x, pose.y, pose.z, pose.a, pose.b, pose.c)
+            self.extra = (pose.l1, pose.l2)
+            self.flags = (pose.sflg1, pose.sflg2)
+
+    def _monitor(self, code: int) -> codec.Slot:
+        if code == Monitor.NONE:
+            return None
+        if code in (Monitor.POSE, Monitor.FPOSE, Monitor.FB_POSE):
+            p = self.command if code == Monitor.POSE else self.filtered
+            if code == Monitor.FB_POSE:
+                p = self.feedback_pose
+            return Pose(*(float(v) for v in p), *self.extra, *self.flags)
+        if code in (Monitor.JOINT, Monitor.FJOINT, Monitor.FB_JOINT):
+            q = self.q_feedback if code == Monitor.FB_JOINT else self.q
+            return Joint(*(float(v) for v in q))
+        if code in (Monitor.PULSE, Monitor.FPULSE, Monitor.FB_PULSE):
+            q = self.q_feedback if code == Monitor.FB_PULSE else self.q
+            return Pulse(*(round(v * PULSES_PER_RAD) for v in q))
+        if code in (Monitor.CMDCUR, Monitor.FBKCUR):
+            return Pulse(0, 0, 0, 0, 0, 0)  # motor currents are not modelled
+        return None
+
+    def _reply(self, cmd: Packet) -> bytes:
+        reply = Packet(
+            command=cmd.command,
+            send_type=cmd.recv_type,
+            recv_type=cmd.recv_type,
+            dat=self._monitor(cmd.recv_type),
+            tcount=self.tcount,
+            ccount=cmd.ccount,
+            recv_type1=cmd.recv_type1,
+            dat1=self._monitor(cmd.recv_type1),
+            recv_type2=cmd.recv_type2,
+            dat2=self._monitor(cmd.recv_type2),
+            recv_type3=cmd.recv_type3,
+            dat3=self._monitor(cmd.recv_type3),
+        )
+        if cmd.recv_io_type in (IOType.OUTPUT, IOType.INPUT):
+            reply.send_io_type = cmd.recv_io_type
+            reply.bit_top = cmd.bit_top
+            reply.bit_mask = cmd.bit_mask
+            if cmd.recv_io_type == IOType.OUTPUT and cmd.bit_top == self.config.alarm_bit_top:
+                reply.io_data = self.alarm.number if self.alarm is not None else 0
+        codec.encode_into(reply, self._reply_buf, reply=True)
+        return bytes(self._reply_buf)

@@ -1,0 +1,210 @@
+"""The MELFA real-time external control (MXT) driver over UDP: a :class:`~dmpd.robot.state.Backend`.
+
+Session: NULL with the monitor types wanted (:data:`dmpd.robot.session.MONITORS`), the current pose from the
+reply, then one MOVE per cycle with an absolute pose (x, y, z from the caller; a, b, c, additional axes and
+structural flags held from the NULL reply), END on close. Each reply is awaited at most one cycle after its
+command was sent; ``lost_after`` consecutive missing replies is a lost link. A datagram that is short, long,
+not a reply to our monitors, from another address, or answering an older command is counted, logged and
+dropped: nothing the network delivers can crash the driver.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import time
+
+from numpy.typing import ArrayLike
+
+from . import codec
+from .session import MxtSession
+from .state import RobotError, RobotState
+
+log = logging.getLogger("dmpd.robot.driver")
+
+_RECV_SIZE = 2048  # larger than a packet so that long datagrams are seen as long, not truncated to 196
+
+
+class MelfaDriver:
+    """UDP client of a MELFA controller running ``Mxt 1,0,<filter ms>`` (or of ``dmpd-melfa-sim``).
+
+    ``host``/``port``: the controller; ``cycle``: its control cycle in seconds (7.1 ms CR750-Q/CR800-Q,
+    3.5 ms CR800-R/D); ``lost_after``: consecutive missing replies = lost link; ``open_timeout``: seconds to
+    wait for the NULL reply; ``alarm_bit_top``: first output signal carrying the alarm number (None: not
+    read, see docs/melfa.md); ``local``: (address, port) to bind, port 0 = any.
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 10000,
+        *,
+        cycle: float = 0.0071,
+        lost_after: int = 3,
+        open_timeout: float = 1.0,
+        alarm_bit_top: int | None = None,
+        local: tuple[str, int] = ("0.0.0.0", 0),
+    ) -> None:
+        if not isinstance(port, int) or not 0 < port < 65536:
+            raise ValueError(f"port: must be 1..65535, got {port!r}")
+        if not (isinstance(cycle, (int, float)) and 0 < cycle < 1):
+            raise ValueError(f"cycle: must be a positive number of seconds below 1, got {cycle!r}")
+        if not isinstance(lost_after, int) or lost_after < 1:
+            raise ValueError(f"lost_after: must be an integer >= 1, got {lost_after!r}")
+        if not open_timeout > 0:
+            raise ValueError(f"open_timeout: must be > 0 s, got {open_timeout!r}")
+        try:
+            infos = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
+        except socket.gaierror as exc:
+            raise ValueError(f"host: cannot resolve {host!r}: {exc}") from None
+        self.peer: tuple[str, int] = infos[0][4][:2]
+        self.cycle = float(cycle)
+        self.lost_after = lost_after
+        self.open_timeout = float(open_timeout)
+        self.alarm_bit_top = alarm_bit_top
+        self.local = local
+        self._session = MxtSession(alarm_bit_top=alarm_bit_top)
+        self._sock: socket.socket | None = None
+        self._buf = bytearray(_RECV_SIZE)
+        self._view = memoryview(self._buf)
+        self._deadline = 0.0
+        self._awaiting = False
+        self.missed = 0
+        self.dropped_foreign = 0
+        self.dropped_malformed = 0
+        self.dropped_stale = 0
+
+    @property
+    def link_lost(self) -> bool:
+        return self.missed >= self.lost_after
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """The bound (address, port) while open."""
+        return self._sock.getsockname() if self._sock is not None else None
+
+    # ------------------------------------------------------------------------------------------ session
+    def open(self) -> RobotState:
+        if self._sock is not None:
+            raise RobotError("open: the session is already open")
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.bind(self.local)
+        except OSError as exc:
+            sock.close()
+            raise RobotError(f"open: cannot bind {self.local}: {exc}") from exc
+        self._sock = sock
+        self._session = MxtSession(alarm_bit_top=self.alarm_bit_top)
+        self.missed = 0
+        give_up = time.monotonic() + self.open_timeout
+        while time.monotonic() < give_up:
+            self._send(self._session.null())
+            data = self._await_reply()
+            if data is None:
+                continue
+            try:
+                state = self._session.hold_from(data)
+            except (codec.CodecError, RobotError) as exc:
+                self.dropped_malformed += 1
+                log.warning("dropped the reply to NULL from %s:%d: %s", *self.peer, exc)
+                continue
+            log.info("MXT session open with %s:%d", *self.peer)
+            return state
+        self._close_socket()
+        raise RobotError(
+            f"open: no MXT reply from {self.peer[0]}:{self.peer[1]} within {self.open_timeout:g} s "
+            "(is the Mxt program running, the key switch on AUTOMATIC, the address right?)"
+        )
+
+    def send(self, position: ArrayLike) -> None:
+        if self._sock is None:
+            raise RobotError("send: the session is not open (call open() first)")
+        self._send(self._session.move(position))
+
+    def receive(self) -> RobotState | None:
+        if not self._awaiting:
+            return None
+        data = self._await_reply()
+        if data is None:
+            self.missed += 1
+            if self.missed == self.lost_after:
+                log.error("MXT link to %s:%d lost: %d replies missing", *self.peer, self.missed)
+            return None
+        try:
+            state = self._session.parse(data)
+        except codec.CodecError as exc:
+            self.dropped_malformed += 1
+            self.missed += 1
+            log.warning("dropped a reply from %s:%d: %s", *self.peer, exc)
+            return None
+        self.missed = 0
+        return state
+
+    def close(self) -> None:
+        if self._sock is None:
+            return
+        try:
+            self._send(self._session.end())
+            self._await_reply()
+        except RobotError as exc:
+            log.warning("END not delivered: %s", exc)
+        finally:
+            self._close_socket()
+            log.info("MXT session with %s:%d closed", *self.peer)
+
+    def __enter__(self) -> MelfaDriver:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------------------------------ I/O
+    def _close_socket(self) -> None:
+        sock, self._sock = self._sock, None
+        self._awaiting = False
+        if sock is not None:
+            sock.close()
+
+    def _send(self, data: bytes) -> None:
+        assert self._sock is not None
+        try:
+            self._sock.sendto(data, self.peer)
+        except OSError as exc:
+            raise RobotError(f"send to {self.peer[0]}:{self.peer[1]} failed: {exc}") from exc
+        self._deadline = time.monotonic() + self.cycle
+        self._awaiting = True
+
+    def _await_reply(self) -> memoryview | None:
+        """The datagram answering the last command, or None once its cycle is over."""
+        sock = self._sock
+        assert sock is not None
+        self._awaiting = False
+        while True:
+            remaining = self._deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            sock.settimeout(remaining)
+            try:
+                size, sender = sock.recvfrom_into(self._buf, _RECV_SIZE)
+            except TimeoutError:
+                return None
+            except OSError as exc:
+                # e.g. ICMP port unreachable surfaced on some systems; the cycle goes on.
+                log.warning("receive from %s:%d failed: %s", *self.peer, exc)
+                continue
+            if sender[:2] != self.peer:
+                self.dropped_foreign += 1
+                log.warning("dropped a datagram from %s:%d: not the controller", *sender[:2])
+                continue
+            if size != codec.PACKET_SIZE:
+                self.dropped_malformed += 1
+                kind = "short" if size < codec.PACKET_SIZE else "long"
+                log.warning("dropped a %s datagram (%d bytes) from the controller", kind, size)
+                continue
+            data = self._view[:size]
+            ccount = int.from_bytes(data[60:64], "little")
+            if ccount != self._session.ccount:
+                self.dropped_stale += 1
+                log.debug("dropped a late reply (CCount %d, expected %d)", ccount, self._session.ccount)
+                continue
+            return data

@@ -1,0 +1,93 @@
+"""The robot backend contract: state, alarms, errors and the :class:`Backend` protocol (SI units).
+
+Everything here is in metres, seconds and radians in the robot base frame; millimetres exist only inside the
+MXT codec and the controller model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+ALARM_NUMBERS = {"speed_exceed": 1, "out_of_reach": 2, "joint_range": 3, "comm_timeout": 4}
+"""Alarm code -> the number the simulated controller puts on its alarm output signals (IoData)."""
+
+
+class RobotError(RuntimeError):
+    """The robot backend cannot do what was asked (no controller, socket error, session not open)."""
+
+
+@dataclass(frozen=True)
+class Alarm:
+    """A controller alarm: a short ``code`` (a key of ALARM_NUMBERS, or ``alarm_<n>``) and a message."""
+
+    code: str
+    message: str
+
+    @property
+    def number(self) -> int:
+        """The alarm's signal number (0 if it has none)."""
+        return ALARM_NUMBERS.get(self.code, 0)
+
+    @classmethod
+    def from_number(cls, number: int) -> Alarm:
+        """The alarm a controller reported by number on its alarm output signals."""
+        for code, value in ALARM_NUMBERS.items():
+            if value == number:
+                return cls(code, f"controller reports {code.replace('_', ' ')} (alarm {number})")
+        return cls(f"alarm_{number}", f"controller reports alarm {number}")
+
+    def __str__(self) -> str:
+        return f"{self.code}: {self.message}"
+
+
+@dataclass
+class RobotState:
+    """One reply of the controller, in SI units.
+
+    ``pose``, ``filtered_pose`` and ``feedback_pose`` are (6,) arrays x, y, z (m), a, b, c (rad): the command
+    the controller holds, the command after its Mxt filter, and the pose from the encoders. ``joints`` (6,)
+    rad are the servo command joints. ``tcount`` counts missed communication cycles, ``ccount`` is the
+    communication counter of the reply, ``alarm`` is None or the latched alarm.
+    """
+
+    pose: np.ndarray
+    filtered_pose: np.ndarray
+    feedback_pose: np.ndarray
+    joints: np.ndarray
+    tcount: int
+    ccount: int
+    alarm: Alarm | None = None
+
+    @property
+    def position(self) -> np.ndarray:
+        """x, y, z of the command pose in metres."""
+        return self.pose[:3]
+
+
+@runtime_checkable
+class Backend(Protocol):
+    """What the generator drives: the MELFA UDP driver or the simulated controller, interchangeably.
+
+    ``open()`` starts the session (MXT NULL) and returns the current state; ``send(position)`` sends one MOVE
+    with an absolute x, y, z in metres (orientation held from ``open()``); ``receive()`` returns the reply to
+    the last send, awaited at most one cycle, or None; ``link_lost`` is True after ``lost_after``
+    consecutive missing replies; ``close()`` ends the session (END) and is idempotent.
+    """
+
+    cycle: float
+    lost_after: int
+
+    @property
+    def link_lost(self) -> bool: ...
+
+    def open(self) -> RobotState: ...
+
+    def send(self, position: ArrayLike) -> None: ...
+
+    def receive(self) -> RobotState | None: ...
+
+    def close(self) -> None: ...
