@@ -33,7 +33,7 @@ import numpy as np
 
 from . import codec
 from .codec import Command, IOType, Joint, Monitor, Packet, Pose, Pulse
-from .kinematics import HOME_JOINTS, RV3SB, Arm, forward, inverse
+from .kinematics import HOME_JOINTS, RV3SB, Arm, forward, inverse, wrist_reach
 from .state import Alarm
 
 log = logging.getLogger("dmpd.robot.sim")
@@ -166,18 +166,15 @@ class SimController:
                 f[i] += k * (target[i] - f[i])
             for i in range(3, 6):
                 f[i] = _wrap(f[i] + k * _wrap(target[i] - f[i]))
-            if not np.all(np.isfinite(f)):
-                self._raise("out_of_reach", "the command pose is not a finite number")
+            ik = inverse(arm, f, self.q)
+            if not ik.converged:
+                self._raise(
+                    "out_of_reach",
+                    f"pose ({f[0]:.1f}, {f[1]:.1f}, {f[2]:.1f}) mm has no joint solution "
+                    f"(residual {ik.position_error:.2f} mm)",
+                )
             else:
-                ik = inverse(arm, f, self.q)
-                if not ik.converged:
-                    self._raise(
-                        "out_of_reach",
-                        f"pose ({f[0]:.1f}, {f[1]:.1f}, {f[2]:.1f}) mm has no joint solution "
-                        f"(residual {ik.position_error:.2f} mm)",
-                    )
-                else:
-                    self._check_and_move(f, ik.q)
+                self._check_and_move(f, ik.q)
         if self.k_servo == 1.0:
             self.q_feedback[:] = self.q
         else:
@@ -272,10 +269,24 @@ class SimController:
         if not self.moving:
             log.info("first MOVE: the arm follows the commands")
             self.moving = True
-        if self.alarm is None:
-            self.command[:] = (pose.x, pose.y, pose.z, pose.a, pose.b, pose.c)
-            self.extra = (pose.l1, pose.l2)
-            self.flags = (pose.sflg1, pose.sflg2)
+        if self.alarm is not None:
+            return
+        target = np.array([pose.x, pose.y, pose.z, pose.a, pose.b, pose.c])
+        if not np.all(np.isfinite(target)):
+            self._raise("out_of_reach", "the command pose is not a finite number")
+            return
+        # like a controller, check the target itself first: the filter must not creep towards the impossible.
+        distance, least, greatest = wrist_reach(self.config.arm, target)
+        if not least <= distance <= greatest:
+            self._raise(
+                "out_of_reach",
+                f"pose ({pose.x:.1f}, {pose.y:.1f}, {pose.z:.1f}) mm puts the wrist {distance:.1f} mm "
+                f"from the shoulder, the arm reaches {least:.1f}..{greatest:.1f} mm",
+            )
+            return
+        self.command[:] = target
+        self.extra = (pose.l1, pose.l2)
+        self.flags = (pose.sflg1, pose.sflg2)
 
     def _monitor(self, code: int) -> codec.Slot:
         if code == Monitor.NONE:

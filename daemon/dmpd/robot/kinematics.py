@@ -111,6 +111,21 @@ def forward(arm: Arm, q: np.ndarray) -> np.ndarray:
     return np.array([t[0, 3], t[1, 3], t[2, 3], a, b, c])
 
 
+def wrist_reach(arm: Arm, pose: np.ndarray) -> tuple[float, float, float]:
+    """Shoulder-to-wrist-centre distance of a flange pose, and the least and greatest the arm reaches (mm).
+
+    For arms shaped like the RV-3SB (d2 = d3 = 0, spherical wrist): the wrist centre is
+    ``p_w = p - d6 z_tool``, the shoulder (J2 axis) sits at radius a1 and height d1 in the J1 plane, and the
+    elbow triangle has sides a2 and hypot(a3, d4). A pose is reachable only if
+    ``|a2 - hypot(a3, d4)| <= |p_w - shoulder| <= a2 + hypot(a3, d4)``.
+    """
+    rot = rotation_abc(pose[3], pose[4], pose[5])
+    wx, wy, wz = (pose[i] - arm.d[5] * rot[i, 2] for i in range(3))
+    distance = math.hypot(math.hypot(wx, wy) - arm.a[0], wz - arm.d[0])
+    upper, fore = arm.a[1], math.hypot(arm.a[2], arm.d[3])
+    return distance, abs(upper - fore), upper + fore
+
+
 def _rotation_log(rot: np.ndarray) -> np.ndarray:
     """Rotation vector w with exp([w]x) = rot (axis times angle)."""
     cos_angle = max(-1.0, min(1.0, (rot[0, 0] + rot[1, 1] + rot[2, 2] - 1.0) / 2.0))
@@ -170,10 +185,14 @@ def inverse(
             return IKResult(q, True, pos_err, rot_err, iteration)
         if iteration == max_iterations:
             break
+        ex, ey, ez = p_end
         for i in range(6):
-            z = t[i, :3, 2]
-            jac[:3, i] = np.cross(z, p_end - t[i, :3, 3])
-            jac[3:, i] = z
+            zx, zy, zz = t[i, :3, 2]
+            rx, ry, rz = ex - t[i, 0, 3], ey - t[i, 1, 3], ez - t[i, 2, 3]
+            jac[0, i] = zy * rz - zz * ry  # z_i x (p_end - p_i), written out: np.cross costs 17 us
+            jac[1, i] = zz * rx - zx * rz
+            jac[2, i] = zx * ry - zy * rx
+            jac[3, i], jac[4, i], jac[5, i] = zx, zy, zz
         jw = jac * weight[:, None]
         e = np.concatenate((dp, dw)) * weight
         q += jw.T @ np.linalg.solve(jw @ jw.T + lam2, e)

@@ -1,0 +1,268 @@
+"""``dmpd-melfa-sim``: the simulated MELFA controller behind a real UDP socket, clocked by the wall clock.
+
+The controller answers each packet at once (one control cycle of the model per packet). Between packets the
+server watches the wall clock like a real controller: once a client is moving, every cycle that passes without
+its packet (beyond ``late_tolerance`` of a cycle of slack, for the PC's scheduling jitter) counts in TCount
+and advances the model one cycle with the command held; more than ``timeout_cycles`` in a row end the Mxt
+line (comm_timeout alarm, no more replies until reset).
+
+Alarms latch until reset: ``SimServer.reset()`` in-process, or ``kill -USR1 <pid>`` for the program (no
+packet can reset a controller alarm, as on the real one where the operator resets it on the pendant).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import math
+import select
+import signal
+import socket
+import sys
+import threading
+import time
+from collections.abc import Sequence
+
+from .controller import DEFAULT_ALARM_BIT_TOP, SimConfig, SimController
+
+log = logging.getLogger("dmpd.robot.sim")
+
+_RECV_SIZE = 2048
+
+
+class SimServer:
+    """A :class:`SimController` served over UDP on ``host:port`` (port 0 = ephemeral, see ``.port``).
+
+    ``start()`` runs the socket loop in a thread (tests), ``run()`` in the caller's thread (the program);
+    ``stop()`` ends it. Options other than host, port and late_tolerance are :class:`SimConfig` fields.
+    """
+
+    def __init__(
+        self,
+        controller: SimController | None = None,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        late_tolerance: float = 0.5,
+        **options: object,
+    ) -> None:
+        if controller is not None and options:
+            raise ValueError("SimServer: give either a controller or SimConfig options, not both")
+        if not (math.isfinite(late_tolerance) and late_tolerance >= 0):
+            raise ValueError(f"late_tolerance: must be >= 0 cycles, got {late_tolerance!r}")
+        self.controller = controller if controller is not None else SimController(SimConfig(**options))  # type: ignore[arg-type]
+        self.late_tolerance = late_tolerance
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind((host, port))
+        except OSError as exc:
+            self._sock.close()
+            raise OSError(f"dmpd-melfa-sim: cannot bind {host}:{port}: {exc}") from exc
+        self.host, self.port = self._sock.getsockname()[:2]
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_w.setblocking(False)
+        self._running = False
+        self._thread: threading.Thread | None = None
+        self._reset_requested = False
+        self._reset_done = threading.Event()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return (self.host, self.port)
+
+    def start(self) -> SimServer:
+        """Serve in a background thread; returns once the socket is listening."""
+        if self._thread is not None:
+            raise RuntimeError("SimServer already started")
+        self._running = True
+        self._announce()
+        self._thread = threading.Thread(target=self._loop, name=f"melfa-sim:{self.port}", daemon=True)
+        self._thread.start()
+        return self
+
+    def run(self) -> None:
+        """Serve in this thread until :meth:`stop` (or a signal handler calling it)."""
+        self._running = True
+        self._announce()
+        self._loop()
+
+    def stop(self) -> None:
+        """Stop serving and close the socket (idempotent)."""
+        self._running = False
+        self._wake()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join()
+            self._thread = None
+        if self._thread is None:
+            self._close()
+
+    def reset(self, *, wait: bool = True) -> None:
+        """Clear a latched alarm (the operator's reset). Safe from a signal handler with ``wait=False``."""
+        self._reset_done.clear()
+        self._reset_requested = True
+        self._wake()
+        if wait and self._running and threading.current_thread() is not self._thread:
+            self._reset_done.wait()
+
+    def __enter__(self) -> SimServer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------------------------------ loop
+    def _announce(self) -> None:
+        cfg = self.controller.config
+        log.info(
+            "listening on %s:%d (cycle %.4f s, filter %g ms, servo lag %g s, timeout %d cycles)",
+            self.host,
+            self.port,
+            cfg.cycle,
+            cfg.filter_ms,
+            cfg.servo_lag,
+            cfg.timeout_cycles,
+        )
+
+    def _wake(self) -> None:
+        # OSError: already closed, or the wake-up bytes fill the buffer (one pending is enough).
+        with contextlib.suppress(OSError):
+            self._wake_w.send(b"\0")
+
+    def _close(self) -> None:
+        for sock in (self._sock, self._wake_r, self._wake_w):
+            sock.close()
+
+    def _loop(self) -> None:
+        ctl = self.controller
+        cycle = ctl.config.cycle
+        slack = cycle * self.late_tolerance
+        deadline: float | None = None  # end of the cycle in which the moving client's packet is due
+        sock, wake = self._sock, self._wake_r
+        buf = bytearray(_RECV_SIZE)
+        try:
+            while self._running:
+                timeout = None if deadline is None else max(0.0, deadline + slack - time.monotonic())
+                readable, _, _ = select.select((sock, wake), (), (), timeout)
+                if wake in readable:
+                    wake.recv(64)
+                    if self._reset_requested:
+                        self._reset_requested = False
+                        ctl.reset()
+                        deadline = None
+                        self._reset_done.set()
+                    continue
+                if sock in readable:
+                    size, sender = sock.recvfrom_into(buf, _RECV_SIZE)
+                    reply = ctl.exchange(memoryview(buf)[:size], sender)
+                    if reply is not None:
+                        sock.sendto(reply, sender)
+                    if ctl.moving and sender == ctl.client:
+                        deadline = time.monotonic() + cycle
+                    elif not ctl.moving:
+                        deadline = None
+                    continue
+                if deadline is not None and time.monotonic() >= deadline + slack:
+                    ctl.miss()
+                    deadline = deadline + cycle if (ctl.moving and ctl.active) else None
+        finally:
+            if self._thread is None or not self._running:
+                log.info("stopped serving on %s:%d", self.host, self.port)
+
+
+def _joints(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(math.radians(float(v)) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not six comma-separated numbers: {text!r}") from None
+    if len(values) != 6:
+        raise argparse.ArgumentTypeError(f"needs six joint values in degrees, got {len(values)}")
+    return values
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="dmpd-melfa-sim",
+        description=(
+            "Simulated MELFA controller (RV-3SB running 'Mxt 1,0,<filter ms>') over MXT real-time UDP. "
+            "Serves the first client; END releases it. Alarms (speed exceed, out of reach, joint range, "
+            "communication timeout) latch until reset: send SIGUSR1 (kill -USR1 <pid>)."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    ap.add_argument("--host", default="127.0.0.1", help="address to bind (0.0.0.0 for every interface)")
+    ap.add_argument("--port", type=int, default=10000, help="UDP port (0 = any free port)")
+    ap.add_argument("--cycle", type=float, default=0.0071, help="control cycle, s (3.5 ms on CR800-R/D)")
+    ap.add_argument("--filter-ms", type=float, default=10.0, help="Mxt filter time constant, ms (0 = none)")
+    ap.add_argument("--servo-lag", type=float, default=0.02, help="servo time constant, s (command->encoder)")
+    ap.add_argument(
+        "--timeout-cycles",
+        type=int,
+        default=20,
+        help="consecutive cycles without a packet that end Mxt with a communication timeout (-1 = never)",
+    )
+    ap.add_argument(
+        "--late-tolerance",
+        type=float,
+        default=0.5,
+        help="fraction of a cycle a packet may be late before the cycle counts as missed (TCount)",
+    )
+    ap.add_argument(
+        "--speed-margin", type=float, default=1.0, help="fraction of the joint speed limits allowed"
+    )
+    ap.add_argument(
+        "--alarm-bit-top",
+        type=int,
+        default=DEFAULT_ALARM_BIT_TOP,
+        help="output signal bit from which the alarm number is reported (RecvIOType = output)",
+    )
+    ap.add_argument(
+        "--initial-joints",
+        type=_joints,
+        default=None,
+        metavar="J1,...,J6",
+        help="start joints in degrees (default 0,0,90,0,90,0)",
+    )
+    ap.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``dmpd-melfa-sim``."""
+    args = _parser().parse_args(argv)
+    logging.basicConfig(
+        level=args.log_level, stream=sys.stderr, format="%(asctime)s %(name)s %(levelname)s %(message)s"
+    )
+    options: dict[str, object] = {
+        "cycle": args.cycle,
+        "filter_ms": args.filter_ms,
+        "servo_lag": args.servo_lag,
+        "timeout_cycles": args.timeout_cycles,
+        "speed_margin": args.speed_margin,
+        "alarm_bit_top": args.alarm_bit_top,
+    }
+    if args.initial_joints is not None:
+        options["initial_joints"] = args.initial_joints
+    try:
+        server = SimServer(host=args.host, port=args.port, late_tolerance=args.late_tolerance, **options)
+    except (ValueError, OSError) as exc:
+        print(f"dmpd-melfa-sim: {exc}", file=sys.stderr)
+        return 2
+    print(f"dmpd-melfa-sim listening on {server.host}:{server.port}", flush=True)
+
+    def _stop(signum: int, frame: object) -> None:
+        server.stop()
+
+    def _reset(signum: int, frame: object) -> None:
+        server.reset(wait=False)
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGUSR1, _reset)
+    server.run()
+    server.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
