@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import socket
 import time
+from collections.abc import Callable
 
 from numpy.typing import ArrayLike
 
@@ -99,17 +100,10 @@ class MelfaDriver:
         give_up = time.monotonic() + self.open_timeout
         while time.monotonic() < give_up:
             self._send(self._session.null())
-            data = self._await_reply()
-            if data is None:
-                continue
-            try:
-                state = self._session.hold_from(data)
-            except (codec.CodecError, RobotError) as exc:
-                self.dropped_malformed += 1
-                log.warning("dropped the reply to NULL from %s:%d: %s", *self.peer, exc)
-                continue
-            log.info("MXT session open with %s:%d", *self.peer)
-            return state
+            state = self._await_reply(self._session.hold_from)
+            if state is not None:
+                log.info("MXT session open with %s:%d", *self.peer)
+                return state
         self._close_socket()
         raise RobotError(
             f"open: no MXT reply from {self.peer[0]}:{self.peer[1]} within {self.open_timeout:g} s "
@@ -124,18 +118,11 @@ class MelfaDriver:
     def receive(self) -> RobotState | None:
         if not self._awaiting:
             return None
-        data = self._await_reply()
-        if data is None:
+        state = self._await_reply(self._session.parse)
+        if state is None:
             self.missed += 1
             if self.missed == self.lost_after:
                 log.error("MXT link to %s:%d lost: %d replies missing", *self.peer, self.missed)
-            return None
-        try:
-            state = self._session.parse(data)
-        except codec.CodecError as exc:
-            self.dropped_malformed += 1
-            self.missed += 1
-            log.warning("dropped a reply from %s:%d: %s", *self.peer, exc)
             return None
         self.missed = 0
         return state
@@ -145,7 +132,7 @@ class MelfaDriver:
             return
         try:
             self._send(self._session.end())
-            self._await_reply()
+            self._await_reply(self._session.parse)
         except RobotError as exc:
             log.warning("END not delivered: %s", exc)
         finally:
@@ -174,8 +161,8 @@ class MelfaDriver:
         self._deadline = time.monotonic() + self.cycle
         self._awaiting = True
 
-    def _await_reply(self) -> memoryview | None:
-        """The datagram answering the last command, or None once its cycle is over."""
+    def _await_reply(self, parse: Callable[[memoryview], RobotState]) -> RobotState | None:
+        """The parsed reply to the last command, or None once its cycle is over."""
         sock = self._sock
         assert sock is not None
         self._awaiting = False
@@ -207,4 +194,8 @@ class MelfaDriver:
                 self.dropped_stale += 1
                 log.debug("dropped a late reply (CCount %d, expected %d)", ccount, self._session.ccount)
                 continue
-            return data
+            try:
+                return parse(data)
+            except (codec.CodecError, RobotError) as exc:
+                self.dropped_malformed += 1
+                log.warning("dropped a reply from the controller: %s", exc)

@@ -1,0 +1,209 @@
+"""The UDP driver and the simulated controller over loopback: session, alarms, TCount, lost link, garbage."""
+
+import logging
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+from dmpd.robot import MelfaDriver, RobotError, SimController, codec
+from dmpd.robot.codec import Command, Monitor, Packet
+from dmpd.robot.simserver import SimServer
+
+ALARM_BITS = 900
+
+
+@pytest.fixture
+def server() -> Iterator[SimServer]:
+    with SimServer(alarm_bit_top=ALARM_BITS) as srv:
+        yield srv
+
+
+def _driver(port: int, **options: object) -> MelfaDriver:
+    return MelfaDriver("127.0.0.1", port, alarm_bit_top=ALARM_BITS, **options)
+
+
+def _wait_for(condition: Callable[[], bool], timeout: float = 5.0) -> bool:
+    give_up = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > give_up:
+            return False
+        time.sleep(0.001)
+    return True
+
+
+def _exchange(driver: MelfaDriver, position: np.ndarray):
+    driver.send(position)
+    return driver.receive()
+
+
+def test_session_pose_follows_commands(server: SimServer, caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.INFO, logger="dmpd.robot")
+    driver = _driver(server.port)
+    opened = driver.open()
+    start = opened.position.copy()
+    assert server.controller.client == ("127.0.0.1", driver.local_address[1])
+    step = np.array([0.0003, 0.0002, -0.0002])
+    for k in range(1, 151):
+        state = _exchange(driver, start + k * step)
+        assert state is not None and state.alarm is None
+        np.testing.assert_allclose(state.position, start + k * step, atol=2e-6)
+    target = start + 150 * step
+    for _ in range(60):
+        state = _exchange(driver, target)
+    np.testing.assert_allclose(state.feedback_pose[:3], target, atol=1e-5)
+    np.testing.assert_array_equal(state.pose[3:], opened.pose[3:])  # orientation held from open()
+    assert len(server.controller.received) == 210
+    driver.close()
+    driver.close()
+    assert server.controller.client is None  # END released the controller
+    assert "session ended" in caplog.text
+
+
+def test_jump_raises_speed_exceed_reported_by_driver(server: SimServer) -> None:
+    with _driver(server.port) as driver:
+        start = driver.open().position.copy()
+        state = _exchange(driver, start + np.array([0.0, 0.08, 0.0]))
+        assert state.alarm is not None and state.alarm.code == "speed_exceed"
+        held = state.feedback_pose.copy()
+        for _ in range(5):
+            state = _exchange(driver, start + np.array([0.0, 0.0005, 0.0]))
+            assert state.alarm.code == "speed_exceed"
+        np.testing.assert_allclose(state.feedback_pose, held, atol=1e-6)  # refuses to move
+    server.reset()
+    with _driver(server.port) as driver:
+        assert driver.open().alarm is None
+
+
+def test_skipped_cycles_increment_tcount(server: SimServer) -> None:
+    with _driver(server.port) as driver:
+        start = driver.open().position
+        for _ in range(3):
+            _exchange(driver, start)
+        cycle = server.controller.config.cycle
+        time.sleep(5 * cycle)  # the PC is late by several cycles: this is the behaviour under test
+        state = _exchange(driver, start)
+        assert state is not None and 1 <= state.tcount <= 20
+
+
+def test_communication_timeout_ends_mxt(caplog: pytest.LogCaptureFixture) -> None:
+    with (
+        SimServer(alarm_bit_top=ALARM_BITS, timeout_cycles=3) as srv,
+        _driver(srv.port, lost_after=2) as driver,
+    ):
+        start = driver.open().position
+        _exchange(driver, start)
+        assert _wait_for(lambda: srv.controller.alarm is not None)
+        assert srv.controller.alarm.code == "comm_timeout"
+        assert _exchange(driver, start) is None and _exchange(driver, start) is None
+        assert driver.link_lost
+        assert "comm_timeout" in caplog.text
+
+
+def test_stopped_simulator_is_a_lost_link_within_lost_after(server: SimServer) -> None:
+    driver = _driver(server.port, lost_after=3)
+    start = driver.open().position
+    assert _exchange(driver, start) is not None
+    server.stop()
+    for k in range(1, 4):
+        assert _exchange(driver, start) is None
+        assert driver.link_lost == (k == 3)
+    driver.close()
+
+
+def test_open_without_controller_raises() -> None:
+    free = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    free.bind(("127.0.0.1", 0))
+    port = free.getsockname()[1]
+    free.close()
+    with pytest.raises(RobotError, match="no MXT reply"):
+        _driver(port, open_timeout=0.05).open()
+
+
+def test_garbage_to_simulator_is_dropped(server: SimServer, caplog: pytest.LogCaptureFixture) -> None:
+    with _driver(server.port) as driver:
+        start = driver.open().position
+        rogue = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        rogue.bind(("127.0.0.1", 0))
+        rogue.sendto(b"hello", server.address)  # short
+        rogue.sendto(bytes(300), server.address)  # long
+        bad_type = bytearray(196)
+        bad_type[4] = 77  # RecvType 77
+        rogue.sendto(bytes(bad_type), server.address)
+        rogue.sendto(codec.encode(Packet(command=Command.NULL), reply=False), server.address)  # foreign
+        rogue.close()
+        state = _exchange(driver, start)  # answered after the rogue datagrams (one socket, in order)
+        assert state is not None and state.alarm is None
+    assert server.controller.dropped_malformed == 3
+    assert server.controller.dropped_foreign == 1
+    assert caplog.text.count("dropped a datagram") == 3
+    assert "the session belongs to" in caplog.text
+
+
+class _ScriptedController:
+    """A SimController on a plain UDP socket that sends scripted datagrams before each reply."""
+
+    def __init__(self) -> None:
+        self.controller = SimController()
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.before_reply: list[bytes] = []
+        self.running = True
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        while self.running:
+            try:
+                data, sender = self.sock.recvfrom(2048)
+            except TimeoutError:
+                continue
+            reply = self.controller.exchange(data, sender)
+            for extra in self.before_reply:
+                self.sock.sendto(extra, sender)
+            self.before_reply = []
+            if reply is not None:
+                self.sock.sendto(reply, sender)
+
+    def close(self) -> None:
+        self.running = False
+        self.thread.join()
+        self.sock.close()
+
+
+def test_garbage_to_driver_is_dropped(caplog: pytest.LogCaptureFixture) -> None:
+    fake = _ScriptedController()
+    try:
+        with MelfaDriver("127.0.0.1", fake.port) as driver:
+            start = driver.open().position
+            monitors = {
+                "recv_type": Monitor.POSE,
+                "dat": codec.Pose(0, 0, 0, 0, 0, 0),
+                "recv_type1": Monitor.FPOSE,
+                "dat1": codec.Pose(0, 0, 0, 0, 0, 0),
+                "recv_type2": Monitor.FB_POSE,
+                "dat2": codec.Pose(0, 0, 0, 0, 0, 0),
+                "recv_type3": Monitor.JOINT,
+                "dat3": codec.Joint(0, 0, 0, 0, 0, 0),
+            }
+            stale = codec.encode(Packet(command=Command.MOVE, ccount=1, **monitors), reply=True)
+            monitors["recv_type3"], monitors["dat3"] = Monitor.PULSE, codec.Pulse(0, 0, 0, 0, 0, 0)
+            # the next MOVE is packet 2 of the session (CCount 2), but dat3 is not the JOINT asked for
+            wrong_monitor = codec.encode(Packet(command=Command.MOVE, ccount=2, **monitors), reply=True)
+            fake.before_reply = [b"\x01\x02", bytes(500), stale, wrong_monitor]
+            rogue = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            rogue.sendto(bytes(196), ("127.0.0.1", driver.local_address[1]))  # right size, wrong sender
+            rogue.close()
+            state = _exchange(driver, start)
+            assert state is not None  # the real reply still gets through
+            assert driver.dropped_foreign == 1
+            assert driver.dropped_malformed == 3
+            assert driver.dropped_stale == 1
+    finally:
+        fake.close()
+    assert "short datagram" in caplog.text and "long datagram" in caplog.text
+    assert "not the controller" in caplog.text
