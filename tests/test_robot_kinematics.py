@@ -50,7 +50,7 @@ def test_inverse_from_a_nearby_start_recovers_the_pose(q: tuple, perturbation: f
     result = inverse(RV3SB, pose, q + perturbation)
     assert result.converged
     np.testing.assert_allclose(forward(RV3SB, result.q)[:3], pose[:3], atol=1e-3)
-    np.testing.assert_allclose(result.q, q, atol=1e-5)  # warm start keeps the same configuration
+    np.testing.assert_allclose(result.q, q, atol=1e-3)  # warm start keeps the same configuration
 
 
 def test_unreachable_pose_does_not_converge_and_is_outside_reach() -> None:

@@ -55,5 +55,5 @@ def test_program_serves_a_session_and_resets_on_sigusr1() -> None:
     finally:
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=10)
-    assert proc.returncode == 0
+    assert proc.returncode == 0, err
     assert "ALARM speed_exceed" in err and "alarm reset" in err

@@ -82,19 +82,22 @@ class SimServer:
         return self
 
     def run(self) -> None:
-        """Serve in this thread until :meth:`stop` (or a signal handler calling it)."""
+        """Serve in this thread until :meth:`stop` (e.g. from a signal handler), then close the socket."""
         self._running = True
         self._announce()
-        self._loop()
+        try:
+            self._loop()
+        finally:
+            self._close()
 
     def stop(self) -> None:
-        """Stop serving and close the socket (idempotent)."""
+        """Stop serving (idempotent). With ``start()``, waits for the thread and closes the socket; with
+        ``run()``, only asks the loop to end (safe from a signal handler), and ``run()`` closes."""
         self._running = False
         self._wake()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join()
-            self._thread = None
-        if self._thread is None:
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            thread.join()
             self._close()
 
     def reset(self, *, wait: bool = True) -> None:
@@ -132,6 +135,7 @@ class SimServer:
     def _close(self) -> None:
         for sock in (self._sock, self._wake_r, self._wake_w):
             sock.close()
+        log.info("stopped serving on %s:%d", self.host, self.port)
 
     def _loop(self) -> None:
         ctl = self.controller
@@ -140,34 +144,33 @@ class SimServer:
         deadline: float | None = None  # end of the cycle in which the moving client's packet is due
         sock, wake = self._sock, self._wake_r
         buf = bytearray(_RECV_SIZE)
-        try:
-            while self._running:
-                timeout = None if deadline is None else max(0.0, deadline + slack - time.monotonic())
-                readable, _, _ = select.select((sock, wake), (), (), timeout)
-                if wake in readable:
-                    wake.recv(64)
-                    if self._reset_requested:
-                        self._reset_requested = False
-                        ctl.reset()
-                        deadline = None
-                        self._reset_done.set()
-                    continue
-                if sock in readable:
-                    size, sender = sock.recvfrom_into(buf, _RECV_SIZE)
-                    reply = ctl.exchange(memoryview(buf)[:size], sender)
-                    if reply is not None:
+        while self._running:
+            timeout = None if deadline is None else max(0.0, deadline + slack - time.monotonic())
+            readable, _, _ = select.select((sock, wake), (), (), timeout)
+            if wake in readable:
+                wake.recv(64)
+                if self._reset_requested:
+                    self._reset_requested = False
+                    ctl.reset()
+                    deadline = None
+                    self._reset_done.set()
+                continue
+            if sock in readable:
+                size, sender = sock.recvfrom_into(buf, _RECV_SIZE)
+                reply = ctl.exchange(memoryview(buf)[:size], sender)
+                if reply is not None:
+                    try:
                         sock.sendto(reply, sender)
-                    if ctl.moving and sender == ctl.client:
-                        deadline = time.monotonic() + cycle
-                    elif not ctl.moving:
-                        deadline = None
-                    continue
-                if deadline is not None and time.monotonic() >= deadline + slack:
-                    ctl.miss()
-                    deadline = deadline + cycle if (ctl.moving and ctl.active) else None
-        finally:
-            if self._thread is None or not self._running:
-                log.info("stopped serving on %s:%d", self.host, self.port)
+                    except OSError as exc:
+                        log.warning("reply to %s not sent: %s", sender, exc)
+                if ctl.moving and sender == ctl.client:
+                    deadline = time.monotonic() + cycle
+                elif not ctl.moving:
+                    deadline = None
+                continue
+            if deadline is not None and time.monotonic() >= deadline + slack:
+                ctl.miss()
+                deadline = deadline + cycle if (ctl.moving and ctl.active) else None
 
 
 def _joints(text: str) -> tuple[float, ...]:
