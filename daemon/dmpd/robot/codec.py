@@ -135,26 +135,49 @@ _POSE_CODES = frozenset((Monitor.POSE, Monitor.FPOSE, Monitor.FB_POSE))
 _JOINT_CODES = frozenset((Monitor.JOINT, Monitor.FJOINT, Monitor.FB_JOINT))
 _PULSE_CODES = frozenset((Monitor.PULSE, Monitor.FPULSE, Monitor.FB_PULSE, Monitor.CMDCUR, Monitor.FBKCUR))
 
-# The scalar fields of the whole packet in one pass, slots skipped ('40x' writes zeros).
-_FRAME = struct.Struct("<4H40x6HI2H40x2H40x2H40x")
-_POSE = struct.Struct("<8f2I")
-_JOINT = struct.Struct("<8f8x")
-_PULSE = struct.Struct("<8i8x")
-assert _FRAME.size == PACKET_SIZE
-assert _POSE.size == _JOINT.size == _PULSE.size == SLOT_SIZE
-
 DAT_OFFSET = 8
 SLOT_OFFSETS = (DAT_OFFSET, 68, 112, 156)
 """Byte offsets of ``dat``, ``dat1``, ``dat2``, ``dat3``."""
 
-# view code -> (Struct, NamedTuple class)
-_VIEWS: dict[int, tuple[struct.Struct, type]] = {}
+# type code -> (slot format, view class, number of values); NONE is 40 zero bytes.
+_SLOT_FORMATS: dict[int, tuple[str, type, int]] = {Monitor.NONE: ("40x", type(None), 0)}
 for _code in _POSE_CODES:
-    _VIEWS[_code] = (_POSE, Pose)
+    _SLOT_FORMATS[_code] = ("8f2I", Pose, 10)
 for _code in _JOINT_CODES:
-    _VIEWS[_code] = (_JOINT, Joint)
+    _SLOT_FORMATS[_code] = ("8f8x", Joint, 8)
 for _code in _PULSE_CODES:
-    _VIEWS[_code] = (_PULSE, Pulse)
+    _SLOT_FORMATS[_code] = ("8i8x", Pulse, 8)
+
+# The four type codes that select the slot views: SendType at 2, RecvType at 4, RecvType1..3 at 64, 108, 152.
+_CODES = struct.Struct("<2xHH58xH42xH42xH")
+
+
+class _Layout(NamedTuple):
+    """The whole packet as one precompiled Struct for one combination of slot views (one pack/unpack call)."""
+
+    frame: struct.Struct
+    views: tuple[type, type, type, type]
+    counts: tuple[int, int, int, int]
+
+
+_LAYOUTS: dict[tuple[int, int, int, int], _Layout] = {}
+
+
+def _layout(codes: tuple[int, int, int, int], fields: tuple[str, str, str, str]) -> _Layout:
+    layout = _LAYOUTS.get(codes)
+    if layout is not None:
+        return layout
+    parts = []
+    for code, field in zip(codes, fields):
+        if code not in _SLOT_FORMATS:
+            raise CodecError(f"{field}: type code {code} is not an MXT monitor type (0..11)")
+        parts.append(_SLOT_FORMATS[code])
+    (f0, v0, n0), (f1, v1, n1), (f2, v2, n2), (f3, v3, n3) = parts
+    frame = struct.Struct(f"<4H{f0}6HI2H{f1}2H{f2}2H{f3}")
+    assert frame.size == PACKET_SIZE
+    layout = _Layout(frame, (v0, v1, v2, v3), (n0, n1, n2, n3))
+    _LAYOUTS[codes] = layout
+    return layout
 
 
 def view_of(code: int) -> type | None:
@@ -162,7 +185,7 @@ def view_of(code: int) -> type | None:
     if code == Monitor.NONE:
         return None
     try:
-        return _VIEWS[code][1]
+        return _SLOT_FORMATS[code][1]
     except KeyError:
         raise CodecError(f"type code {code} is not an MXT monitor type (0..11)") from None
 
@@ -194,37 +217,51 @@ class Packet:
     dat3: Slot = None
 
 
-def _pack_slot(buf: bytearray, offset: int, code: int, value: Slot, field: str) -> None:
-    if code == Monitor.NONE:
-        if value is not None:
-            raise CodecError(f"{field}: type NONE carries no data, got {type(value).__name__}")
-        return
-    try:
-        fmt, cls = _VIEWS[code]
-    except KeyError:
-        raise CodecError(f"{field}: type code {code} is not an MXT monitor type (0..11)") from None
-    if type(value) is not cls:
-        raise CodecError(f"{field}: type code {code} needs a {cls.__name__}, got {type(value).__name__}")
-    try:
-        fmt.pack_into(buf, offset, *value)
-    except struct.error as exc:
-        raise CodecError(f"{field}: {exc}") from None
+_REPLY_FIELDS = ("dat", "dat1", "dat2", "dat3")
+_COMMAND_FIELDS = ("dat", "recv_type1", "recv_type2", "recv_type3")
+_NO_CODES = (Monitor.NONE, Monitor.NONE, Monitor.NONE)
 
 
 def encode_into(packet: Packet, buf: bytearray, *, reply: bool) -> None:
     """Write ``packet`` into ``buf`` (at least 196 bytes); ``reply`` selects the view key of ``dat``.
 
-    Raises CodecError naming the field when a value does not fit its type; ``buf`` may then be partly written.
+    In a reply the view of ``dat`` is RecvType's, in a command SendType's, whose ``dat1..dat3`` must be None.
+    Raises CodecError naming the field when a value does not fit its type; ``buf`` may then be partly
+    written.
     """
     p = packet
+    if reply:
+        codes = (p.recv_type, p.recv_type1, p.recv_type2, p.recv_type3)
+    else:
+        if p.dat1 is not None or p.dat2 is not None or p.dat3 is not None:
+            raise CodecError(
+                "dat1..dat3: a command carries no data there (they are the reply's monitor slots)"
+            )
+        for code, field in zip(
+            (p.recv_type, p.recv_type1, p.recv_type2, p.recv_type3), ("recv_type",) + _COMMAND_FIELDS[1:]
+        ):
+            if code not in _SLOT_FORMATS:
+                raise CodecError(f"{field}: type code {code} is not an MXT monitor type (0..11)")
+        codes = (p.send_type, *_NO_CODES)
+    layout = _layout(codes, _REPLY_FIELDS)
+    v0, v1, v2, v3 = layout.views
+    if type(p.dat) is not v0 or type(p.dat1) is not v1 or type(p.dat2) is not v2 or type(p.dat3) is not v3:
+        for value, view, code, field in zip(
+            (p.dat, p.dat1, p.dat2, p.dat3), layout.views, codes, _REPLY_FIELDS
+        ):
+            if type(value) is not view:
+                raise CodecError(
+                    f"{field}: type code {code} needs {view.__name__}, got {type(value).__name__}"
+                )
     try:
-        _FRAME.pack_into(
+        layout.frame.pack_into(
             buf,
             0,
             p.command,
             p.send_type,
             p.recv_type,
             p.reserve,
+            *(p.dat or ()),
             p.send_io_type,
             p.recv_io_type,
             p.bit_top,
@@ -234,23 +271,17 @@ def encode_into(packet: Packet, buf: bytearray, *, reply: bool) -> None:
             p.ccount,
             p.recv_type1,
             p.reserve1,
+            *(p.dat1 or ()),
             p.recv_type2,
             p.reserve2,
+            *(p.dat2 or ()),
             p.recv_type3,
             p.reserve3,
+            *(p.dat3 or ()),
         )
-    except struct.error:
-        _raise_scalar_error(p)
-        raise
-    if reply:
-        _pack_slot(buf, DAT_OFFSET, p.recv_type, p.dat, "dat")
-        _pack_slot(buf, 68, p.recv_type1, p.dat1, "dat1")
-        _pack_slot(buf, 112, p.recv_type2, p.dat2, "dat2")
-        _pack_slot(buf, 156, p.recv_type3, p.dat3, "dat3")
-        return
-    _pack_slot(buf, DAT_OFFSET, p.send_type, p.dat, "dat")
-    if p.dat1 is not None or p.dat2 is not None or p.dat3 is not None:
-        raise CodecError("dat1..dat3: a command carries no data there (they are the reply's monitor slots)")
+    except struct.error as exc:
+        _raise_field_error(p)
+        raise CodecError(f"packet: {exc}") from None
 
 
 _U16_FIELDS = (
@@ -271,16 +302,25 @@ _U16_FIELDS = (
     "recv_type3",
     "reserve3",
 )
+_SLOT_STRUCTS = {Pose: struct.Struct("<8f2I"), Joint: struct.Struct("<8f8x"), Pulse: struct.Struct("<8i8x")}
 
 
-def _raise_scalar_error(p: Packet) -> None:
-    """Name the first scalar field out of its range (slow path, only after struct refused the packet)."""
+def _raise_field_error(p: Packet) -> None:
+    """Name the first field out of its range (slow path, only after struct refused the packet)."""
     for name in _U16_FIELDS:
         value = getattr(p, name)
         if not isinstance(value, int) or not 0 <= value <= 0xFFFF:
             raise CodecError(f"{name}: {value!r} is not an unsigned 16-bit integer")
     if not isinstance(p.ccount, int) or not 0 <= p.ccount <= 0xFFFFFFFF:
         raise CodecError(f"ccount: {p.ccount!r} is not an unsigned 32-bit integer")
+    scratch = bytearray(SLOT_SIZE)
+    for name in _REPLY_FIELDS:
+        value = getattr(p, name)
+        if value is not None:
+            try:
+                _SLOT_STRUCTS[type(value)].pack_into(scratch, 0, *value)
+            except struct.error as exc:
+                raise CodecError(f"{name}: {exc}") from None
 
 
 def encode(packet: Packet, *, reply: bool) -> bytes:
@@ -290,81 +330,46 @@ def encode(packet: Packet, *, reply: bool) -> bytes:
     return bytes(buf)
 
 
-def _unpack_slot(data: bytes | bytearray | memoryview, offset: int, code: int, field: str) -> Slot:
-    if code == Monitor.NONE:
-        return None
-    try:
-        fmt, cls = _VIEWS[code]
-    except KeyError:
-        raise CodecError(f"{field}: type code {code} is not an MXT monitor type (0..11)") from None
-    return cls._make(fmt.unpack_from(data, offset))
-
-
 def decode(data: bytes | bytearray | memoryview, *, reply: bool) -> Packet:
     """The packet in ``data`` (exactly 196 bytes); ``reply`` selects the view key of ``dat``.
 
-    Raises CodecError for a wrong length or an unknown type code.
+    Raises CodecError for a wrong length or an unknown type code (naming the field).
     """
     if len(data) != PACKET_SIZE:
         raise CodecError(f"datagram: {len(data)} bytes, an MXT packet has {PACKET_SIZE}")
-    (
-        command,
-        send_type,
-        recv_type,
-        reserve,
-        send_io_type,
-        recv_io_type,
-        bit_top,
-        bit_mask,
-        io_data,
-        tcount,
-        ccount,
-        recv_type1,
-        reserve1,
-        recv_type2,
-        reserve2,
-        recv_type3,
-        reserve3,
-    ) = _FRAME.unpack_from(data, 0)
-    if not reply:
+    send_type, recv_type, recv_type1, recv_type2, recv_type3 = _CODES.unpack_from(data, 0)
+    if reply:
+        layout = _layout((recv_type, recv_type1, recv_type2, recv_type3), _REPLY_FIELDS)
+    else:
         # a command's monitor slots are empty, but the types it asks for must be valid codes.
-        for code, field in (
-            (recv_type, "recv_type"),
-            (recv_type1, "recv_type1"),
-            (recv_type2, "recv_type2"),
-            (recv_type3, "recv_type3"),
+        for code, field in zip(
+            (recv_type, recv_type1, recv_type2, recv_type3), ("recv_type",) + _COMMAND_FIELDS[1:]
         ):
-            if code not in _VIEWS and code != Monitor.NONE:
+            if code not in _SLOT_FORMATS:
                 raise CodecError(f"{field}: type code {code} is not an MXT monitor type (0..11)")
-        return Packet(
-            command,
-            send_type,
-            recv_type,
-            reserve,
-            _unpack_slot(data, DAT_OFFSET, send_type, "dat"),
-            send_io_type,
-            recv_io_type,
-            bit_top,
-            bit_mask,
-            io_data,
-            tcount,
-            ccount,
-            recv_type1,
-            reserve1,
-            None,
-            recv_type2,
-            reserve2,
-            None,
-            recv_type3,
-            reserve3,
-            None,
-        )
+        layout = _layout((send_type, *_NO_CODES), _REPLY_FIELDS)
+    values = layout.frame.unpack_from(data, 0)
+    v0, v1, v2, v3 = layout.views
+    n0, n1, n2, n3 = layout.counts
+    i = 4 + n0
+    dat = tuple.__new__(v0, values[4:i]) if n0 else None
+    (send_io_type, recv_io_type, bit_top, bit_mask, io_data, tcount, ccount, _, reserve1) = values[i : i + 9]
+    i += 9
+    dat1 = tuple.__new__(v1, values[i : i + n1]) if n1 else None
+    i += n1
+    reserve2 = values[i + 1]
+    i += 2
+    dat2 = tuple.__new__(v2, values[i : i + n2]) if n2 else None
+    i += n2
+    reserve3 = values[i + 1]
+    i += 2
+    dat3 = tuple.__new__(v3, values[i : i + n3]) if n3 else None
     return Packet(
-        command,
+        values[0],
         send_type,
         recv_type,
-        reserve,
-        _unpack_slot(data, DAT_OFFSET, recv_type, "dat"),
+        values[3],
+        dat,
         send_io_type,
         recv_io_type,
         bit_top,
@@ -374,11 +379,11 @@ def decode(data: bytes | bytearray | memoryview, *, reply: bool) -> Packet:
         ccount,
         recv_type1,
         reserve1,
-        _unpack_slot(data, 68, recv_type1, "dat1"),
+        dat1,
         recv_type2,
         reserve2,
-        _unpack_slot(data, 112, recv_type2, "dat2"),
+        dat2,
         recv_type3,
         reserve3,
-        _unpack_slot(data, 156, recv_type3, "dat3"),
+        dat3,
     )
