@@ -168,7 +168,7 @@ def _layout(codes: tuple[int, int, int, int], fields: tuple[str, str, str, str])
     if layout is not None:
         return layout
     parts = []
-    for code, field in zip(codes, fields):
+    for code, field in zip(codes, fields, strict=True):
         if code not in _SLOT_FORMATS:
             raise CodecError(f"{field}: type code {code} is not an MXT monitor type (0..11)")
         parts.append(_SLOT_FORMATS[code])
@@ -218,8 +218,15 @@ class Packet:
 
 
 _REPLY_FIELDS = ("dat", "dat1", "dat2", "dat3")
-_COMMAND_FIELDS = ("dat", "recv_type1", "recv_type2", "recv_type3")
+_MONITOR_FIELDS = ("recv_type", "recv_type1", "recv_type2", "recv_type3")
 _NO_CODES = (Monitor.NONE, Monitor.NONE, Monitor.NONE)
+
+
+def _check_monitor_codes(codes: tuple[int, int, int, int]) -> None:
+    """A command's monitor slots are empty, but the types it asks for must be valid codes."""
+    for code, field in zip(codes, _MONITOR_FIELDS, strict=True):
+        if code not in _SLOT_FORMATS:
+            raise CodecError(f"{field}: type code {code} is not an MXT monitor type (0..11)")
 
 
 def encode_into(packet: Packet, buf: bytearray, *, reply: bool) -> None:
@@ -237,17 +244,13 @@ def encode_into(packet: Packet, buf: bytearray, *, reply: bool) -> None:
             raise CodecError(
                 "dat1..dat3: a command carries no data there (they are the reply's monitor slots)"
             )
-        for code, field in zip(
-            (p.recv_type, p.recv_type1, p.recv_type2, p.recv_type3), ("recv_type",) + _COMMAND_FIELDS[1:]
-        ):
-            if code not in _SLOT_FORMATS:
-                raise CodecError(f"{field}: type code {code} is not an MXT monitor type (0..11)")
+        _check_monitor_codes((p.recv_type, p.recv_type1, p.recv_type2, p.recv_type3))
         codes = (p.send_type, *_NO_CODES)
     layout = _layout(codes, _REPLY_FIELDS)
     v0, v1, v2, v3 = layout.views
     if type(p.dat) is not v0 or type(p.dat1) is not v1 or type(p.dat2) is not v2 or type(p.dat3) is not v3:
         for value, view, code, field in zip(
-            (p.dat, p.dat1, p.dat2, p.dat3), layout.views, codes, _REPLY_FIELDS
+            (p.dat, p.dat1, p.dat2, p.dat3), layout.views, codes, _REPLY_FIELDS, strict=True
         ):
             if type(value) is not view:
                 raise CodecError(
@@ -341,12 +344,7 @@ def decode(data: bytes | bytearray | memoryview, *, reply: bool) -> Packet:
     if reply:
         layout = _layout((recv_type, recv_type1, recv_type2, recv_type3), _REPLY_FIELDS)
     else:
-        # a command's monitor slots are empty, but the types it asks for must be valid codes.
-        for code, field in zip(
-            (recv_type, recv_type1, recv_type2, recv_type3), ("recv_type",) + _COMMAND_FIELDS[1:]
-        ):
-            if code not in _SLOT_FORMATS:
-                raise CodecError(f"{field}: type code {code} is not an MXT monitor type (0..11)")
+        _check_monitor_codes((recv_type, recv_type1, recv_type2, recv_type3))
         layout = _layout((send_type, *_NO_CODES), _REPLY_FIELDS)
     values = layout.frame.unpack_from(data, 0)
     v0, v1, v2, v3 = layout.views
