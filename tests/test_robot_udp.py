@@ -143,7 +143,7 @@ def test_garbage_to_simulator_is_dropped(server: SimServer, caplog: pytest.LogCa
 
 
 class _ScriptedController:
-    """A SimController on a plain UDP socket that sends scripted datagrams before each reply."""
+    """A SimController on a plain UDP socket that sends scripted datagrams around each reply."""
 
     def __init__(self) -> None:
         self.controller = SimController()
@@ -152,6 +152,8 @@ class _ScriptedController:
         self.sock.settimeout(0.05)
         self.port = self.sock.getsockname()[1]
         self.before_reply: list[bytes] = []
+        self.after_reply: list[bytes] = []
+        self.served = threading.Event()
         self.running = True
         self.thread = threading.Thread(target=self._serve, daemon=True)
         self.thread.start()
@@ -162,12 +164,16 @@ class _ScriptedController:
                 data, sender = self.sock.recvfrom(2048)
             except TimeoutError:
                 continue
+            before, self.before_reply = self.before_reply, []
+            after, self.after_reply = self.after_reply, []
             reply = self.controller.exchange(data, sender)
-            for extra in self.before_reply:
+            for extra in before:
                 self.sock.sendto(extra, sender)
-            self.before_reply = []
             if reply is not None:
                 self.sock.sendto(reply, sender)
+            for extra in after:
+                self.sock.sendto(extra, sender)
+            self.served.set()
 
     def close(self) -> None:
         self.running = False
@@ -175,35 +181,45 @@ class _ScriptedController:
         self.sock.close()
 
 
+def _reply(dat3: codec.Slot, recv_type3: int) -> bytes:
+    pose = codec.Pose(0, 0, 0, 0, 0, 0)
+    packet = Packet(
+        command=Command.MOVE,
+        recv_type=Monitor.POSE,
+        dat=pose,
+        recv_type1=Monitor.FPOSE,
+        dat1=pose,
+        recv_type2=Monitor.FB_POSE,
+        dat2=pose,
+        recv_type3=recv_type3,
+        dat3=dat3,
+    )
+    return codec.encode(packet, reply=True)
+
+
 def test_garbage_to_driver_is_dropped(caplog: pytest.LogCaptureFixture) -> None:
     fake = _ScriptedController()
     try:
         with MelfaDriver("127.0.0.1", fake.port) as driver:
             start = driver.open().position
-            monitors = {
-                "recv_type": Monitor.POSE,
-                "dat": codec.Pose(0, 0, 0, 0, 0, 0),
-                "recv_type1": Monitor.FPOSE,
-                "dat1": codec.Pose(0, 0, 0, 0, 0, 0),
-                "recv_type2": Monitor.FB_POSE,
-                "dat2": codec.Pose(0, 0, 0, 0, 0, 0),
-                "recv_type3": Monitor.JOINT,
-                "dat3": codec.Joint(0, 0, 0, 0, 0, 0),
-            }
-            stale = codec.encode(Packet(command=Command.MOVE, ccount=1, **monitors), reply=True)
-            monitors["recv_type3"], monitors["dat3"] = Monitor.PULSE, codec.Pulse(0, 0, 0, 0, 0, 0)
-            # the next MOVE is packet 2 of the session (CCount 2), but dat3 is not the JOINT asked for
-            wrong_monitor = codec.encode(Packet(command=Command.MOVE, ccount=2, **monitors), reply=True)
-            fake.before_reply = [b"\x01\x02", bytes(500), stale, wrong_monitor]
             rogue = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             rogue.sendto(bytes(196), ("127.0.0.1", driver.local_address[1]))  # right size, wrong sender
             rogue.close()
+            not_our_monitors = _reply(codec.Pulse(0, 0, 0, 0, 0, 0), Monitor.PULSE)  # dat3 is not JOINT
+            fake.before_reply = [b"\x01\x02", bytes(500), not_our_monitors]
             state = _exchange(driver, start)
-            assert state is not None  # the real reply still gets through
-            assert driver.dropped_foreign == 1
-            assert driver.dropped_malformed == 3
+            assert state is not None and state.alarm is None  # the real reply still gets through
+            np.testing.assert_allclose(state.position, start, atol=1e-6)
+            assert (driver.dropped_foreign, driver.dropped_malformed, driver.dropped_stale) == (1, 3, 0)
+            # a duplicate reply arriving after the wait is drained before the next command
+            fake.served.clear()
+            fake.after_reply = [_reply(codec.Joint(0, 0, 0, 0, 0, 0), Monitor.JOINT)]
+            assert _exchange(driver, start) is not None
+            assert fake.served.wait(5.0)
+            state = _exchange(driver, start)
+            np.testing.assert_allclose(state.position, start, atol=1e-6)  # not the duplicate's zeros
             assert driver.dropped_stale == 1
     finally:
         fake.close()
     assert "short datagram" in caplog.text and "long datagram" in caplog.text
-    assert "not the controller" in caplog.text
+    assert "not the controller" in caplog.text and "expected a JOINT slot" in caplog.text

@@ -19,7 +19,9 @@ The controller serves the first client address that sends a packet; packets from
 datagrams that are not MXT packets, are counted, logged and dropped. END releases the client (the simulated
 program loops back to ``Mxt``, so a new session may start). Alarms are reported on the controller's output
 signals: a client that asks for output signals (RecvIOType = 1) from bit ``alarm_bit_top`` gets the alarm
-number (:data:`dmpd.robot.state.ALARM_NUMBERS`) in IoData.
+number (:data:`dmpd.robot.state.ALARM_NUMBERS`) in IoData. As on the real controller, TCount wraps at 16 bits
+and restarts at 0 with Mxt, and the reply's CCount is the controller's own count of communications (the
+PC's CCount is not echoed).
 """
 
 from __future__ import annotations
@@ -118,6 +120,7 @@ class SimController:
         self.moving = False
         self.active = True
         self.tcount = 0
+        self.ccount = 0
         self.missed_in_row = 0
         self.alarm: Alarm | None = None
 
@@ -246,6 +249,7 @@ class SimController:
             log.warning("dropped a packet from %s: the session belongs to %s", sender, self.client)
             return None
         self.missed_in_row = 0
+        self.ccount = (self.ccount + 1) & 0xFFFFFFFF
         if packet.command == Command.MOVE:
             self._take_move(packet)
         elif packet.command == Command.END:
@@ -313,7 +317,7 @@ class SimController:
             recv_type=cmd.recv_type,
             dat=self._monitor(cmd.recv_type),
             tcount=self.tcount,
-            ccount=cmd.ccount,
+            ccount=self.ccount,
             recv_type1=cmd.recv_type1,
             dat1=self._monitor(cmd.recv_type1),
             recv_type2=cmd.recv_type2,

@@ -4,8 +4,9 @@ Session: NULL with the monitor types wanted (:data:`dmpd.robot.session.MONITORS`
 reply, then one MOVE per cycle with an absolute pose (x, y, z from the caller; a, b, c, additional axes and
 structural flags held from the NULL reply), END on close. Each reply is awaited at most one cycle after its
 command was sent; ``lost_after`` consecutive missing replies is a lost link. A datagram that is short, long,
-not a reply to our monitors, from another address, or answering an older command is counted, logged and
-dropped: nothing the network delivers can crash the driver.
+not a reply to our monitors or from another address is counted, logged and dropped: nothing the network
+delivers can crash the driver. Datagrams that arrive after a cycle's wait are drained before the next command
+(counted in ``dropped_stale``), so a late reply never answers the wrong command.
 """
 
 from __future__ import annotations
@@ -154,12 +155,50 @@ class MelfaDriver:
 
     def _send(self, data: bytes) -> None:
         assert self._sock is not None
+        self._drain()
         try:
             self._sock.sendto(data, self.peer)
         except OSError as exc:
             raise RobotError(f"send to {self.peer[0]}:{self.peer[1]} failed: {exc}") from exc
         self._deadline = time.monotonic() + self.cycle
         self._awaiting = True
+
+    def _is_candidate(self, size: int, sender: tuple) -> bool:
+        """True for a datagram of the packet size from the controller; counts and logs everything else."""
+        if sender[:2] != self.peer:
+            self.dropped_foreign += 1
+            log.warning("dropped a datagram from %s:%d: not the controller", *sender[:2])
+            return False
+        if size != codec.PACKET_SIZE:
+            self.dropped_malformed += 1
+            kind = "short" if size < codec.PACKET_SIZE else "long"
+            log.warning("dropped a %s datagram (%d bytes) from the controller", kind, size)
+            return False
+        return True
+
+    def _drain(self) -> None:
+        """Drop what arrived after the last cycle's wait: a late reply must not answer the next command.
+
+        The controller's CCount counts its own communications (it does not echo ours), so the only way to pair
+        a reply with its command is to send on an empty socket and take the first reply after.
+        """
+        sock = self._sock
+        assert sock is not None
+        sock.setblocking(False)
+        try:
+            while True:
+                try:
+                    size, sender = sock.recvfrom_into(self._buf, _RECV_SIZE)
+                except (BlockingIOError, InterruptedError):
+                    return
+                except OSError as exc:
+                    log.warning("receive from %s:%d failed: %s", *self.peer, exc)
+                    return
+                if self._is_candidate(size, sender):
+                    self.dropped_stale += 1
+                    log.debug("dropped a late reply from the controller")
+        finally:
+            sock.setblocking(True)
 
     def _await_reply(self, parse: Callable[[memoryview], RobotState]) -> RobotState | None:
         """The parsed reply to the last command, or None once its cycle is over."""
@@ -179,23 +218,10 @@ class MelfaDriver:
                 # e.g. ICMP port unreachable surfaced on some systems; the cycle goes on.
                 log.warning("receive from %s:%d failed: %s", *self.peer, exc)
                 continue
-            if sender[:2] != self.peer:
-                self.dropped_foreign += 1
-                log.warning("dropped a datagram from %s:%d: not the controller", *sender[:2])
-                continue
-            if size != codec.PACKET_SIZE:
-                self.dropped_malformed += 1
-                kind = "short" if size < codec.PACKET_SIZE else "long"
-                log.warning("dropped a %s datagram (%d bytes) from the controller", kind, size)
-                continue
-            data = self._view[:size]
-            ccount = int.from_bytes(data[60:64], "little")
-            if ccount != self._session.ccount:
-                self.dropped_stale += 1
-                log.debug("dropped a late reply (CCount %d, expected %d)", ccount, self._session.ccount)
+            if not self._is_candidate(size, sender):
                 continue
             try:
-                return parse(data)
+                return parse(self._view[:size])
             except (codec.CodecError, RobotError) as exc:
                 self.dropped_malformed += 1
                 log.warning("dropped a reply from the controller: %s", exc)
