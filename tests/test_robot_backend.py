@@ -99,3 +99,25 @@ def test_skipped_cycles_count_in_tcount_and_timeout_ends_mxt() -> None:
     assert sim.link_lost
     with pytest.raises(RobotError, match="did not answer"):
         sim.open()
+
+
+def test_disconnected_cable_is_a_lost_link_and_recovers() -> None:
+    sim = InProcessSim(lost_after=3, timeout_cycles=50)
+    start = sim.open().position
+    sim.send(start)
+    assert sim.receive().tcount == 0
+    sim.disconnect()
+    for k in range(1, 4):
+        sim.send(start)
+        assert sim.receive() is None
+        assert sim.link_lost == (k == 3)
+    sim.reconnect()
+    sim.send(start)
+    state = sim.receive()
+    assert state is not None and not sim.link_lost
+    assert state.tcount == 3  # the controller saw three cycles without a packet
+
+
+def test_unknown_sim_option_is_a_value_error() -> None:
+    with pytest.raises(ValueError, match="host"):
+        make_backend("sim", host="127.0.0.1")

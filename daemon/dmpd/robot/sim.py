@@ -2,7 +2,8 @@
 
 Every packet goes through the MXT codec bytes exactly as over UDP, but the controller's clock advances one
 cycle per exchanged packet, so a test runs as fast as the model computes. ``skip(n)`` lets n cycles pass
-without a packet, as when the PC is late.
+without a packet, as when the PC is late; ``disconnect()``/``reconnect()`` lose every packet meanwhile, as a
+pulled cable does.
 """
 
 from __future__ import annotations
@@ -34,7 +35,12 @@ class InProcessSim:
             raise ValueError(f"lost_after: must be an integer >= 1, got {lost_after!r}")
         if controller is not None and options:
             raise ValueError("InProcessSim: give either a controller or SimConfig options, not both")
-        self.controller = controller if controller is not None else SimController(SimConfig(**options))  # type: ignore[arg-type]
+        if controller is None:
+            try:
+                controller = SimController(SimConfig(**options))  # type: ignore[arg-type]
+            except TypeError as exc:
+                raise ValueError(f"InProcessSim options: {exc} (SimConfig fields or lost_after)") from None
+        self.controller = controller
         self.cycle = self.controller.config.cycle
         self.lost_after = lost_after
         self.missed = 0
@@ -42,6 +48,7 @@ class InProcessSim:
         self._reply: bytes | None = None
         self._awaiting = False
         self._open = False
+        self.connected = True
 
     @property
     def link_lost(self) -> bool:
@@ -62,7 +69,11 @@ class InProcessSim:
         if not self._open:
             raise RobotError("send: the session is not open (call open() first)")
         data = self._session.move(position)
-        self._reply = self.controller.exchange(data, _SENDER)
+        if self.connected:
+            self._reply = self.controller.exchange(data, _SENDER)
+        else:
+            self.controller.miss()  # the packet is lost on the way: the controller's cycle passes without it
+            self._reply = None
         self._awaiting = True
 
     def receive(self) -> RobotState | None:
@@ -85,6 +96,14 @@ class InProcessSim:
             state.alarm = latched  # same alarm, with the controller's detailed message
         return state
 
+    def disconnect(self) -> None:
+        """Pull the cable: packets and replies are lost from now on (until :meth:`reconnect`)."""
+        self.connected = False
+
+    def reconnect(self) -> None:
+        """Plug the cable back in."""
+        self.connected = True
+
     def skip(self, cycles: int = 1) -> None:
         """Let ``cycles`` control cycles pass without sending (the PC was late)."""
         for _ in range(cycles):
@@ -94,7 +113,8 @@ class InProcessSim:
         if not self._open:
             return
         self._open = False
-        self.controller.exchange(self._session.end(), _SENDER)
+        if self.connected:
+            self.controller.exchange(self._session.end(), _SENDER)
 
     def __enter__(self) -> InProcessSim:
         return self
