@@ -9,8 +9,8 @@ The model, per control cycle of length dt (the controller's clock):
 * servo lag, first order with time constant T_s: ``qfb_k = qfb_{k-1} + k_s (q_k - qfb_{k-1})`` and the
   encoder pose is ``FK(qfb_k)``.
 
-Alarms latch until :meth:`SimController.reset` and the arm refuses to move meanwhile (it holds the joints it
-had): ``speed_exceed`` when ``|q_k - q_{k-1}| / dt`` exceeds a joint's speed limit (a command jump the filter
+Alarms latch until :meth:`SimController.reset`; the arm stops where its encoders are and refuses to move
+meanwhile: ``speed_exceed`` when ``|q_k - q_{k-1}| / dt`` exceeds a joint's speed limit (a command jump the filter
 cannot smooth), ``out_of_reach`` when IK finds no solution, ``joint_range`` when the solution leaves a joint
 range, ``comm_timeout`` when more than ``timeout_cycles`` consecutive cycles pass without a packet (TCount
 counts every such cycle; the Mxt line then ends and the controller answers nothing until reset).
@@ -104,14 +104,13 @@ class SimController:
         self.dropped_foreign = 0
         self.dropped_malformed = 0
         self.cycles = 0
+        self.q = np.array(cfg.initial_joints, dtype=float)
+        self.q_feedback = self.q.copy()
         self._restart()
 
     # ----------------------------------------------------------------------------------------- state
     def _restart(self) -> None:
         cfg = self.config
-        if not hasattr(self, "q"):
-            self.q = np.array(cfg.initial_joints, dtype=float)
-            self.q_feedback = self.q.copy()
         self.filtered = forward(cfg.arm, self.q)
         self.command = self.filtered.copy()
         self.extra = (0.0, 0.0)
@@ -154,7 +153,10 @@ class SimController:
 
     # ----------------------------------------------------------------------------------------- cycle
     def _raise(self, code: str, message: str) -> None:
+        """Latch an alarm; the arm stops where its encoders are (servo command = feedback)."""
         self.alarm = Alarm(code, message)
+        self.q[:] = self.q_feedback
+        self.filtered = forward(self.config.arm, self.q)
         log.error("ALARM %s: %s", code, message)
 
     def step(self) -> None:
