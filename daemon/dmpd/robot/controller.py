@@ -10,10 +10,11 @@ The model, per control cycle of length dt (the controller's clock):
   encoder pose is ``FK(qfb_k)``.
 
 Alarms latch until :meth:`SimController.reset`; the arm stops where its encoders are and refuses to move
-meanwhile: ``speed_exceed`` when ``|q_k - q_{k-1}| / dt`` exceeds a joint's speed limit (a command jump the filter
-cannot smooth), ``out_of_reach`` when IK finds no solution, ``joint_range`` when the solution leaves a joint
-range, ``comm_timeout`` when more than ``timeout_cycles`` consecutive cycles pass without a packet (TCount
-counts every such cycle; the Mxt line then ends and the controller answers nothing until reset).
+meanwhile. ``speed_exceed``: ``|q_k - q_{k-1}| / dt`` exceeds a joint's speed limit (a command jump the
+filter cannot smooth). ``out_of_reach``: the commanded pose puts the wrist beyond the arm's reach, or IK finds
+no solution for the filtered pose. ``joint_range``: the solution leaves a joint range. ``comm_timeout``: more
+than ``timeout_cycles`` consecutive cycles pass without a packet (TCount counts every such cycle); the Mxt
+line then ends and the controller answers nothing until reset.
 
 The controller serves the first client address that sends a packet; packets from other addresses, and
 datagrams that are not MXT packets, are counted, logged and dropped. END releases the client (the simulated
