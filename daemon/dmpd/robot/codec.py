@@ -140,7 +140,8 @@ SLOT_OFFSETS = (DAT_OFFSET, 68, 112, 156)
 """Byte offsets of ``dat``, ``dat1``, ``dat2``, ``dat3``."""
 
 # type code -> (slot format, view class, number of values); NONE is 40 zero bytes.
-_SLOT_FORMATS: dict[int, tuple[str, type, int]] = {Monitor.NONE: ("40x", type(None), 0)}
+_NO_VIEW = type(None)
+_SLOT_FORMATS: dict[int, tuple[str, type, int]] = {Monitor.NONE: ("40x", _NO_VIEW, 0)}
 for _code in _POSE_CODES:
     _SLOT_FORMATS[_code] = ("8f2I", Pose, 10)
 for _code in _JOINT_CODES:
@@ -158,6 +159,9 @@ class _Layout(NamedTuple):
     frame: struct.Struct
     views: tuple[type, type, type, type]
     counts: tuple[int, int, int, int]
+    # where the decoded values sit in frame.unpack(): dat, the 9 scalars up to reserve1, dat1, reserve2, dat2,
+    # reserve3, dat3.
+    plan: tuple[slice, slice, slice, int, slice, int, slice]
 
 
 _LAYOUTS: dict[tuple[int, int, int, int], _Layout] = {}
@@ -175,7 +179,19 @@ def _layout(codes: tuple[int, int, int, int], fields: tuple[str, str, str, str])
     (f0, v0, n0), (f1, v1, n1), (f2, v2, n2), (f3, v3, n3) = parts
     frame = struct.Struct(f"<4H{f0}6HI2H{f1}2H{f2}2H{f3}")
     assert frame.size == PACKET_SIZE
-    layout = _Layout(frame, (v0, v1, v2, v3), (n0, n1, n2, n3))
+    i1 = 4 + n0 + 9
+    i2 = i1 + n1 + 2
+    i3 = i2 + n2 + 2
+    plan = (
+        slice(4, 4 + n0),
+        slice(4 + n0, i1),
+        slice(i1, i1 + n1),
+        i2 - 1,
+        slice(i2, i2 + n2),
+        i3 - 1,
+        slice(i3, i3 + n3),
+    )
+    layout = _Layout(frame, (v0, v1, v2, v3), (n0, n1, n2, n3), plan)
     _LAYOUTS[codes] = layout
     return layout
 
@@ -246,7 +262,7 @@ def encode_into(packet: Packet, buf: bytearray, *, reply: bool) -> None:
             )
         _check_monitor_codes((p.recv_type, p.recv_type1, p.recv_type2, p.recv_type3))
         codes = (p.send_type, *_NO_CODES)
-    layout = _layout(codes, _REPLY_FIELDS)
+    layout = _LAYOUTS.get(codes) or _layout(codes, _REPLY_FIELDS)
     v0, v1, v2, v3 = layout.views
     if type(p.dat) is not v0 or type(p.dat1) is not v1 or type(p.dat2) is not v2 or type(p.dat3) is not v3:
         for value, view, code, field in zip(
@@ -342,32 +358,21 @@ def decode(data: bytes | bytearray | memoryview, *, reply: bool) -> Packet:
         raise CodecError(f"datagram: {len(data)} bytes, an MXT packet has {PACKET_SIZE}")
     send_type, recv_type, recv_type1, recv_type2, recv_type3 = _CODES.unpack_from(data, 0)
     if reply:
-        layout = _layout((recv_type, recv_type1, recv_type2, recv_type3), _REPLY_FIELDS)
+        codes = (recv_type, recv_type1, recv_type2, recv_type3)
     else:
         _check_monitor_codes((recv_type, recv_type1, recv_type2, recv_type3))
-        layout = _layout((send_type, *_NO_CODES), _REPLY_FIELDS)
+        codes = (send_type, *_NO_CODES)
+    layout = _LAYOUTS.get(codes) or _layout(codes, _REPLY_FIELDS)
     values = layout.frame.unpack_from(data, 0)
     v0, v1, v2, v3 = layout.views
-    n0, n1, n2, n3 = layout.counts
-    i = 4 + n0
-    dat = tuple.__new__(v0, values[4:i]) if n0 else None
-    (send_io_type, recv_io_type, bit_top, bit_mask, io_data, tcount, ccount, _, reserve1) = values[i : i + 9]
-    i += 9
-    dat1 = tuple.__new__(v1, values[i : i + n1]) if n1 else None
-    i += n1
-    reserve2 = values[i + 1]
-    i += 2
-    dat2 = tuple.__new__(v2, values[i : i + n2]) if n2 else None
-    i += n2
-    reserve3 = values[i + 1]
-    i += 2
-    dat3 = tuple.__new__(v3, values[i : i + n3]) if n3 else None
+    s0, s_io, s1, i_r2, s2, i_r3, s3 = layout.plan
+    send_io_type, recv_io_type, bit_top, bit_mask, io_data, tcount, ccount, _, reserve1 = values[s_io]
     return Packet(
         values[0],
         send_type,
         recv_type,
         values[3],
-        dat,
+        None if v0 is _NO_VIEW else tuple.__new__(v0, values[s0]),
         send_io_type,
         recv_io_type,
         bit_top,
@@ -377,11 +382,11 @@ def decode(data: bytes | bytearray | memoryview, *, reply: bool) -> Packet:
         ccount,
         recv_type1,
         reserve1,
-        dat1,
+        None if v1 is _NO_VIEW else tuple.__new__(v1, values[s1]),
         recv_type2,
-        reserve2,
-        dat2,
+        values[i_r2],
+        None if v2 is _NO_VIEW else tuple.__new__(v2, values[s2]),
         recv_type3,
-        reserve3,
-        dat3,
+        values[i_r3],
+        None if v3 is _NO_VIEW else tuple.__new__(v3, values[s3]),
     )
