@@ -176,14 +176,15 @@ def _ours_round(packet: Packet, buf: bytearray) -> Packet:
     return codec.decode(buf, reply=True)
 
 
-def _per_call_us(fn, repeat: int, number: int) -> float:
+def _per_call_us(fn, repeat: int, number: int) -> tuple[float, float]:
+    """Median and best over ``repeat`` runs of the mean time per call (us)."""
     samples = []
     for _ in range(repeat):
         t0 = time.perf_counter()
         for _ in range(number):
             fn()
         samples.append((time.perf_counter() - t0) / number * 1e6)
-    return statistics.median(samples)
+    return statistics.median(samples), min(samples)
 
 
 def _codec_section(quick: bool) -> dict:
@@ -193,18 +194,30 @@ def _codec_section(quick: bool) -> dict:
     assert _ctypes_round(packet) == packet
     assert _struct_round(packet) == packet
     repeat, number = (5, 2000) if quick else (15, 10000)
-    ours = _per_call_us(lambda: _ours_round(packet, buf), repeat, number)
-    rows = [["dmpd.robot.codec (precompiled Struct, 4 slots)", f"{ours:.2f}", "1.00"]]
+    ours, ours_best = _per_call_us(lambda: _ours_round(packet, buf), repeat, number)
+    encode, _ = _per_call_us(lambda: codec.encode_into(packet, buf, reply=True), repeat, number)
+    decode, _ = _per_call_us(lambda: codec.decode(buf, reply=True), repeat, number)
+    rows = [
+        [
+            "dmpd.robot.codec (one cached Struct per layout)",
+            f"{ours:.2f} ({encode:.2f} + {decode:.2f})",
+            f"{ours_best:.2f}",
+            "1.00",
+        ]
+    ]
     for name, fn in (
         ("ctypes.Structure with a union (naive)", lambda: _ctypes_round(packet)),
         ("struct with format strings (no precompiled Struct)", lambda: _struct_round(packet)),
     ):
-        t = _per_call_us(fn, repeat, number)
-        rows.append([name, f"{t:.2f}", f"{t / ours:.2f}"])
+        median, best = _per_call_us(fn, repeat, number)
+        rows.append([name, f"{median:.2f}", f"{best:.2f}", f"{median / ours:.2f}"])
     return {
         "title": "MXT codec: encode + decode of one reply packet (4 POSE/JOINT slots)",
-        "note": f"median of {repeat} runs x {number} calls; goal <= 5 us. Machine shared with other jobs.",
-        "columns": ["codec", "us per packet", "ratio to ours"],
+        "note": (
+            f"median (and best) of {repeat} runs x {number} calls; ours split as encode + decode; goal "
+            "<= 5 us. Machine shared with other jobs (2 cores, load ~2): the best run is the least loaded."
+        ),
+        "columns": ["codec", "us per packet, median", "best run", "ratio to ours"],
         "rows": rows,
     }
 
