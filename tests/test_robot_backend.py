@@ -121,3 +121,13 @@ def test_disconnected_cable_is_a_lost_link_and_recovers() -> None:
 def test_unknown_sim_option_is_a_value_error() -> None:
     with pytest.raises(ValueError, match="host"):
         make_backend("sim", host="127.0.0.1")
+
+
+def test_structural_flags_and_orientation_are_copied_from_the_null_reply() -> None:
+    sim = InProcessSim(structural_flags=(5, 0x00010000))
+    opened = sim.open()
+    sim.send(opened.position + np.array([0.0002, 0.0, 0.0]))
+    state = sim.receive()
+    assert sim.controller.flags == (5, 0x00010000)
+    np.testing.assert_array_equal(sim.controller.command[3:], np.float32(opened.pose[3:]))
+    assert state.ccount == opened.ccount + 1  # the controller's own communication counter

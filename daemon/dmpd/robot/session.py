@@ -98,12 +98,8 @@ class MxtSession:
         if not isinstance(joints, codec.Joint):
             raise codec.CodecError(f"dat3: expected a JOINT slot, got {type(joints).__name__}")
         alarm = None
-        if (
-            self.alarm_bit_top is not None
-            and r.send_io_type == IOType.OUTPUT
-            and r.bit_top == self.alarm_bit_top
-            and r.io_data
-        ):
+        # the reply echoes BitTop with the signals' value; SendIOType is not relied on (firmware may leave 0).
+        if self.alarm_bit_top is not None and r.bit_top == self.alarm_bit_top and r.io_data:
             alarm = Alarm.from_number(r.io_data)
         return RobotState(
             pose=_pose_si(r.dat, "dat"),

@@ -13,7 +13,7 @@ import logging
 from numpy.typing import ArrayLike
 
 from . import codec
-from .controller import DEFAULT_ALARM_BIT_TOP, SimConfig, SimController
+from .controller import SimConfig, SimController
 from .session import MxtSession
 from .state import RobotError, RobotState
 
@@ -122,5 +122,3 @@ class InProcessSim:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-
-__all__ = ["DEFAULT_ALARM_BIT_TOP", "InProcessSim"]
