@@ -121,4 +121,3 @@ class InProcessSim:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
