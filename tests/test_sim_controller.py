@@ -24,7 +24,7 @@ def test_mxt_filter_is_first_order_with_the_filter_time_constant() -> None:
         state = sim.receive()
         expected = start[0] + 0.001 * (1.0 - math.exp(-n * CYCLE / 0.020))
         assert state.filtered_pose[0] == pytest.approx(expected, abs=1e-7)
-        assert state.feedback_pose[0] == pytest.approx(state.filtered_pose[0], abs=1e-7)  # no servo lag
+        assert state.feedback_pose[0] == pytest.approx(state.filtered_pose[0], abs=2e-6)  # no lag; IK to 1 um
 
 
 def test_servo_lag_delays_the_encoder_behind_the_command() -> None:

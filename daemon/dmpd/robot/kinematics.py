@@ -12,7 +12,8 @@ Orientation is MELFA's A, B, C: fixed-axis X-Y-Z angles, ``R = Rz(C) Ry(B) Rx(A)
 Inverse kinematics is damped least squares (Levenberg-Marquardt, Wampler 1986) on the 6-D pose error
 ``e = [p* - p; log(R* R^T)]`` with the geometric Jacobian J:
 ``dq = J^T (J J^T + lambda^2 I)^-1 W e``, iterated from the previous joint values (warm start), which keeps
-the solution on the current arm configuration as a controller does. No I/O here.
+the solution on the current arm configuration as a controller does; it stops at 1 um and 1 urad (a few
+float32 steps of the packet), which one iteration reaches at normal speeds. No I/O here.
 """
 
 from __future__ import annotations
@@ -158,8 +159,8 @@ def inverse(
     q_start: np.ndarray,
     *,
     max_iterations: int = 30,
-    position_tol: float = 1e-4,
-    orientation_tol: float = 1e-7,
+    position_tol: float = 1e-3,
+    orientation_tol: float = 1e-6,
     damping: float = 1.0,
     orientation_weight: float = 300.0,
 ) -> IKResult:
