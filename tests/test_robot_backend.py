@@ -3,6 +3,11 @@
 import numpy as np
 import pytest
 from dmpd.robot import Backend, InProcessSim, MelfaDriver, RobotError, RobotState, make_backend
+from dmpd.robot.session import position_mm
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+CYCLE = 0.0071
 
 
 def test_make_backend_kinds() -> None:
@@ -131,3 +136,31 @@ def test_structural_flags_and_orientation_are_copied_from_the_null_reply() -> No
     assert sim.controller.flags == (5, 0x00010000)
     np.testing.assert_array_equal(sim.controller.command[3:], np.float32(opened.pose[3:]))
     assert state.ccount == opened.ccount + 1  # the controller's own communication counter
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    st.tuples(*[st.floats(-1.0, 1.0)] * 3).filter(lambda d: float(np.linalg.norm(d)) > 0.1),
+    st.floats(0.01, 0.1),
+)
+def test_smooth_moves_within_reach_follow_without_alarm(direction: tuple, speed: float) -> None:
+    sim = InProcessSim()
+    start = sim.open().position.copy()
+    unit = np.array(direction) / np.linalg.norm(direction)
+    for k in range(1, 101):  # up to 0.1 m/s for 0.71 s: at most 71 mm from home, inside the reach
+        target = start + unit * speed * CYCLE * k
+        sim.send(target)
+        state = sim.receive()
+        assert state.alarm is None
+    np.testing.assert_allclose(state.position, target, atol=2e-6)
+    lag = np.linalg.norm(state.feedback_pose[:3] - target)
+    assert lag < speed * 0.05  # a filter of 10 ms and a servo of 20 ms lag about 30 ms behind
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.tuples(*[st.floats(-2.0, 2.0)] * 3))
+def test_commands_are_on_the_micrometre_grid(position: tuple) -> None:
+    mm = position_mm(position)
+    for value, metres in zip(mm, position, strict=True):
+        assert value == round(value, 3)
+        assert abs(value - metres * 1000.0) <= 0.0005 + 1e-9
