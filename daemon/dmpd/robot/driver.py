@@ -87,6 +87,7 @@ class MelfaDriver:
 
     # ------------------------------------------------------------------------------------------ session
     def open(self) -> RobotState:
+        """Bind, send NULL each cycle until the controller answers (``open_timeout``); hold its pose."""
         if self._sock is not None:
             raise RobotError("open: the session is already open")
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -99,12 +100,16 @@ class MelfaDriver:
         self._session = MxtSession(alarm_bit_top=self.alarm_bit_top)
         self.missed = 0
         give_up = time.monotonic() + self.open_timeout
-        while time.monotonic() < give_up:
-            self._send(self._session.null())
-            state = self._await_reply(self._session.hold_from)
-            if state is not None:
-                log.info("MXT session open with %s:%d", *self.peer)
-                return state
+        try:
+            while time.monotonic() < give_up:
+                self._send(self._session.null())
+                state = self._await_reply(self._session.hold_from)
+                if state is not None:
+                    log.info("MXT session open with %s:%d", *self.peer)
+                    return state
+        except RobotError:
+            self._close_socket()
+            raise
         self._close_socket()
         raise RobotError(
             f"open: no MXT reply from {self.peer[0]}:{self.peer[1]} within {self.open_timeout:g} s "
@@ -112,11 +117,13 @@ class MelfaDriver:
         )
 
     def send(self, position: ArrayLike) -> None:
+        """One MOVE to x, y, z in metres (ValueError for a bad position, nothing sent)."""
         if self._sock is None:
             raise RobotError("send: the session is not open (call open() first)")
         self._send(self._session.move(position))
 
     def receive(self) -> RobotState | None:
+        """The reply to the last command, awaited until one cycle after it was sent; None if missing."""
         if not self._awaiting:
             return None
         state = self._await_reply(self._session.parse)
@@ -129,6 +136,7 @@ class MelfaDriver:
         return state
 
     def close(self) -> None:
+        """Send END, wait at most one cycle for its reply, close the socket; idempotent."""
         if self._sock is None:
             return
         try:

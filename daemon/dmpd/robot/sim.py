@@ -55,6 +55,7 @@ class InProcessSim:
         return self.missed >= self.lost_after
 
     def open(self) -> RobotState:
+        """NULL through the codec; the reply's pose is held. RobotError if the controller does not answer."""
         self._session = MxtSession(alarm_bit_top=self.controller.config.alarm_bit_top)
         reply = self.controller.exchange(self._session.null(), _SENDER)
         if reply is None:
@@ -66,6 +67,7 @@ class InProcessSim:
         return state
 
     def send(self, position: ArrayLike) -> None:
+        """One MOVE (metres) exchanged with the controller: one cycle of its clock."""
         if not self._open:
             raise RobotError("send: the session is not open (call open() first)")
         data = self._session.move(position)
@@ -77,6 +79,7 @@ class InProcessSim:
         self._awaiting = True
 
     def receive(self) -> RobotState | None:
+        """The reply to the last send, or None (counted towards ``link_lost``)."""
         if not self._awaiting:
             return None
         self._awaiting = False
@@ -110,6 +113,7 @@ class InProcessSim:
             self.controller.miss()
 
     def close(self) -> None:
+        """END; idempotent."""
         if not self._open:
             return
         self._open = False
