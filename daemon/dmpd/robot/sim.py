@@ -56,6 +56,8 @@ class InProcessSim:
 
     def open(self) -> RobotState:
         """NULL through the codec; the reply's pose is held. RobotError if the controller does not answer."""
+        if not self.connected:
+            raise RobotError("open: no reply from the simulated controller (disconnected)")
         self._session = MxtSession(alarm_bit_top=self.controller.config.alarm_bit_top)
         reply = self.controller.exchange(self._session.null(), _SENDER)
         if reply is None:
