@@ -19,6 +19,7 @@ import sys
 import time
 
 import numpy as np
+
 from dmpd.robot import InProcessSim, MelfaDriver, codec
 from dmpd.robot.codec import Command, Joint, Monitor, Packet, Pose
 

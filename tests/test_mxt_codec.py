@@ -3,10 +3,11 @@
 import math
 
 import pytest
-from dmpd.robot import codec
-from dmpd.robot.codec import Command, IOType, Joint, Monitor, Packet, Pose, Pulse
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+from dmpd.robot import codec
+from dmpd.robot.codec import Command, IOType, Joint, Monitor, Packet, Pose, Pulse
 
 
 def _at(buf: bytearray, offset: int, hex_bytes: str) -> None:

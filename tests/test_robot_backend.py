@@ -2,10 +2,11 @@
 
 import numpy as np
 import pytest
-from dmpd.robot import Backend, InProcessSim, MelfaDriver, RobotError, RobotState, make_backend
-from dmpd.robot.session import position_mm
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+from dmpd.robot import Backend, InProcessSim, MelfaDriver, RobotError, RobotState, make_backend
+from dmpd.robot.session import position_mm
 
 CYCLE = 0.0071
 

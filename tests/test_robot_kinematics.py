@@ -3,9 +3,10 @@
 import math
 
 import numpy as np
-from dmpd.robot.kinematics import HOME_JOINTS, RV3SB, abc_of, forward, inverse, rotation_abc, wrist_reach
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+from dmpd.robot.kinematics import HOME_JOINTS, RV3SB, abc_of, forward, inverse, rotation_abc, wrist_reach
 
 
 def test_home_pose() -> None:

@@ -8,6 +8,7 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
+
 from dmpd.robot import MelfaDriver, RobotError, SimController, codec
 from dmpd.robot.codec import Command, Monitor, Packet
 from dmpd.robot.simserver import SimServer

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+
 from dmpd.robot import InProcessSim, SimConfig, SimController
 from dmpd.robot.session import MxtSession
 

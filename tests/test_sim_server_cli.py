@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import numpy as np
+
 from dmpd.robot import MelfaDriver
 from dmpd.robot.simserver import main
 
