@@ -1,0 +1,1 @@
+"""Vision: stereo sources, the ball tracker, stereo geometry, recordings, calibration and a renderer."""
