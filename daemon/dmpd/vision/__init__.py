@@ -1,1 +1,54 @@
-"""Vision: stereo sources, the ball tracker, stereo geometry, recordings, calibration and a renderer."""
+"""Vision: stereo sources, the ball tracker, stereo geometry, recordings, calibration and a renderer.
+
+The chain the daemon runs (see docs/vision.md)::
+
+    source = open_source("path/to/recording")          # or a video pair, or "camera:0,1"
+    rig = StereoRig.load(source.calibration_path)       # OpenCV FileStorage YAML
+    t, x, info = track_recording(source, rig, (x, y, w, h))   # sample region inside the ball
+
+``t`` (N,) seconds and ``x`` (N, 3) metres in the robot base frame are a demonstration for the learner.
+"""
+
+from .calibrate import RobotFit, StereoCalibration, calibrate_robot, calibrate_stereo, fit_camera_to_robot
+from .errors import BallNotFoundError, CalibrationError, RecordingError, VisionError
+from .pipeline import TrackInfo, track_recording
+from .sources import (
+    CameraSource,
+    RecordingSource,
+    StereoFrame,
+    StereoSource,
+    VideoPairSource,
+    first_frame_png,
+    open_source,
+    write_recording,
+)
+from .stereo import StereoRig
+from .tracker import BallTracker, Detection, HsvThresholds, Region, TrackerParams
+
+__all__ = [
+    "BallNotFoundError",
+    "BallTracker",
+    "CalibrationError",
+    "CameraSource",
+    "Detection",
+    "HsvThresholds",
+    "RecordingError",
+    "RecordingSource",
+    "Region",
+    "RobotFit",
+    "StereoCalibration",
+    "StereoFrame",
+    "StereoRig",
+    "StereoSource",
+    "TrackInfo",
+    "TrackerParams",
+    "VideoPairSource",
+    "VisionError",
+    "calibrate_robot",
+    "calibrate_stereo",
+    "first_frame_png",
+    "fit_camera_to_robot",
+    "open_source",
+    "track_recording",
+    "write_recording",
+]

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from .errors import RecordingError
 from .sources import CALIBRATION_YAML, FRAMES_CSV, FRAMES_HEADER
@@ -304,6 +304,52 @@ class Renderer:
             if self.scene.noise_sigma > 0:
                 f += self._rng.normal(0.0, self.scene.noise_sigma, f.shape)
             out.append(np.clip(np.rint(f), 0, 255).astype(np.uint8))
+        return out[0], out[1]
+
+
+class ChessboardRenderer:
+    """Renders a chessboard (``board`` inner corners, squares of ``square`` m, one white square of margin)
+    as both cameras of ``rig`` see it, through the lens distortion, ``ss x ss`` supersampled."""
+
+    def __init__(self, rig: StereoRig, board: tuple[int, int], square: float, *, supersample: int = 2):
+        self.rig, self.board, self.square, self.ss = rig, board, square, supersample
+        w, h = rig.image_size
+        offs = (np.arange(supersample) + 0.5) / supersample - 0.5
+        us = (np.arange(w)[:, None] + offs[None, :]).ravel()
+        vs = (np.arange(h)[:, None] + offs[None, :]).ravel()
+        uu, vv = np.meshgrid(us, vs)
+        grid = np.column_stack([uu.ravel(), vv.ravel()])
+        self._rays = [np.column_stack([rig.normalise(grid, c), np.ones(len(grid))]) for c in (0, 1)]
+        self._poses = [(np.eye(3), np.zeros(3)), (rig.R, rig.T)]
+
+    def render(self, rvec: ArrayLike, tvec: ArrayLike) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+        """The pair for a board whose frame (x along the columns, y along the rows, z = 0 on the board) is
+        at ``rvec``, ``tvec`` (Rodrigues vector, metres) in the left-camera frame."""
+        Rb, _ = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))
+        tb = np.asarray(tvec, dtype=np.float64).reshape(3)
+        w, h = self.rig.image_size
+        cols, rows = self.board
+        out = []
+        for camera in (0, 1):
+            Rc, tc = self._poses[camera]
+            R = Rc @ Rb  # board -> this camera
+            t = Rc @ tb + tc
+            d = self._rays[camera]
+            normal = R[:, 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lam = (normal @ t) / (d @ normal)
+            hit = lam[:, None] * d - t
+            bx, by = hit @ R[:, 0], hit @ R[:, 1]
+            i = np.floor(bx / self.square).astype(np.int64)
+            j = np.floor(by / self.square).astype(np.int64)
+            inside = (lam > 0) & (i >= -1) & (i <= cols - 1) & (j >= -1) & (j <= rows - 1)
+            margin = (lam > 0) & (i >= -2) & (i <= cols) & (j >= -2) & (j <= rows)
+            value = np.full(len(d), 90.0)
+            value[margin] = 235.0
+            value[inside & ((i + j) % 2 == 0)] = 25.0
+            value = value.reshape(h, self.ss, w, self.ss).mean(axis=(1, 3))
+            grey = np.clip(np.rint(value), 0, 255).astype(np.uint8)
+            out.append(cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR))
         return out[0], out[1]
 
 

@@ -1,0 +1,326 @@
+"""Calibration: the stereo rig from chessboard pairs, and the camera's pose in the robot frame.
+
+Stereo calibration (Zhang's method as OpenCV implements it): the inner corners of a chessboard with
+``board = (columns, rows)`` inner corners and squares of ``square`` metres are found in every pair
+(``cv2.findChessboardCorners`` refined by ``cv2.cornerSubPix``); each camera is calibrated alone
+(``cv2.calibrateCamera``, model k1, k2, p1, p2, k3) and then both jointly with their relative pose
+(``cv2.stereoCalibrate``), which reports the RMS reprojection error in pixels.
+
+Camera to robot (the thesis' eq. 19-20): the robot holds the ball at N >= 4 known positions ``r_i`` (robot
+frame); the rig triangulates them as ``c_i`` (left-camera frame). The rigid transform minimising
+``sum_i |R c_i + t - r_i|^2`` is (Arun, Huang & Blostein 1987; Kabsch): with centroids ``c_bar``, ``r_bar``
+and ``H = sum_i (c_i - c_bar)(r_i - r_bar)^T = U S V^T``,
+
+    R = V diag(1, 1, det(V U^T)) U^T,        t = r_bar - R c_bar,
+
+and the residuals ``|R c_i + t - r_i|`` tell how well the calibration holds. The points must not be
+collinear (the rotation about their line would be free).
+
+CLI: ``python -m dmpd.vision.calibrate stereo ...`` and ``python -m dmpd.vision.calibrate robot ...``
+(``--help`` on each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import CalibrationError, VisionError
+from .stereo import StereoRig
+from .tracker import BallTracker, HsvThresholds
+
+Image = NDArray[np.uint8] | str | Path
+
+
+def _load(image: Image) -> NDArray[np.uint8]:
+    if isinstance(image, np.ndarray):
+        return image
+    img = cv2.imread(str(image), cv2.IMREAD_COLOR)
+    if img is None:
+        what = "missing" if not Path(image).exists() else "unreadable (not an image OpenCV can decode)"
+        raise CalibrationError(f"{image}: {what}")
+    return img
+
+
+def find_board(image: NDArray[np.uint8], board: tuple[int, int]) -> NDArray[np.float32] | None:
+    """Sub-pixel inner corners (N, 1, 2) of a chessboard with ``board`` inner corners, or None if not seen."""
+    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    found, corners = cv2.findChessboardCorners(grey, board, flags=flags)
+    if not found:
+        return None
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
+    return cv2.cornerSubPix(grey, corners, (5, 5), (-1, -1), criteria)
+
+
+@dataclass(frozen=True)
+class StereoCalibration:
+    """Result of ``calibrate_stereo``: the rig, RMS reprojection errors (pixels) and the pairs used."""
+
+    rig: StereoRig
+    rms: float
+    rms_left: float
+    rms_right: float
+    used: list[int]
+    rejected: list[int]
+
+
+def calibrate_stereo(
+    pairs: Sequence[tuple[Image, Image]],
+    board: tuple[int, int],
+    square: float,
+    *,
+    T_robot_camera: ArrayLike | None = None,
+) -> StereoCalibration:
+    """Calibrate a stereo rig from chessboard image pairs (see the module docstring).
+
+    Pairs in which the board is not found in both images are skipped (listed in ``rejected``); at least
+    3 usable pairs are needed. ``T_robot_camera`` defaults to the identity until the robot fit is done.
+    """
+    cols, rows = board
+    if cols < 2 or rows < 2 or cols == rows:
+        raise CalibrationError(f"board {board}: need two different inner-corner counts >= 2 (e.g. 9x6)")
+    if not square > 0:
+        raise CalibrationError(f"square size must be > 0 metres, got {square}")
+    grid = np.zeros((cols * rows, 3), np.float32)
+    grid[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square
+    obj, img_l, img_r, used, rejected = [], [], [], [], []
+    size: tuple[int, int] | None = None
+    for k, (left, right) in enumerate(pairs):
+        a, b = _load(left), _load(right)
+        for name, img in ((left, a), (right, b)):
+            s = (img.shape[1], img.shape[0])
+            if size is None:
+                size = s
+            elif s != size:
+                where = name if not isinstance(name, np.ndarray) else f"pair {k}"
+                raise CalibrationError(f"{where}: size {s[0]}x{s[1]} differs from the first image's {size}")
+        cl, cr = find_board(a, board), find_board(b, board)
+        if cl is None or cr is None:
+            rejected.append(k)
+            continue
+        obj.append(grid)
+        img_l.append(cl)
+        img_r.append(cr)
+        used.append(k)
+    if len(used) < 3:
+        raise CalibrationError(
+            f"chessboard {cols}x{rows} found in both images of only {len(used)} of {len(pairs)} pairs; need 3"
+        )
+    assert size is not None
+    flags = cv2.CALIB_FIX_K3
+    rms_l, M1, D1, _, _ = cv2.calibrateCamera(obj, img_l, size, None, None, flags=flags)
+    rms_r, M2, D2, _, _ = cv2.calibrateCamera(obj, img_r, size, None, None, flags=flags)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-9)
+    rms, M1, D1, M2, D2, R, T, _, _ = cv2.stereoCalibrate(
+        obj, img_l, img_r, M1, D1, M2, D2, size,
+        flags=cv2.CALIB_USE_INTRINSIC_GUESS | flags, criteria=criteria,
+    )  # fmt: skip
+    rig = StereoRig(M1, D1, M2, D2, R, T, size, np.eye(4) if T_robot_camera is None else T_robot_camera)
+    return StereoCalibration(rig, float(rms), float(rms_l), float(rms_r), used, rejected)
+
+
+@dataclass(frozen=True)
+class RobotFit:
+    """Result of ``fit_camera_to_robot``: the transform and the residual of each point (metres)."""
+
+    T_robot_camera: NDArray[np.float64]
+    residuals: NDArray[np.float64]
+
+    @property
+    def rms(self) -> float:
+        return float(np.sqrt(np.mean(self.residuals**2)))
+
+
+def fit_camera_to_robot(points_camera: ArrayLike, points_robot: ArrayLike) -> RobotFit:
+    """Least-squares rigid transform (no scale) mapping camera points onto robot points (module docstring)."""
+    c = np.asarray(points_camera, dtype=np.float64)
+    r = np.asarray(points_robot, dtype=np.float64)
+    if c.ndim != 2 or c.shape[1] != 3 or c.shape != r.shape:
+        raise CalibrationError(
+            f"points: need two (N, 3) arrays of the same shape, got {c.shape} and {r.shape}"
+        )
+    if len(c) < 4:
+        raise CalibrationError(f"points: need at least 4 ball positions, got {len(c)}")
+    if not (np.all(np.isfinite(c)) and np.all(np.isfinite(r))):
+        raise CalibrationError("points: all coordinates must be finite")
+    c_bar, r_bar = c.mean(axis=0), r.mean(axis=0)
+    for name, p in (("camera", c - c_bar), ("robot", r - r_bar)):
+        sv = np.linalg.svd(p, compute_uv=False)
+        if sv[1] < 1e-3 * max(sv[0], 1e-12):
+            raise CalibrationError(f"points: the {name} points are (nearly) collinear; spread the poses out")
+    U, _, Vt = np.linalg.svd((c - c_bar).T @ (r - r_bar))
+    V = Vt.T
+    S = np.diag([1.0, 1.0, np.sign(np.linalg.det(V @ U.T))])
+    R = V @ S @ U.T
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = r_bar - R @ c_bar
+    residuals = np.linalg.norm(c @ R.T + T[:3, 3] - r, axis=1)
+    return RobotFit(T, residuals)
+
+
+def calibrate_robot(
+    rig: StereoRig, pixels_left: ArrayLike, pixels_right: ArrayLike, points_robot: ArrayLike
+) -> tuple[StereoRig, RobotFit]:
+    """Triangulate the ball's pixel centres (left-camera frame) and fit ``T_robot_camera``; returns the
+    rig with the new transform and the fit."""
+    points_camera, _ = rig.triangulate_camera(pixels_left, pixels_right)
+    fit = fit_camera_to_robot(points_camera, points_robot)
+    return replace(rig, T_robot_camera=fit.T_robot_camera), fit
+
+
+# ------------------------------------------------------------------------------------------------ CLI
+def _board(text: str) -> tuple[int, int]:
+    try:
+        cols, rows = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"board must be COLSxROWS inner corners, got {text!r}") from None
+    return cols, rows
+
+
+def _region(text: str) -> tuple[int, int, int, int]:
+    try:
+        x, y, w, h = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"region must be X,Y,W,H pixels, got {text!r}") from None
+    return x, y, w, h
+
+
+def _image_pairs(directory: Path) -> list[tuple[Path, Path]]:
+    left_dir, right_dir = directory / "left", directory / "right"
+    for d in (left_dir, right_dir):
+        if not d.is_dir():
+            raise CalibrationError(f"{d}: missing (the pairs directory needs left/ and right/ image folders)")
+    exts = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
+    left = sorted(p for p in left_dir.iterdir() if p.suffix.lower() in exts)
+    right = sorted(p for p in right_dir.iterdir() if p.suffix.lower() in exts)
+    if [p.name for p in left] != [p.name for p in right]:
+        raise CalibrationError(f"{directory}: left/ and right/ must hold images with the same names")
+    return list(zip(left, right, strict=True))
+
+
+def _read_points_csv(path: Path) -> list[dict[str, str]]:
+    if not path.is_file():
+        raise CalibrationError(f"{path}: points file not found")
+    with path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        raise CalibrationError(f"{path}: no rows")
+    return rows
+
+
+def _cmd_stereo(args: argparse.Namespace) -> int:
+    pairs = _image_pairs(args.pairs)
+    keep = StereoRig.load(args.keep_robot).T_robot_camera if args.keep_robot else None
+    result = calibrate_stereo(pairs, args.board, args.square, T_robot_camera=keep)
+    result.rig.save(args.out)
+    print(f"pairs used {len(result.used)} of {len(pairs)}", end="")
+    if result.rejected:
+        print(" (board not found in: " + ", ".join(pairs[k][0].name for k in result.rejected) + ")", end="")
+    print()
+    print(
+        f"reprojection RMS: stereo {result.rms:.3f} px, left {result.rms_left:.3f} px, "
+        f"right {result.rms_right:.3f} px"
+    )
+    print(f"baseline {result.rig.baseline * 1000:.1f} mm; wrote {args.out}")
+    return 0
+
+
+def _cmd_robot(args: argparse.Namespace) -> int:
+    rig = StereoRig.load(args.calibration)
+    rows = _read_points_csv(args.points)
+    try:
+        robot = np.array([[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows])
+        if "u_left" in rows[0]:
+            pl = np.array([[float(r["u_left"]), float(r["v_left"])] for r in rows])
+            pr = np.array([[float(r["u_right"]), float(r["v_right"])] for r in rows])
+        elif "left" in rows[0]:
+            if args.sample is None and args.hsv is None:
+                raise CalibrationError(f"{args.points}: image columns need --sample X,Y,W,H or --hsv")
+            base = args.points.parent
+            first = _load(base / rows[0]["left"])
+            if args.hsv is not None:
+                thresholds = HsvThresholds(tuple(args.hsv[:3]), tuple(args.hsv[3:]))
+            else:
+                thresholds = HsvThresholds.from_sample(first, args.sample)
+            pl, pr = np.empty((len(rows), 2)), np.empty((len(rows), 2))
+            for k, r in enumerate(rows):
+                for out, key in ((pl, "left"), (pr, "right")):
+                    det = BallTracker(thresholds).track(_load(base / r[key]))
+                    if det.centre is None:
+                        raise CalibrationError(f"{base / r[key]}: ball not found")
+                    out[k] = det.centre
+        else:
+            raise CalibrationError(
+                f"{args.points}: columns must be x,y,z,u_left,v_left,u_right,v_right or x,y,z,left,right"
+            )
+    except (KeyError, ValueError) as exc:
+        if isinstance(exc, VisionError):
+            raise
+        raise CalibrationError(f"{args.points}: bad row ({exc})") from None
+    new_rig, fit = calibrate_robot(rig, pl, pr, robot)
+    for k, res in enumerate(fit.residuals):
+        print(f"point {k}: residual {res * 1000:.2f} mm")
+    print(f"RMS residual {fit.rms * 1000:.2f} mm, max {fit.residuals.max() * 1000:.2f} mm")
+    out = args.out or args.calibration
+    new_rig.save(out)
+    print(f"wrote T_robot_camera to {out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m dmpd.vision.calibrate",
+        description="Calibrate the stereo camera (chessboard pairs) and its pose in the robot frame (ball "
+        "positions). Writes the OpenCV FileStorage calibration.yaml that recordings and dmpd read.",
+    )
+    sub = ap.add_subparsers(dest="command", required=True)
+    st = sub.add_parser(
+        "stereo",
+        help="intrinsics, distortion and R, T from chessboard image pairs",
+        description="Find a chessboard in every left/right image pair, calibrate each camera and then the "
+        "pair; print the reprojection RMS (pixels) and write M1, D1, M2, D2, R, T (metres), image size.",
+    )
+    st.add_argument(
+        "--pairs", type=Path, required=True, help="directory with left/ and right/ images, same names"
+    )
+    st.add_argument("--board", type=_board, required=True, help="inner corners COLSxROWS, e.g. 9x6")
+    st.add_argument("--square", type=float, required=True, help="square side in metres, e.g. 0.025")
+    st.add_argument("--out", type=Path, required=True, help="calibration YAML to write")
+    st.add_argument(
+        "--keep-robot", type=Path, help="copy T_robot_camera from this calibration (else identity)"
+    )
+    st.set_defaults(func=_cmd_stereo)
+    rb = sub.add_parser(
+        "robot",
+        help="T_robot_camera from >= 4 ball positions known in the robot frame",
+        description="The robot holds the ball at >= 4 non-collinear positions. POINTS is a CSV with x,y,z "
+        "(robot frame, metres) and either u_left,v_left,u_right,v_right (ball centres, pixels) or left,right "
+        "(image paths relative to the CSV; then --sample or --hsv picks the ball's colour). Prints the "
+        "residual of every point and writes T_robot_camera.",
+    )
+    rb.add_argument("--calibration", type=Path, required=True, help="stereo calibration YAML")
+    rb.add_argument("--points", type=Path, required=True, help="CSV of ball positions (see above)")
+    rb.add_argument("--sample", type=_region, help="X,Y,W,H inside the ball in the first left image")
+    rb.add_argument("--hsv", type=int, nargs=6, metavar="N", help="H S V lower then H S V upper thresholds")
+    rb.add_argument("--out", type=Path, help="where to write (default: update --calibration in place)")
+    rb.set_defaults(func=_cmd_robot)
+    args = ap.parse_args(argv)
+    try:
+        return args.func(args)
+    except VisionError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
