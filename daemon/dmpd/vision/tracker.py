@@ -77,7 +77,7 @@ class HsvThresholds:
         percentile: float = 2.0,
         hue_margin: int = 6,
         saturation_margin: int = 50,
-        value_scale: float = 0.45,
+        value_scale: float = 0.35,
     ) -> HsvThresholds:
         """Thresholds from the pixels of ``region`` (x, y, w, h), which should lie inside the ball.
 
@@ -234,9 +234,20 @@ class BallTracker:
             x0, y0 = max(0, int(cx) - half), max(0, int(cy) - half)
             x1, y1 = min(W, int(cx) + half + 1), min(H, int(cy) + half + 1)
             if x1 - x0 > 2 and y1 - y0 > 2:
-                det = self._search(frame_bgr[y0:y1, x0:x1], x0, y0, full_frame=False)
+                det, box = self._search(frame_bgr[y0:y1, x0:x1], x0, y0, full_frame=False)
+                if det.found and _clipped(box, (x0, y0, x1, y1), (W, H)):
+                    # the blob touches the window's edge (first frame, or a fast move): grow the window
+                    # around the blob so that its centroid is not biased by the cut
+                    m = self.params.window_margin + 1
+                    bx0, by0, bx1, by1 = (
+                        max(0, box[0] - m),
+                        max(0, box[1] - m),
+                        min(W, box[2] + m),
+                        min(H, box[3] + m),
+                    )
+                    det, _ = self._search(frame_bgr[by0:by1, bx0:bx1], bx0, by0, full_frame=False)
         if not det.found:
-            det = self._search(frame_bgr, 0, 0, full_frame=True)
+            det, _ = self._search(frame_bgr, 0, 0, full_frame=True)
         if det.found:
             self._prev = self._last if self._lost == 0 and self._area is not None else None
             self._last = det.centre
@@ -250,14 +261,17 @@ class BallTracker:
                 self._last = None
         return det
 
-    def _search(self, roi: NDArray[np.uint8], x0: int, y0: int, *, full_frame: bool) -> Detection:
+    def _search(
+        self, roi: NDArray[np.uint8], x0: int, y0: int, *, full_frame: bool
+    ) -> tuple[Detection, tuple[int, int, int, int]]:
+        """Steps 2-7 in ``roi`` (offset x0, y0): the detection and the blob's box (x0, y0, x1, y1)."""
         hsv = cv2.cvtColor(roi, cv2.COLOR_BGR2HSV)
         mask = self.thresholds.mask(hsv)
         if self.params.closing_radius > 0:
             mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._kernel)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
         if n <= 1:
-            return LOST
+            return LOST, _NO_BOX
         areas = stats[1:, cv2.CC_STAT_AREA]
         p = self.params
         for k in np.argsort(areas)[::-1] + 1:  # the thesis' "largest blob", first that passes the checks
@@ -275,8 +289,29 @@ class BallTracker:
             if quality < p.min_quality:
                 continue
             centre = (x0 + bx + m["m10"] / m["m00"], y0 + by + m["m01"] / m["m00"])
-            return Detection(centre, area, quality, full_frame)
-        return LOST
+            return Detection(centre, area, quality, full_frame), (
+                x0 + bx,
+                y0 + by,
+                x0 + bx + bw,
+                y0 + by + bh,
+            )
+        return LOST, _NO_BOX
+
+
+_NO_BOX = (0, 0, 0, 0)
+
+
+def _clipped(
+    box: tuple[int, int, int, int], window: tuple[int, int, int, int], size: tuple[int, int]
+) -> bool:
+    """True when ``box`` touches an edge of ``window`` that is not an edge of the image."""
+    W, H = size
+    return (
+        (box[0] <= window[0] and window[0] > 0)
+        or (box[1] <= window[1] and window[1] > 0)
+        or (box[2] >= window[2] and window[2] < W)
+        or (box[3] >= window[3] and window[3] < H)
+    )
 
 
 def _quality(m: dict[str, float]) -> float:
