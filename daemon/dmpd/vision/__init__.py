@@ -13,11 +13,13 @@ from .calibrate import RobotFit, StereoCalibration, calibrate_robot, calibrate_s
 from .errors import BallNotFoundError, CalibrationError, RecordingError, VisionError
 from .pipeline import TrackInfo, track_recording
 from .sources import (
+    DEMO_SAMPLE_REGION,
     CameraSource,
     RecordingSource,
     StereoFrame,
     StereoSource,
     VideoPairSource,
+    demo_recording,
     first_frame_png,
     open_source,
     write_recording,
@@ -26,6 +28,7 @@ from .stereo import StereoRig
 from .tracker import BallTracker, Detection, HsvThresholds, Region, TrackerParams
 
 __all__ = [
+    "DEMO_SAMPLE_REGION",
     "BallNotFoundError",
     "BallTracker",
     "CalibrationError",
@@ -46,6 +49,7 @@ __all__ = [
     "VisionError",
     "calibrate_robot",
     "calibrate_stereo",
+    "demo_recording",
     "first_frame_png",
     "fit_camera_to_robot",
     "open_source",

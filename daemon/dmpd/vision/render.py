@@ -417,7 +417,7 @@ def demo_scene(times: NDArray[np.float64], noise_sigma: float = 0.0) -> Scene:
 def render_demo(
     directory: str | Path,
     *,
-    size: tuple[int, int] = (320, 240),
+    size: tuple[int, int] = (640, 480),
     seed: int = 0,
     noise_sigma: float = 0.0,
     png_compression: int = 9,
@@ -455,7 +455,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--out", type=Path, required=True, help="new (or empty) recording directory")
     ap.add_argument(
-        "--size", type=_size, default=(320, 240), help="image size WIDTHxHEIGHT (default 320x240)"
+        "--size", type=_size, default=(640, 480), help="image size WIDTHxHEIGHT (default 640x480)"
     )
     ap.add_argument("--seed", type=int, default=0, help="texture and timestamp seed (default 0)")
     ap.add_argument("--noise", type=float, default=0.0, help="sensor noise sigma in grey levels (default 0)")

@@ -36,6 +36,15 @@ CALIBRATION_YAML = "calibration.yaml"
 FRAMES_HEADER = ("index", "t_left", "t_right")
 
 
+DEMO_SAMPLE_REGION = (254, 264, 8, 8)
+"""A region (x, y, w, h) inside the ball in the first left frame of ``demo_recording()``."""
+
+
+def demo_recording() -> Path:
+    """The demo recording shipped inside the package (``python -m dmpd.vision.render`` regenerates it)."""
+    return Path(__file__).resolve().parent.parent / "data" / "demo_recording"
+
+
 class StereoFrame(NamedTuple):
     """One stereo pair: BGR images and capture times (seconds)."""
 
