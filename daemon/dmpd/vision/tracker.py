@@ -288,7 +288,8 @@ class BallTracker:
             quality = _quality(m)
             if quality < p.min_quality:
                 continue
-            centre = (x0 + bx + m["m10"] / m["m00"], y0 + by + m["m01"] / m["m00"])
+            cx, cy = _edge_weighted_centre(roi, labels, mask, k, (bx, by, bw, bh))
+            centre = (x0 + cx, y0 + cy)
             return Detection(centre, area, quality, full_frame), (
                 x0 + bx,
                 y0 + by,
@@ -312,6 +313,54 @@ def _clipped(
         or (box[2] >= window[2] and window[2] < W)
         or (box[3] >= window[3] and window[3] < H)
     )
+
+
+_RING = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
+
+
+def _edge_weighted_centre(
+    roi: NDArray[np.uint8],
+    labels: NDArray[np.int32],
+    mask: NDArray[np.uint8],
+    k: int,
+    box: tuple[int, int, int, int],
+) -> tuple[float, float]:
+    """Centre of blob ``k`` with fractional weights for its edge pixels (roi coordinates).
+
+    The binary centroid quantises the outline (0.1 px error for a 6 px ball). Here the pixels of a one-pixel
+    band around the eroded blob get the weight ``alpha = (m - m_bg) / (m_ball - m_bg)`` clipped to [0, 1],
+    the fraction of the pixel the ball covers if the colour mixes linearly, with the redness
+    ``m = R - max(G, B)``, ``m_ball`` its local mean over the blob's interior pixels within 2 px (the ball
+    is shaded, so a global value would bias the centre towards the light) and ``m_bg`` its local mean on
+    the ring just outside the band (pixels of other thresholded blobs excluded); the interior weighs 1.
+    """
+    bx, by, bw, bh = box
+    H, W = labels.shape
+    x0, y0, x1, y1 = max(0, bx - 2), max(0, by - 2), min(W, bx + bw + 2), min(H, by + bh + 2)
+    blob = (labels[y0:y1, x0:x1] == k).view(np.uint8)
+    px = roi[y0:y1, x0:x1].astype(np.int16)
+    redness = (px[..., 2] - np.maximum(px[..., 0], px[..., 1])).astype(np.float64)
+    inner = cv2.erode(blob, _RING)
+    outer = cv2.dilate(blob, _RING)
+    ring = (cv2.dilate(outer, _RING) > 0) & (outer == 0) & (mask[y0:y1, x0:x1] == 0)
+    weight = blob.astype(np.float64)
+    if inner.any() and ring.any():
+        m_ball = _local_mean(redness, inner > 0)
+        m_bg = _local_mean(redness, ring)
+        contrast = m_ball - m_bg
+        band = (outer > 0) & (inner == 0) & (contrast > 10.0)
+        weight[band] = np.clip((redness[band] - m_bg[band]) / contrast[band], 0.0, 1.0)
+    m = cv2.moments(weight, binaryImage=False)
+    return x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"]
+
+
+def _local_mean(values: NDArray[np.float64], where: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """Mean of ``values`` over the ``where`` pixels of each 5x5 neighbourhood (NaN where there are none)."""
+    w = where.astype(np.float64)
+    total = cv2.blur(values * w, (5, 5), borderType=cv2.BORDER_CONSTANT)
+    count = cv2.blur(w, (5, 5), borderType=cv2.BORDER_CONSTANT)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / count, np.nan)
 
 
 def _quality(m: dict[str, float]) -> float:
