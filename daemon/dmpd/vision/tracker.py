@@ -31,7 +31,7 @@ its hue, saturation and value, widened by margins) or from the config (``HsvThre
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -62,6 +62,13 @@ class HsvThresholds:
             raise VisionError(f"HSV thresholds: lower {lo} above upper {hi} in saturation or value")
         object.__setattr__(self, "lower", lo)
         object.__setattr__(self, "upper", hi)
+        # Rotate the hue so that the (possibly wrapping) range starts at 0: one inRange instead of two.
+        lut = np.empty((1, 256, 3), np.uint8)
+        lut[0, :, 1] = lut[0, :, 2] = np.arange(256)
+        lut[0, :180, 0] = (np.arange(180) - lo[0]) % 180
+        lut[0, 180:, 0] = 255  # not a hue
+        object.__setattr__(self, "_lut", lut)
+        object.__setattr__(self, "_span", ((0, lo[1], lo[2]), ((hi[0] - lo[0]) % 180, hi[1], hi[2])))
 
     @property
     def wraps(self) -> bool:
@@ -123,15 +130,8 @@ class HsvThresholds:
 
     def mask(self, hsv: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """Binary image (0/255) of the pixels of ``hsv`` inside the thresholds."""
-        if not self.wraps:
-            return cv2.inRange(hsv, self.lower, self.upper)
-        high = cv2.inRange(
-            hsv, (self.lower[0], self.lower[1], self.lower[2]), (179, self.upper[1], self.upper[2])
-        )
-        low = cv2.inRange(
-            hsv, (0, self.lower[1], self.lower[2]), (self.upper[0], self.upper[1], self.upper[2])
-        )
-        return cv2.bitwise_or(high, low)
+        low, high = self._span  # type: ignore[attr-defined]
+        return cv2.inRange(cv2.LUT(hsv, self._lut), low, high)  # type: ignore[attr-defined]
 
 
 @dataclass(frozen=True)
@@ -231,23 +231,16 @@ class BallTracker:
                 cx, cy = 2.0 * cx - self._prev[0], 2.0 * cy - self._prev[1]
             radius = math.sqrt(self._area / math.pi) if self._area else 0.0
             half = int(self.params.window_scale * radius) + self.params.window_margin
-            x0, y0 = max(0, int(cx) - half), max(0, int(cy) - half)
-            x1, y1 = min(W, int(cx) + half + 1), min(H, int(cy) + half + 1)
-            if x1 - x0 > 2 and y1 - y0 > 2:
-                det, box = self._search(frame_bgr[y0:y1, x0:x1], x0, y0, full_frame=False)
-                if det.found and _clipped(box, (x0, y0, x1, y1), (W, H)):
-                    # the blob touches the window's edge (first frame, or a fast move): grow the window
-                    # around the blob so that its centroid is not biased by the cut
-                    m = self.params.window_margin + 1
-                    bx0, by0, bx1, by1 = (
-                        max(0, box[0] - m),
-                        max(0, box[1] - m),
-                        min(W, box[2] + m),
-                        min(H, box[3] + m),
-                    )
-                    det, _ = self._search(frame_bgr[by0:by1, bx0:bx1], bx0, by0, full_frame=False)
+            window = (
+                max(0, int(cx) - half),
+                max(0, int(cy) - half),
+                min(W, int(cx) + half + 1),
+                min(H, int(cy) + half + 1),
+            )
+            if window[2] - window[0] > 2 and window[3] - window[1] > 2:
+                det = self._search_window(frame_bgr, window)
         if not det.found:
-            det, _ = self._search(frame_bgr, 0, 0, full_frame=True)
+            det = self._search_full(frame_bgr)
         if det.found:
             self._prev = self._last if self._lost == 0 and self._area is not None else None
             self._last = det.centre
@@ -261,10 +254,41 @@ class BallTracker:
                 self._last = None
         return det
 
+    def _search_window(self, frame: NDArray[np.uint8], window: tuple[int, int, int, int]) -> Detection:
+        """Search inside ``window`` (x0, y0, x1, y1); if the blob touches the window's edge (first frame, a
+        fast move), search again in a window grown around the blob so that its centroid is not cut."""
+        H, W = frame.shape[:2]
+        x0, y0, x1, y1 = window
+        det, box = self._search(frame[y0:y1, x0:x1], x0, y0)
+        if det.found and _clipped(box, window, (W, H)):
+            m = self.params.window_margin + 1
+            x0, y0, x1, y1 = max(0, box[0] - m), max(0, box[1] - m), min(W, box[2] + m), min(H, box[3] + m)
+            det, _ = self._search(frame[y0:y1, x0:x1], x0, y0)
+        return det
+
+    def _search_full(self, frame: NDArray[np.uint8]) -> Detection:
+        """Full-frame search on the half-resolution image (a quarter of the pixels), then the candidate is
+        measured at full resolution in a window around it."""
+        H, W = frame.shape[:2]
+        coarse = cv2.resize(frame, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
+        det, box = self._search(coarse, 0, 0, scale=2)
+        if not det.found:
+            return LOST
+        m = self.params.window_margin
+        window = (
+            max(0, 2 * box[0] - m),
+            max(0, 2 * box[1] - m),
+            min(W, 2 * box[2] + m),
+            min(H, 2 * box[3] + m),
+        )
+        det = self._search_window(frame, window)
+        return replace(det, full_frame=True) if det.found else LOST
+
     def _search(
-        self, roi: NDArray[np.uint8], x0: int, y0: int, *, full_frame: bool
+        self, roi: NDArray[np.uint8], x0: int, y0: int, *, scale: int = 1
     ) -> tuple[Detection, tuple[int, int, int, int]]:
-        """Steps 2-7 in ``roi`` (offset x0, y0): the detection and the blob's box (x0, y0, x1, y1)."""
+        """Steps 2-7 in ``roi`` (offset x0, y0; ``scale`` = pixels of the full image per roi pixel, for the
+        size checks): the detection and the blob's box (x0, y0, x1, y1) in roi coordinates plus offset."""
         hsv = cv2.cvtColor(roi, cv2.COLOR_BGR2HSV)
         mask = self.thresholds.mask(hsv)
         if self.params.closing_radius > 0:
@@ -274,8 +298,9 @@ class BallTracker:
             return LOST, _NO_BOX
         areas = stats[1:, cv2.CC_STAT_AREA]
         p = self.params
+        area_scale = scale * scale
         for k in np.argsort(areas)[::-1] + 1:  # the thesis' "largest blob", first that passes the checks
-            area = float(stats[k, cv2.CC_STAT_AREA])
+            area = float(stats[k, cv2.CC_STAT_AREA]) * area_scale
             if area < p.min_area:
                 break
             if self._area is not None and not (
@@ -290,7 +315,7 @@ class BallTracker:
                 continue
             cx, cy = _edge_weighted_centre(roi, labels, mask, k, (bx, by, bw, bh))
             centre = (x0 + cx, y0 + cy)
-            return Detection(centre, area, quality, full_frame), (
+            return Detection(centre, area, quality), (
                 x0 + bx,
                 y0 + by,
                 x0 + bx + bw,
