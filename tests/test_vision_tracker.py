@@ -73,6 +73,27 @@ def test_darker_ball_after_dimming_stays_inside_the_value_range() -> None:
     assert det.found and abs(det.centre[0] - 100.0) < 0.2 and abs(det.centre[1] - 100.0) < 0.2
 
 
+@settings(max_examples=60, deadline=None)
+@given(
+    lower=st.tuples(st.integers(0, 179), st.integers(0, 255), st.integers(0, 255)),
+    upper=st.tuples(st.integers(0, 179), st.integers(0, 255), st.integers(0, 255)),
+    seed=st.integers(0, 2**16),
+)
+def test_mask_matches_the_definition_including_the_wrap(lower, upper, seed) -> None:
+    lower = (lower[0], min(lower[1], upper[1]), min(lower[2], upper[2]))
+    upper = (upper[0], max(lower[1], upper[1]), max(lower[2], upper[2]))
+    th = HsvThresholds(lower, upper)
+    rng = np.random.default_rng(seed)
+    hsv = np.stack(
+        [rng.integers(0, 180, (20, 30)), rng.integers(0, 256, (20, 30)), rng.integers(0, 256, (20, 30))], -1
+    )
+    h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
+    above, below = h >= lower[0], h <= upper[0]
+    hue_ok = (above & below) if lower[0] <= upper[0] else (above | below)
+    expected = hue_ok & (s >= lower[1]) & (s <= upper[1]) & (v >= lower[2]) & (v <= upper[2])
+    assert np.array_equal(th.mask(hsv.astype(np.uint8)) > 0, expected)
+
+
 @settings(max_examples=25, deadline=None)
 @given(
     cx=st.floats(40.0, 280.0),
