@@ -169,5 +169,9 @@ def test_bad_parameters_and_regions_are_rejected() -> None:
         HsvThresholds((0, 200, 0), (10, 100, 255))
     with pytest.raises(VisionError, match="lower"):
         HsvThresholds.from_dict({"upper": [1, 2, 3]})
+    with pytest.raises(VisionError, match="3 integers"):
+        HsvThresholds.from_dict({"lower": ["a", 0, 0], "upper": [1, 2, 3]})
+    with pytest.raises(VisionError, match="need 3 values"):
+        HsvThresholds.from_dict({"lower": [1, 2], "upper": [1, 2, 3]})
     with pytest.raises(VisionError, match="outside the 320x240 frame"):
         HsvThresholds.from_sample(_canvas(), (310, 10, 20, 20))

@@ -4,13 +4,16 @@ Per camera and per frame (the thesis' seven steps):
 
 1. the search window: a square around the centre predicted from the last two detections (constant
    velocity), of half-size ``window_scale * r + window_margin`` with ``r = sqrt(area / pi)`` the ball's
-   radius in pixels; the whole frame when the ball is lost or not yet found;
+   radius in pixels, grown around the blob if the blob touches its edge. When the window holds no ball
+   (or there is no track yet) the whole frame is searched at half resolution and the candidate is then
+   measured at full resolution in a window around it;
 2-3. the binary image of the pixels inside the HSV thresholds (red wraps around hue 0: the range
    ``lower.h > upper.h`` means ``h >= lower.h or h <= upper.h``);
 4. morphological closing with a disk (fills specular holes, keeps the round outline);
 5. blob detection (``cv2.connectedComponentsWithStats``);
 6. the largest blob that looks like the ball (below);
-7. its centre of mass from the image moments (sub-pixel): ``(m10 / m00, m01 / m00)``.
+7. its centre of mass from the image moments (sub-pixel), ``(m10 / m00, m01 / m00)``, with the blob's
+   outline weighted by how much of each edge pixel the ball covers (``_edge_weighted_centre``).
 
 What "looks like the ball" means, so that a second red object (the thesis' shoe) cannot capture the track:
 from the central second moments, ``lambda_1 >= lambda_2`` the eigenvalues of the blob's covariance,
@@ -118,11 +121,13 @@ class HsvThresholds:
     def from_dict(cls, data: dict[str, list[int]]) -> HsvThresholds:
         """From the config form ``{"lower": [h, s, v], "upper": [h, s, v]}``."""
         try:
-            return cls(tuple(data["lower"]), tuple(data["upper"]))  # type: ignore[arg-type]
-        except (KeyError, TypeError) as exc:
+            lower = tuple(int(v) for v in data["lower"])
+            upper = tuple(int(v) for v in data["upper"])
+        except (KeyError, TypeError, ValueError) as exc:
             raise VisionError(
-                f"HSV thresholds: need 'lower' and 'upper' lists of 3 integers ({exc})"
+                f"HSV thresholds: need 'lower' and 'upper' lists of 3 integers ({exc!r})"
             ) from None
+        return cls(lower, upper)  # type: ignore[arg-type]
 
     def to_dict(self) -> dict[str, list[int]]:
         """The config form (see ``from_dict``)."""
