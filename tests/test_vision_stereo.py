@@ -42,6 +42,19 @@ def test_exact_projections_triangulate_back_to_the_point(seed: int) -> None:
     np.testing.assert_allclose(RIG.triangulate_dlt(pl, pr), p, atol=1e-6)
 
 
+def test_skewed_intrinsics_round_trip() -> None:
+    # OpenCV's point functions ignore M[0, 1]; a MATLAB-toolbox calibration (the thesis') may have skew
+    M1 = RIG.M1.copy()
+    M1[0, 1] = 2.5
+    rig = StereoRig(M1, RIG.D1, RIG.M2, RIG.D2, RIG.R, RIG.T, RIG.image_size, RIG.T_robot_camera)
+    p = _in_view(50, np.random.default_rng(9))
+    pl, pr = rig.project(p)
+    assert not np.allclose(pl, RIG.project(p)[0], atol=0.5)
+    mid, gap = rig.triangulate(pl, pr)
+    np.testing.assert_allclose(mid, p, atol=1e-6)
+    assert np.all(gap < 1e-6)
+
+
 def test_midpoint_and_dlt_agree_under_pixel_noise() -> None:
     rng = np.random.default_rng(5)
     p = _in_view(400, rng)

@@ -210,12 +210,8 @@ class Renderer:
     def _polygon(
         self, img: NDArray[np.uint8], camera: int, pts_robot: NDArray[np.float64], bgr: tuple
     ) -> None:
-        pc = self.rig.to_camera(pts_robot)
-        Rc, tc = self._poses[camera]
-        rvec, _ = cv2.Rodrigues(Rc)
-        M, D = (self.rig.M1, self.rig.D1) if camera == 0 else (self.rig.M2, self.rig.D2)
-        px, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), rvec, tc, M, D)
-        cv2.fillPoly(img, [np.round(px.reshape(-1, 2) * 16).astype(np.int32)], bgr, cv2.LINE_AA, shift=4)
+        px = self.rig.project_camera(self.rig.to_camera(pts_robot), camera)
+        cv2.fillPoly(img, [np.round(px * 16).astype(np.int32)], bgr, cv2.LINE_AA, shift=4)
 
     def _distractor(self, img: NDArray[np.uint8], camera: int) -> None:
         sc = self.scene
@@ -247,15 +243,15 @@ class Renderer:
         """Ray-trace the ball into the float image ``img`` (in place), anti-aliased by supersampling."""
         sc = self.scene
         Rc, tc = self._poses[camera]
-        P = Rc @ self.rig.to_camera(centre_robot)[0] + tc  # ball centre in this camera's frame
+        P_left = self.rig.to_camera(centre_robot)[0]
+        P = Rc @ P_left + tc  # ball centre in this camera's frame
         if P[2] <= sc.ball_radius:
             return
-        M, D = (self.rig.M1, self.rig.D1) if camera == 0 else (self.rig.M2, self.rig.D2)
-        rim = P + sc.ball_radius * 1.3 * np.array(
+        # a box around the silhouette: project points 1.3 radii around the centre
+        rim = P_left + sc.ball_radius * 1.3 * np.array(
             [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [1, 1, 0], [-1, -1, 0], [1, -1, 0], [-1, 1, 0]]
         )
-        px, _ = cv2.projectPoints(rim.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), M, D)
-        px = px.reshape(-1, 2)
+        px = self.rig.project_camera(rim, camera)
         h, w = img.shape[:2]
         x0, y0 = max(0, int(px[:, 0].min()) - 2), max(0, int(px[:, 1].min()) - 2)
         x1, y1 = min(w, int(px[:, 0].max()) + 3), min(h, int(px[:, 1].max()) + 3)

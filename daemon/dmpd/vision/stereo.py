@@ -47,12 +47,21 @@ _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-
 
 
 def _undistort(
-    pts: NDArray[np.float64], M: NDArray[np.float64], D: NDArray[np.float64]
+    pixels: NDArray[np.float64], M: NDArray[np.float64], D: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """Pixels (N, 1, 2) -> normalised coordinates on Z = 1, iterated to convergence."""
+    """Pixels (N, 2) -> normalised coordinates (N, 2) on Z = 1, iterated to convergence.
+
+    The intrinsics are undone with the full inverse of M (OpenCV's functions ignore a skew term M[0, 1]),
+    then the distortion with an identity camera matrix.
+    """
+    distorted = (pixels - M[:2, 2]) @ np.linalg.inv(M[:2, :2]).T
+    pts = np.ascontiguousarray(distorted.reshape(-1, 1, 2))
+    eye = np.eye(3)
     if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4.x names the overload with criteria separately
-        return cv2.undistortPointsIter(pts, M, D, None, None, _UNDISTORT_CRITERIA)
-    return cv2.undistortPoints(pts, M, D, criteria=_UNDISTORT_CRITERIA)
+        out = cv2.undistortPointsIter(pts, eye, D, None, None, _UNDISTORT_CRITERIA)
+    else:
+        out = cv2.undistortPoints(pts, eye, D, criteria=_UNDISTORT_CRITERIA)
+    return out.reshape(-1, 2)
 
 
 def _check_rigid(T: NDArray[np.float64], where: str) -> None:
@@ -196,7 +205,7 @@ class StereoRig:
     def normalise(self, pixels: ArrayLike, camera: int) -> NDArray[np.float64]:
         """Undistort and normalise pixels of camera 0 (left) or 1 (right): (N, 2) -> (N, 2) on Z = 1."""
         M, D = (self.M1, self.D1) if camera == 0 else (self.M2, self.D2)
-        return _undistort(np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2), M, D).reshape(-1, 2)
+        return _undistort(np.asarray(pixels, dtype=np.float64).reshape(-1, 2), M, D)
 
     def to_robot(self, points_camera: ArrayLike) -> NDArray[np.float64]:
         """Map left-camera points (N, 3) to the robot base frame (eq. 19)."""
@@ -208,14 +217,21 @@ class StereoRig:
         p = np.asarray(points_robot, dtype=np.float64).reshape(-1, 3)
         return (p - self.T_robot_camera[:3, 3]) @ self.T_robot_camera[:3, :3]
 
+    def project_camera(self, points_camera: ArrayLike, camera: int) -> NDArray[np.float64]:
+        """Project left-camera-frame points (N, 3) into camera 0 (left) or 1 (right): (N, 2) pixels, with
+        lens distortion (``cv2.projectPoints`` on an identity camera matrix, then the full M with skew)."""
+        pc = np.asarray(points_camera, dtype=np.float64).reshape(-1, 1, 3)
+        if camera == 0:
+            rvec, tvec, M, D = np.zeros(3), np.zeros(3), self.M1, self.D1
+        else:
+            rvec, tvec, M, D = cv2.Rodrigues(self.R)[0], self.T, self.M2, self.D2
+        xd, _ = cv2.projectPoints(pc, rvec, tvec, np.eye(3), D)
+        return xd.reshape(-1, 2) @ M[:2, :2].T + M[:2, 2]
+
     def project(self, points_robot: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Project robot-frame points (N, 3) into both images (with distortion): two (N, 2) pixel arrays."""
         pc = self.to_camera(points_robot)
-        zero = np.zeros(3)
-        pl, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), zero, zero, self.M1, self.D1)
-        rvec, _ = cv2.Rodrigues(self.R)
-        pr, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), rvec, self.T, self.M2, self.D2)
-        return pl.reshape(-1, 2), pr.reshape(-1, 2)
+        return self.project_camera(pc, 0), self.project_camera(pc, 1)
 
     def triangulate_camera(
         self, pl: ArrayLike, pr: ArrayLike
