@@ -187,7 +187,7 @@ def _board(text: str) -> tuple[int, int]:
     return cols, rows
 
 
-def _region(text: str) -> tuple[int, int, int, int]:
+def parse_region(text: str) -> tuple[int, int, int, int]:
     try:
         x, y, w, h = (int(v) for v in text.split(","))
     except ValueError:
@@ -310,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     rb.add_argument("--calibration", type=Path, required=True, help="stereo calibration YAML")
     rb.add_argument("--points", type=Path, required=True, help="CSV of ball positions (see above)")
-    rb.add_argument("--sample", type=_region, help="X,Y,W,H inside the ball in the first left image")
+    rb.add_argument("--sample", type=parse_region, help="X,Y,W,H inside the ball in the first left image")
     rb.add_argument("--hsv", type=int, nargs=6, metavar="N", help="H S V lower then H S V upper thresholds")
     rb.add_argument("--out", type=Path, help="where to write (default: update --calibration in place)")
     rb.set_defaults(func=_cmd_robot)

@@ -1,0 +1,114 @@
+"""``python -m dmpd.vision``: look at a source's first frame, record a source, track a recording.
+
+SOURCE is a recording directory, ``LEFT.mp4,RIGHT.mp4``, ``camera:N`` (one side-by-side device) or
+``camera:L,R`` (two devices).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+from .calibrate import parse_region
+from .errors import VisionError
+from .pipeline import track_recording
+from .sources import StereoSource, first_frame_png, open_source, write_recording
+from .tracker import BallTracker, HsvThresholds
+
+
+def _open(spec: str) -> StereoSource:
+    if "," in spec and not spec.startswith("camera:"):
+        left, right = spec.split(",", 1)
+        return open_source((Path(left), Path(right)))
+    return open_source(spec)
+
+
+def _cmd_first_frame(args: argparse.Namespace) -> int:
+    with _open(args.source) as src:
+        w, h = first_frame_png(src, args.png)
+    print(f"wrote the first left frame ({w}x{h}) to {args.png}; mark a region inside the ball as X,Y,W,H")
+    return 0
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    with _open(args.source) as src:
+        total = args.frames or src.frame_count
+        with tqdm(total=total, unit="pair", disable=not total) as bar:
+
+            def step(_: float) -> None:
+                bar.update(1)
+
+            n = write_recording(
+                src,
+                args.out,
+                calibration=args.calibration,
+                max_frames=args.frames,
+                seconds=args.seconds,
+                progress=step,
+            )
+    print(f"wrote {n} stereo pairs to {args.out}")
+    return 0
+
+
+def _cmd_track(args: argparse.Namespace) -> int:
+    tracker: BallTracker | tuple[int, int, int, int]
+    if args.hsv is not None:
+        tracker = BallTracker(HsvThresholds(tuple(args.hsv[:3]), tuple(args.hsv[3:])))
+    elif args.sample is not None:
+        tracker = args.sample
+    else:
+        raise VisionError("track: give --sample X,Y,W,H (inside the ball in the first left frame) or --hsv")
+    with _open(args.source) as src, tqdm(total=100, unit="%", disable=src.frame_count is None) as bar:
+
+        def step(fraction: float) -> None:
+            bar.update(round(fraction * 100) - bar.n)
+
+        t, x, info = track_recording(src, args.calibration, tracker, step, max_ray_gap=args.max_ray_gap)
+    for key, value in info.summary().items():
+        print(f"{key}: {value}")
+    if args.csv is not None:
+        with args.csv.open("w", newline="") as fh:
+            w = csv.writer(fh, lineterminator="\n")
+            w.writerow(["t", "x", "y", "z"])
+            for ti, xi in zip(t, x, strict=True):
+                w.writerow([f"{ti:.6f}", *(f"{v:.6f}" for v in xi)])
+        print(f"wrote {len(t)} points (t s, x y z m, robot frame) to {args.csv}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m dmpd.vision", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+    ff = sub.add_parser("first-frame", help="write the first left frame as PNG (to choose the sample region)")
+    ff.add_argument("source")
+    ff.add_argument("png", type=Path)
+    ff.set_defaults(func=_cmd_first_frame)
+    rec = sub.add_parser("record", help="write a source as a recording directory (lossless PNG)")
+    rec.add_argument("source")
+    rec.add_argument("out", type=Path, help="new or empty directory")
+    rec.add_argument("--seconds", type=float, help="stop after this much source time (live cameras)")
+    rec.add_argument("--frames", type=int, help="stop after this many pairs")
+    rec.add_argument("--calibration", type=Path, help="calibration YAML to copy in (default: the source's)")
+    rec.set_defaults(func=_cmd_record)
+    tr = sub.add_parser("track", help="track the ball and reconstruct its path in the robot frame")
+    tr.add_argument("source")
+    tr.add_argument("--sample", type=parse_region, help="X,Y,W,H inside the ball in the first left frame")
+    tr.add_argument("--hsv", type=int, nargs=6, metavar="N", help="H S V lower then H S V upper thresholds")
+    tr.add_argument("--calibration", type=Path, help="calibration YAML (default: the recording's)")
+    tr.add_argument("--max-ray-gap", type=float, default=0.01, help="outlier threshold in metres (0.01)")
+    tr.add_argument("--csv", type=Path, help="write t,x,y,z here")
+    tr.set_defaults(func=_cmd_track)
+    args = ap.parse_args(argv)
+    try:
+        return args.func(args)
+    except VisionError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
