@@ -188,6 +188,7 @@ def _board(text: str) -> tuple[int, int]:
 
 
 def parse_region(text: str) -> tuple[int, int, int, int]:
+    """Parse ``X,Y,W,H`` (pixels) for argparse."""
     try:
         x, y, w, h = (int(v) for v in text.split(","))
     except ValueError:
