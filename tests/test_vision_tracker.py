@@ -126,6 +126,20 @@ def test_a_larger_red_shoe_does_not_capture_the_track_through_an_occlusion() -> 
     assert tracker.lost_frames == 0
 
 
+def test_a_round_red_object_elsewhere_does_not_capture_the_track_while_the_ball_is_hidden() -> None:
+    bg = _disc(_canvas(), (270.0, 200.0), 14)  # a second red ball, larger, far from the path
+    th = HsvThresholds((170, 100, 60), (8, 255, 255))
+    path = [(50.0 + 6.0 * k, 60.0 + 3.0 * k) for k in range(10)]
+    hidden = {4, 5, 6}
+    tracker = BallTracker(th, initial_centre=path[0])
+    for k, c in enumerate(path):
+        det = tracker.track(bg if k in hidden else _disc(bg, c, 10))
+        if k in hidden:
+            assert not det.found, f"frame {k}: the other red ball was taken"
+        else:
+            assert det.found and np.hypot(det.centre[0] - c[0], det.centre[1] - c[1]) < 0.1, k
+
+
 def test_without_a_prior_the_round_ball_wins_over_a_larger_shoe() -> None:
     img = _disc(_shoe(_canvas(), (80, 60), (50, 18)), (230.0, 170.0), 9)
     det = BallTracker(HsvThresholds((170, 100, 60), (8, 255, 255))).track(img)

@@ -22,9 +22,11 @@ from the central second moments, ``lambda_1 >= lambda_2`` the eigenvalues of the
     fill      = m00 / (4 pi sqrt(lambda_1 lambda_2))   (1 for a filled ellipse, < 1 for ragged shapes)
     quality   = roundness * min(fill, 1)
 
-and a blob is a candidate when ``quality >= min_quality`` and, while the last area is remembered, its area
-is within a factor ``max_area_ratio`` of it. After ``max_lost`` consecutive lost frames that memory expires
-(the ball may come back at another distance) and any round blob of at least ``min_area`` is accepted.
+and a blob is a candidate when ``quality >= min_quality`` and, while the track is remembered, its area is
+within a factor ``max_area_ratio`` of the last one and its centre within ``(2 + lost) * half`` pixels of
+where the ball vanished (``lost`` the number of frames lost so far, ``half`` the window's half-size). After
+``max_lost`` consecutive lost frames that memory expires (the ball may come back elsewhere, at another
+distance) and any round blob of at least ``min_area`` is accepted.
 A half-occluded ball has roundness ~0.53 and is rejected: its centroid would be biased.
 
 Colour thresholds come from a sample region inside the ball in the first left frame (robust percentiles of
@@ -230,6 +232,7 @@ class BallTracker:
         """Find the ball in one BGR frame and update the track."""
         H, W = frame_bgr.shape[:2]
         det = LOST
+        near, gate = None, math.inf
         if self._last is not None:
             cx, cy = self._last
             if self._prev is not None:
@@ -244,8 +247,11 @@ class BallTracker:
             )
             if window[2] - window[0] > 2 and window[3] - window[1] > 2:
                 det = self._search_window(frame_bgr, window)
+            # while the track is remembered the ball is sought near where it vanished, within a gate
+            # growing with every lost frame, so a same-coloured object elsewhere cannot take over
+            near, gate = (cx, cy), half * (2.0 + self._lost)
         if not det.found:
-            det = self._search_full(frame_bgr)
+            det = self._search_full(frame_bgr, near, gate)
         if det.found:
             self._prev = self._last if self._lost == 0 and self._area is not None else None
             self._last = det.centre
@@ -271,12 +277,16 @@ class BallTracker:
             det, _ = self._search(frame[y0:y1, x0:x1], x0, y0)
         return det
 
-    def _search_full(self, frame: NDArray[np.uint8]) -> Detection:
+    def _search_full(
+        self, frame: NDArray[np.uint8], near: tuple[float, float] | None, gate: float
+    ) -> Detection:
         """Full-frame search on the half-resolution image (a quarter of the pixels), then the candidate is
-        measured at full resolution in a window around it."""
+        measured at full resolution in a window around it. With ``near``, only blobs whose centre is within
+        ``gate`` pixels of it are candidates."""
         H, W = frame.shape[:2]
         coarse = cv2.resize(frame, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
-        det, box = self._search(coarse, 0, 0, scale=2)
+        near_coarse = None if near is None else (near[0] / 2.0, near[1] / 2.0)
+        det, box = self._search(coarse, 0, 0, scale=2, near=near_coarse, gate=gate / 2.0)
         if not det.found:
             return LOST
         m = self.params.window_margin
@@ -290,15 +300,23 @@ class BallTracker:
         return replace(det, full_frame=True) if det.found else LOST
 
     def _search(
-        self, roi: NDArray[np.uint8], x0: int, y0: int, *, scale: int = 1
+        self,
+        roi: NDArray[np.uint8],
+        x0: int,
+        y0: int,
+        *,
+        scale: int = 1,
+        near: tuple[float, float] | None = None,
+        gate: float = math.inf,
     ) -> tuple[Detection, tuple[int, int, int, int]]:
         """Steps 2-7 in ``roi`` (offset x0, y0; ``scale`` = pixels of the full image per roi pixel, for the
-        size checks): the detection and the blob's box (x0, y0, x1, y1) in roi coordinates plus offset."""
+        size checks; blobs farther than ``gate`` from ``near`` are skipped): the detection and the blob's
+        box (x0, y0, x1, y1) in roi coordinates plus offset."""
         hsv = cv2.cvtColor(roi, cv2.COLOR_BGR2HSV)
         mask = self.thresholds.mask(hsv)
         if self.params.closing_radius > 0:
             mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._kernel)
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
         if n <= 1:
             return LOST, _NO_BOX
         areas = stats[1:, cv2.CC_STAT_AREA]
@@ -310,6 +328,11 @@ class BallTracker:
                 break
             if self._area is not None and not (
                 1.0 / p.max_area_ratio <= area / self._area <= p.max_area_ratio
+            ):
+                continue
+            if (
+                near is not None
+                and math.hypot(x0 + centroids[k, 0] - near[0], y0 + centroids[k, 1] - near[1]) > gate
             ):
                 continue
             bx, by, bw, bh = (int(v) for v in stats[k, :4])
