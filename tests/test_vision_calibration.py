@@ -8,11 +8,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from dmpd.vision import CalibrationError, StereoRig, calibrate_robot, calibrate_stereo, fit_camera_to_robot
 from dmpd.vision.calibrate import main
 from dmpd.vision.render import ChessboardRenderer, demo_rig
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 BOARD = (9, 6)
 SQUARE = 0.03

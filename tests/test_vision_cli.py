@@ -8,6 +8,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
 from dmpd.vision import DEMO_SAMPLE_REGION, demo_recording, open_source
 from dmpd.vision.__main__ import main
 

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
 from dmpd.vision import DEMO_SAMPLE_REGION, BallTracker, StereoRig, demo_recording, open_source
 from dmpd.vision.render import DEMO_GOAL, DEMO_START, demo_path, irregular_times, main
 

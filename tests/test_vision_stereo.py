@@ -7,10 +7,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from dmpd.vision import CalibrationError, StereoRig
-from dmpd.vision.render import demo_rig
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+from dmpd.vision import CalibrationError, StereoRig
+from dmpd.vision.render import demo_rig
 
 RIG = demo_rig(640, 480)
 

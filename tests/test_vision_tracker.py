@@ -5,10 +5,11 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from dmpd.vision import BallTracker, HsvThresholds, TrackerParams, VisionError
-from dmpd.vision.render import Renderer, Scene, demo_path, demo_rig
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+from dmpd.vision import BallTracker, HsvThresholds, TrackerParams, VisionError
+from dmpd.vision.render import Renderer, Scene, demo_path, demo_rig
 
 RED = (40, 35, 205)  # BGR, hue ~178 in OpenCV units
 SS = 8
