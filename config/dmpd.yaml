@@ -30,6 +30,8 @@ robot:
   lost_after: 5
   # Mxt filter time constant of the simulated controller, ms
   filter_ms: 10
+  # melfa: first of 16 output bits carrying the controller's error number (docs/melfa.md); null: not read
+  alarm_bit_top: null
 limits:
   # max Cartesian velocity per axis, m/s
   velocity: [0.25, 0.25, 0.25]

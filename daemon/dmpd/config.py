@@ -78,6 +78,12 @@ class RobotConfig:
     cycle: float = _opt(0.0071, "control cycle in s: 0.0071 (CRn-500, CR750/CR800-Q), 0.0035 (CR800-R/D)")
     lost_after: int = _opt(5, "consecutive missing replies that make a lost link", _range(1, 1000))
     filter_ms: int = _opt(10, "Mxt filter time constant of the simulated controller, ms", _range(0, 1000))
+    alarm_bit_top: int | None = _opt(
+        None,
+        "melfa: first of 16 output bits carrying the controller's error number (docs/melfa.md); "
+        "null: not read",
+        _range(0, 32767),
+    )
 
 
 @dataclass(frozen=True)
