@@ -1,0 +1,351 @@
+"""Online integration of a DMP, one call per control cycle, allocating nothing per step.
+
+State per dimension: position x and velocity xd = dx/dt (= v / tau). With the input
+
+    u = K (g - (g - x0) s + f(s)) + p(x, v)
+
+the transformation system is linear in (x, xd):  ``ddx = (u - K x - D tau xd) / tau^2``. Over one cycle
+of length h the phase follows its exact solution ``s1 = s0 exp(-alpha h / (tau (1 + a_e e^2)))`` (the
+tracking error e is held over the cycle), the goal filter its exact solution
+``g = g_target + (g0 - g_target) exp(-alpha_g h / tau)``, and u is taken linear in time between its
+values at the two ends of the cycle (first-order hold). The linear system is then solved exactly:
+
+    [x1, xd1] = Phi [x0, xd0] + Gamma_a u0 + Gamma_b (u1 - u0) / h,
+
+with Phi, Gamma_a, Gamma_b read off ``expm(h [[A, B, 0], [0, 0, 1], [0, 0, 0]])``. The only error left is
+the curvature of u within one cycle (O(h^2) globally, tiny because u varies on the basis time scale); it
+is measured against a 0.1 ms reference in bench/bench_dmp.py. The phase is a state, never recomputed
+from elapsed time, so phase stopping and tau changes compose.
+
+Everything one cycle needs is packed into one vector ``V = [x, xd, xdd, u, psi', g_target, e, s(x0-g), p/K]``
+(``psi' = s psi / sum psi``, ``e = g - g_target``): the inputs at the end of the cycle are written into V,
+then one matrix product ``G V`` gives the new x, xd, xdd and u, copied back into V's head (x, xd, xdd are
+views of it). A change of tau or dt recomputes G (that call allocates).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from dmpd.dmp.coupling import obstacle_term
+
+DEFAULT_DT = 0.0071  # MELFA CRn-500 real-time cycle, seconds
+
+
+def _expm(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Matrix exponential by scaling and squaring with a Taylor series (small, well-scaled matrices)."""
+    norm = float(np.abs(a).sum(axis=1).max())
+    squarings = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
+    scaled = a / 2.0**squarings
+    result = np.eye(a.shape[0])
+    term = np.eye(a.shape[0])
+    for k in range(1, 18):
+        term = term @ scaled / k
+        result = result + term
+    for _ in range(squarings):
+        result = result @ result
+    return result
+
+
+def discretise(K: float, D: float, tau: float, h: float) -> NDArray[np.float64]:
+    """Exact first-order-hold map ``(x0, xd0, u0, u1) -> (x1, xd1, xdd1)`` for one dimension, shape (3, 4)."""
+    aug = np.zeros((4, 4))
+    aug[0, 1] = 1.0
+    aug[1, 0] = -K / tau**2
+    aug[1, 1] = -D / tau
+    aug[1, 2] = 1.0 / tau**2
+    aug[2, 3] = 1.0
+    e = _expm(aug * h)
+    m = np.zeros((3, 4))
+    m[:2, :2] = e[:2, :2]
+    m[:2, 2] = e[:2, 2] - e[:2, 3] / h
+    m[:2, 3] = e[:2, 3] / h
+    m[2] = -K / tau**2 * m[0] - D / tau * m[1]
+    m[2, 3] += 1.0 / tau**2
+    return m
+
+
+def _vector(value: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (n,):
+        raise ValueError(f"{name}: expected shape ({n},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: must be finite, got {arr.tolist()}")
+    return arr.copy()
+
+
+def _positive(value: float, name: str) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: must be a number, got {value!r}") from None
+    if not (math.isfinite(out) and out > 0.0):
+        raise ValueError(f"{name}: must be finite and > 0, got {value!r}")
+    return out
+
+
+class _Slots:
+    """Named views into the packed cycle vector (see the module docstring)."""
+
+    __slots__ = ("buf", "e", "gt", "head", "pk", "psi", "sd", "u")
+
+    def __init__(self, n: int, m: int) -> None:
+        self.buf = np.zeros(8 * n + m)
+        self.head = self.buf[: 4 * n]
+        self.u = self.buf[3 * n : 4 * n]
+        self.psi = self.buf[4 * n : 4 * n + m]
+        self.gt = self.buf[4 * n + m : 5 * n + m]
+        self.e = self.buf[5 * n + m : 6 * n + m]
+        self.sd = self.buf[6 * n + m : 7 * n + m]
+        self.pk = self.buf[7 * n + m : 8 * n + m]
+
+
+class Integrator:
+    """Steps a learned motion online; see docs/ARCHITECTURE.md ("Online integrator").
+
+    ``motion`` needs ``weights (n, M)``, ``K (n,)``, ``D (n,)``, ``alpha``, ``basis``, ``x0``, ``g``, ``tau``.
+
+    Keyword parameters: ``goal_rate`` alpha_g of the goal filter ``tau dg/dt = alpha_g (g_target - g)``;
+    ``a_e`` (m^-2) of phase stopping; ``gamma``, ``beta``, ``obstacle_range`` of the obstacle term;
+    ``position_tolerance`` (m) and ``velocity_tolerance`` (m/s) that define `finished` once the phase has
+    run its course (progress 1).
+    """
+
+    def __init__(
+        self,
+        motion: Any,
+        dt: float = DEFAULT_DT,
+        *,
+        goal_rate: float = 12.0,
+        a_e: float = 1.0e4,
+        gamma: float = 1000.0,
+        beta: float = 20.0 / math.pi,
+        obstacle_range: float | None = None,
+        position_tolerance: float = 5e-4,
+        velocity_tolerance: float = 1e-3,
+    ) -> None:
+        w = np.asarray(motion.weights, dtype=float)
+        if w.ndim != 2:
+            raise ValueError(f"motion.weights: expected (n_dims, n_bases), got shape {w.shape}")
+        n, m = w.shape
+        self._n, self._m = n, m
+        self._K = _vector(motion.K, n, "motion.K")
+        self._D = _vector(motion.D, n, "motion.D")
+        self._alpha = _positive(motion.alpha, "motion.alpha")
+        self._motion_tau = _positive(motion.tau, "motion.tau")
+        self._motion_x0 = _vector(motion.x0, n, "motion.x0")
+        self._motion_g = _vector(motion.g, n, "motion.g")
+        centres = np.asarray(motion.basis.centres, dtype=float)
+        widths = np.asarray(motion.basis.widths, dtype=float)
+        if centres.shape != (m,) or widths.shape != (m,):
+            raise ValueError(f"motion.basis: {centres.size} centres for {m} weights per dimension")
+        self._dt = _positive(dt, "dt")
+        self._goal_rate = _positive(goal_rate, "goal_rate")
+        if not (math.isfinite(a_e) and a_e >= 0.0):
+            raise ValueError(f"a_e: must be finite and >= 0, got {a_e!r}")
+        self._a_e = float(a_e)
+        self._gamma, self._beta = float(gamma), float(beta)
+        self._obstacle_range = None if obstacle_range is None else _positive(obstacle_range, "obstacle_range")
+        self._pos_tol = _positive(position_tolerance, "position_tolerance")
+        self._vel_tol = _positive(velocity_tolerance, "velocity_tolerance")
+
+        # exponent of psi_i as a polynomial in s: -h c^2 + 2 h c s - h s^2
+        self._poly = np.stack([-widths * centres**2, 2.0 * widths * centres, -widths], axis=1)
+        self._q = np.ones(3)
+        self._c_min = float(centres.min())
+        self._exponent = np.zeros(m)
+        self._ones = np.ones(m)
+
+        self._kw = self._K[:, None] * w  # K_d w_di
+        self._G = np.zeros((4 * n, 8 * n + m))
+        self._v = _Slots(n, m)
+        self._out = np.zeros(4 * n)
+        self.x = self._v.buf[:n]
+        self.xd = self._v.buf[n : 2 * n]
+        self.xdd = self._v.buf[2 * n : 3 * n]
+        self._g_target = self._motion_g.copy()
+        self._x0 = self._motion_x0.copy()
+        self._x0_minus_gt = np.zeros(n)
+        self._obstacles = np.zeros((0, 3))
+        self._s = 1.0
+        self._t = 0.0
+        self._tau = self._motion_tau
+        self.start()
+
+    # -- configuration -------------------------------------------------------------------------------------
+    def _discretise(self) -> None:
+        """Recompute G, the phase decay and the goal-filter factor for the current tau and dt."""
+        n, m = self._n, self._m
+        G = np.zeros_like(self._G)
+        psi0, gt0, e0, sd0, pk0 = 4 * n, 4 * n + m, 5 * n + m, 6 * n + m, 7 * n + m
+        for d in range(n):
+            md = discretise(self._K[d], self._D[d], self._tau, self._dt)
+            rows = [(k * n + d, md[k]) for k in range(3)] + [(3 * n + d, np.array([0.0, 0.0, 0.0, 1.0]))]
+            for row, coef in rows:
+                G[row, d] = coef[0]
+                G[row, n + d] = coef[1]
+                G[row, 3 * n + d] = coef[2]
+                G[row, psi0 : psi0 + m] = coef[3] * self._kw[d]
+                for col in (gt0, e0, sd0, pk0):
+                    G[row, col + d] = coef[3] * self._K[d]
+        np.copyto(self._G, G)
+        self._decay = math.exp(-self._alpha * self._dt / self._tau)
+        self._goal_decay = math.exp(-self._goal_rate * self._dt / self._tau)
+
+    def _inputs(self, slots: _Slots, s: float) -> None:
+        """Fill psi', s (x0 - g) and p/K of ``slots`` for phase ``s`` (its e must already be set).
+
+        Reads the state x, xd still in ``slots`` (the obstacle term uses the start of the cycle)."""
+        s_eval = s if s > self._c_min else self._c_min
+        q = self._q
+        q[1] = s_eval
+        q[2] = s_eval * s_eval
+        np.dot(self._poly, q, out=self._exponent)
+        np.exp(self._exponent, out=slots.psi)
+        np.multiply(slots.psi, s / np.dot(self._ones, slots.psi), out=slots.psi)
+        np.subtract(self._x0_minus_gt, slots.e, out=slots.sd)
+        np.multiply(slots.sd, s, out=slots.sd)
+        if self._obstacles.shape[0]:
+            p = obstacle_term(
+                self.x, self._tau * self.xd, self._obstacles, self._gamma, self._beta, self._obstacle_range
+            )
+            np.divide(p, self._K, out=slots.pk)
+
+    def start(
+        self,
+        x0: ArrayLike | None = None,
+        v0: ArrayLike | None = None,
+        goal: ArrayLike | None = None,
+        tau: float | None = None,
+    ) -> None:
+        """Begin at ``x0`` (default motion.x0) with velocity ``v0`` (m/s, default rest), towards ``goal``
+        (default motion.g, unfiltered) over ``tau`` seconds (default motion.tau). Phase 1, t = 0.
+
+        ``x0`` is also the start that the ``(g - x0) s`` term refers to; sequencing passes the previous
+        motion's x and xd here.
+        """
+        n = self._n
+        x0_arr = self._motion_x0 if x0 is None else _vector(x0, n, "x0")
+        v0_arr = np.zeros(n) if v0 is None else _vector(v0, n, "v0")
+        goal_arr = self._motion_g if goal is None else _vector(goal, n, "goal")
+        tau_val = self._motion_tau if tau is None else _positive(tau, "tau")
+        self._tau = tau_val
+        self._discretise()
+        np.copyto(self._x0, x0_arr)
+        np.copyto(self._g_target, goal_arr)
+        np.subtract(self._x0, self._g_target, out=self._x0_minus_gt)
+        self._s, self._t = 1.0, 0.0
+        v = self._v
+        v.buf[:] = 0.0
+        v.gt[:] = goal_arr
+        np.copyto(self.x, x0_arr)
+        np.copyto(self.xd, v0_arr)
+        self._inputs(v, 1.0)
+        np.dot(self._G[3 * n :], v.buf, out=v.u)
+        self.xdd[:] = (v.u - self._K * x0_arr - self._D * tau_val * v0_arr) / tau_val**2
+
+    def set_goal(self, g: ArrayLike) -> None:
+        """New target of the goal filter; the DMP's goal follows it from its current value."""
+        new = _vector(g, self._n, "goal")
+        v = self._v
+        current_goal = self._g_target + v.e
+        np.copyto(self._g_target, new)
+        np.copyto(v.gt, new)
+        np.subtract(current_goal, new, out=v.e)
+        np.subtract(self._x0, new, out=self._x0_minus_gt)
+
+    def set_tau(self, tau: float) -> None:
+        """New duration in seconds; position, velocity and phase carry on (the velocity does not jump)."""
+        self._tau = _positive(tau, "tau")
+        self._discretise()
+
+    def set_obstacles(self, pts: ArrayLike) -> None:
+        """Point obstacles ``(m, 3)`` in metres; ``m = 0`` clears them."""
+        arr = np.asarray(pts, dtype=float)
+        if arr.size == 0:
+            arr = np.zeros((0, 3))
+        if arr.ndim != 2 or arr.shape[1] != 3:
+            raise ValueError(f"obstacles: expected shape (m, 3), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError("obstacles: must be finite")
+        if arr.shape[0] and self._n != 3:
+            raise ValueError(f"obstacles: need a 3-D motion, this one has {self._n} dimensions")
+        self._obstacles = arr.copy()
+        if arr.shape[0] == 0:
+            self._v.pk[:] = 0.0
+
+    # -- the cycle -----------------------------------------------------------------------------------------
+    def step(self, tracking_error: float = 0.0, dt: float | None = None) -> None:
+        """Advance one cycle of ``dt`` seconds (default: the constructor's). ``tracking_error`` (m) is
+        ``|x_cmd - x_dmp|`` and slows the phase (phase stopping). Updates x, xd, xdd in place.
+        A ``dt`` different from the last one recomputes the discretisation (allocates once)."""
+        if dt is not None and dt != self._dt:
+            self._dt = _positive(dt, "dt")
+            self._discretise()
+        if tracking_error:
+            factor = 1.0 + self._a_e * tracking_error * tracking_error
+            s1 = self._s * math.exp(-self._alpha * self._dt / (self._tau * factor))
+        else:
+            s1 = self._s * self._decay
+        v = self._v
+        np.multiply(v.e, self._goal_decay, out=v.e)
+        self._inputs(v, s1)
+        np.dot(self._G, v.buf, out=self._out)
+        np.copyto(v.head, self._out)
+        self._s = s1
+        self._t += self._dt
+
+    # -- read-outs -----------------------------------------------------------------------------------------
+    @property
+    def s(self) -> float:
+        """Phase in (0, 1]."""
+        return self._s
+
+    @property
+    def t(self) -> float:
+        """Seconds integrated since `start`."""
+        return self._t
+
+    @property
+    def tau(self) -> float:
+        """Current duration in seconds."""
+        return self._tau
+
+    @property
+    def dt(self) -> float:
+        """Current cycle length in seconds."""
+        return self._dt
+
+    @property
+    def goal(self) -> NDArray[np.float64]:
+        """The filtered goal g the DMP is pulled to now (a copy)."""
+        return self._g_target + self._v.e
+
+    @property
+    def goal_target(self) -> NDArray[np.float64]:
+        """The goal last given to `set_goal` or `start` (a copy)."""
+        return self._g_target.copy()
+
+    @property
+    def start_position(self) -> NDArray[np.float64]:
+        """x0 of the ``(g - x0) s`` term (a copy)."""
+        return self._x0.copy()
+
+    @property
+    def progress(self) -> float:
+        """Phase progress ``-ln(s) / alpha`` clipped to [0, 1]: 1 once the phase reached s(tau)."""
+        return min(1.0, -math.log(self._s) / self._alpha)
+
+    @property
+    def finished(self) -> bool:
+        """Phase done, at the goal target within position_tolerance and slower than velocity_tolerance."""
+        if self.progress < 1.0:
+            return False
+        err = self.x - self._g_target
+        return math.sqrt(float(err @ err)) <= self._pos_tol and math.sqrt(float(self.xd @ self.xd)) <= (
+            self._vel_tol
+        )

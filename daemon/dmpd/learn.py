@@ -1,0 +1,393 @@
+"""From demonstrations (timestamps and points) to a `Motion`, and back (reproduction, recognition).
+
+Pipeline of `clean` (each step on the real, irregular timestamps; a 15 Hz camera with gaps):
+
+1. outliers: a point far from the running median of its neighbours (window 5) is dropped, then a point far
+   from a first smoothing spline; "far" is ``max(outlier_sigmas * 1.4826 * MAD, outlier_floor)``;
+2. smoothing: one cubic smoothing spline per axis (scipy ``make_smoothing_spline``, penalty by generalised
+   cross-validation), so velocity and acceleration are the spline's derivatives, not differences of noise;
+3. rest at both ends: the movement runs from the first to the last instant the spline's speed exceeds
+   ``rest_speed_fraction`` of its peak, extended outwards to the neighbouring speed minima (the true
+   starts of the movement, below the noise floor of the threshold);
+4. the cleaned movement is sampled on a uniform grid from t = 0 (duration = tau of the motion).
+
+`learn` then builds the target of DESIGN.md, ``f_target = (tau^2 ddx + D tau dx)/K - (g - x) + (g - x0) s``,
+stacks the rows of all demonstrations (each with its own tau, x0 and g) and solves the ridge problem of
+`dmpd.dmp.fit_weights`. The fit report replays the motion with the online integrator at the control cycle
+and compares with each cleaned demonstration.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.interpolate import make_smoothing_spline
+from scipy.ndimage import median_filter
+
+from dmpd.dmp import Integrator, alpha_for_final_phase, design_matrix, fit_weights, forcing_target, make_basis
+from dmpd.dmp.integrator import DEFAULT_DT
+from dmpd.motion import Motion
+
+MIN_SAMPLES = 8
+DEFAULT_K = 150.0
+AUTO_BASIS_COUNTS = (4, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 60, 80, 100)
+
+
+@dataclass(frozen=True, eq=False)
+class Demonstration:
+    """One demonstration: sample times ``t`` (N,) in seconds, strictly increasing, and points ``x`` (N, d)."""
+
+    t: NDArray[np.float64]
+    x: NDArray[np.float64]
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        try:
+            t = np.array(self.t, dtype=float)
+            x = np.array(self.x, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError("demonstration: t and x must be numeric arrays") from None
+        if t.ndim != 1:
+            raise ValueError(f"demonstration.t: expected shape (N,), got {t.shape}")
+        if x.ndim != 2 or x.shape[0] != t.shape[0] or x.shape[1] < 1:
+            raise ValueError(f"demonstration.x: expected shape ({t.shape[0]}, n_dims), got {x.shape}")
+        if t.shape[0] < MIN_SAMPLES:
+            raise ValueError(f"demonstration: {t.shape[0]} samples, at least {MIN_SAMPLES} are needed")
+        if not np.all(np.isfinite(t)):
+            raise ValueError("demonstration.t: contains NaN or inf")
+        if not np.all(np.isfinite(x)):
+            bad = int(np.flatnonzero(~np.all(np.isfinite(x), axis=1))[0])
+            raise ValueError(f"demonstration.x: contains NaN or inf (first at sample {bad})")
+        steps = np.diff(t)
+        if np.any(steps <= 0.0):
+            bad = int(np.flatnonzero(steps <= 0.0)[0])
+            raise ValueError(
+                f"demonstration.t: timestamps must be strictly increasing (t[{bad + 1}] = {t[bad + 1]!r} "
+                f"after t[{bad}] = {t[bad]!r})"
+            )
+        t.setflags(write=False)
+        x.setflags(write=False)
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "x", x)
+
+    @property
+    def n_dims(self) -> int:
+        """Number of dimensions of the points."""
+        return int(self.x.shape[1])
+
+
+@dataclass(frozen=True, eq=False)
+class CleanDemo:
+    """A cleaned movement on a uniform grid from t = 0: positions, velocities, accelerations."""
+
+    t: NDArray[np.float64]
+    x: NDArray[np.float64]
+    xd: NDArray[np.float64]
+    xdd: NDArray[np.float64]
+    t_start: float  # where the movement starts on the demonstration's clock
+    kept: NDArray[np.bool_]  # raw samples that survived outlier rejection
+
+    @property
+    def duration(self) -> float:
+        """Duration of the movement in seconds (the motion's tau)."""
+        return float(self.t[-1])
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """An offline reproduction: times (N,), phase (N,), positions, velocities, accelerations (N, d)."""
+
+    t: NDArray[np.float64]
+    s: NDArray[np.float64]
+    x: NDArray[np.float64]
+    xd: NDArray[np.float64]
+    xdd: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Match:
+    """One entry of `recognize`'s ranking: shape distance (0 = identical shape; RMS of unit-RMS shapes)."""
+
+    name: str
+    distance: float
+
+
+def _splines(t: NDArray[np.float64], x: NDArray[np.float64]) -> list[Any]:
+    return [make_smoothing_spline(t, x[:, d]) for d in range(x.shape[1])]
+
+
+def _evaluate(splines: list[Any], t: NDArray[np.float64], nu: int = 0) -> NDArray[np.float64]:
+    return np.stack([sp(t, nu) for sp in splines], axis=1)
+
+
+def _far(residual: NDArray[np.float64], sigmas: float, floor: float) -> NDArray[np.bool_]:
+    mad = float(np.median(residual))
+    return residual > max(sigmas * 1.4826 * mad, floor)
+
+
+def clean(
+    demo: Demonstration,
+    *,
+    outlier_sigmas: float = 6.0,
+    outlier_floor: float = 0.003,
+    rest_speed_fraction: float = 0.03,
+    min_travel: float = 0.005,
+    grid_step: float = 0.005,
+) -> CleanDemo:
+    """Reject outliers, smooth, trim the rest at both ends; see the module docstring.
+
+    Raises ValueError when too few samples survive or the demonstration does not move ``min_travel`` m.
+    """
+    t, x = demo.t, demo.x
+    kept = ~_far(
+        np.linalg.norm(x - median_filter(x, size=(5, 1), mode="nearest"), axis=1),
+        outlier_sigmas,
+        outlier_floor,
+    )
+    if kept.sum() < MIN_SAMPLES:
+        raise ValueError(
+            f"demonstration: {int(kept.sum())} samples left after outlier rejection, "
+            f"at least {MIN_SAMPLES} are needed"
+        )
+    splines = _splines(t[kept], x[kept])
+    residual = np.linalg.norm(x - _evaluate(splines, t), axis=1)
+    second = kept & ~_far(residual, outlier_sigmas, outlier_floor) | (kept & (residual <= outlier_floor))
+    if second.sum() >= MIN_SAMPLES and second.sum() < kept.sum():
+        kept = second
+        splines = _splines(t[kept], x[kept])
+
+    t_first, t_last = float(t[kept][0]), float(t[kept][-1])
+    dense = np.linspace(t_first, t_last, max(math.ceil((t_last - t_first) / grid_step) + 1, 50))
+    pos = _evaluate(splines, dense)
+    travel = float(np.max(np.linalg.norm(pos - pos[0], axis=1)))
+    if travel < min_travel:
+        raise ValueError(
+            f"demonstration does not move: it travels {travel * 1000:.2f} mm, at least "
+            f"{min_travel * 1000:.1f} mm are needed"
+        )
+    speed = np.linalg.norm(_evaluate(splines, dense, 1), axis=1)
+    moving = np.flatnonzero(speed > rest_speed_fraction * speed.max())
+    i0, i1 = int(moving[0]), int(moving[-1])
+    while i0 > 0 and speed[i0 - 1] < speed[i0]:
+        i0 -= 1
+    while i1 < speed.size - 1 and speed[i1 + 1] < speed[i1]:
+        i1 += 1
+    t0, t1 = float(dense[i0]), float(dense[i1])
+    n_grid = max(math.ceil((t1 - t0) / grid_step) + 1, 50)
+    grid = np.linspace(t0, t1, n_grid)
+    return CleanDemo(
+        t=grid - t0,
+        x=_evaluate(splines, grid),
+        xd=_evaluate(splines, grid, 1),
+        xdd=_evaluate(splines, grid, 2),
+        t_start=t0,
+        kept=kept,
+    )
+
+
+def _per_dim(value: float | ArrayLike, n: int, name: str) -> NDArray[np.float64]:
+    arr = (
+        np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
+        if np.ndim(value) == 0
+        else np.asarray(value, dtype=float)
+    )
+    if arr.shape != (n,):
+        raise ValueError(f"{name}: expected a number or shape ({n},), got shape {np.shape(value)}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: must be finite")
+    return arr
+
+
+def reproduce(
+    motion: Motion,
+    *,
+    x0: ArrayLike | None = None,
+    goal: ArrayLike | None = None,
+    tau: float | None = None,
+    v0: ArrayLike | None = None,
+    dt: float = DEFAULT_DT,
+    duration: float | None = None,
+    **integrator_options: Any,
+) -> Rollout:
+    """Offline rollout with the online `Integrator` (same numbers as the robot would get).
+
+    ``duration`` defaults to tau; the result holds ``round(duration / dt) + 1`` samples from t = 0.
+    """
+    integ = Integrator(motion, dt=dt, **integrator_options)
+    integ.start(x0=x0, v0=v0, goal=goal, tau=tau)
+    total = integ.tau if duration is None else float(duration)
+    if not (math.isfinite(total) and total > 0.0):
+        raise ValueError(f"duration: must be finite and > 0, got {duration!r}")
+    steps = round(total / dt)
+    n = motion.n_dims
+    xs, xds, xdds = np.empty((steps + 1, n)), np.empty((steps + 1, n)), np.empty((steps + 1, n))
+    ss, ts = np.empty(steps + 1), np.empty(steps + 1)
+    for k in range(steps + 1):
+        if k:
+            integ.step()
+        xs[k], xds[k], xdds[k] = integ.x, integ.xd, integ.xdd
+        ss[k], ts[k] = integ.s, integ.t
+    return Rollout(ts, ss, xs, xds, xdds)
+
+
+def _fit_errors(motion: Motion, cleaned: Sequence[CleanDemo], dt: float) -> tuple[float, float]:
+    """RMSE and max Euclidean error of the reproduction against each cleaned demo (all samples pooled)."""
+    sq: list[NDArray[np.float64]] = []
+    for c in cleaned:
+        roll = reproduce(motion, x0=c.x[0], goal=c.x[-1], tau=c.duration, dt=dt, duration=c.duration)
+        rep = np.stack([np.interp(c.t, roll.t, roll.x[:, d]) for d in range(motion.n_dims)], axis=1)
+        sq.append(np.sum((rep - c.x) ** 2, axis=1))
+    pooled = np.concatenate(sq)
+    return float(np.sqrt(pooled.mean())), float(np.sqrt(pooled.max()))
+
+
+def learn(
+    demos: Demonstration | Sequence[Demonstration],
+    name: str,
+    *,
+    n_bases: int | None = None,
+    tolerance: float = 2e-4,
+    K: float | ArrayLike = DEFAULT_K,
+    D: float | ArrayLike | None = None,
+    s_end: float = 0.01,
+    spacing: str = "time",
+    width: float | None = None,
+    ridge: float = 1e-8,
+    dt: float = DEFAULT_DT,
+    source: str = "",
+    **clean_options: Any,
+) -> Motion:
+    """Learn one motion from one or several demonstrations of it.
+
+    ``n_bases=None`` picks the smallest count of `AUTO_BASIS_COUNTS` whose reproduction RMSE is within
+    ``tolerance`` metres (else the most accurate). ``K``, ``D`` per dimension or one number (``D``
+    defaults to the critical ``2 sqrt(K)``); ``alpha`` follows from ``s(tau) = s_end``. The motion's x0, g
+    and tau are those of the first demonstration; ``fit`` reports rmse and max_error (m, reproduction
+    at ``dt`` against the cleaned demos), n_bases, n_demos, n_samples, outliers, duration and whether
+    the tolerance was met.
+    """
+    demo_list = [demos] if isinstance(demos, Demonstration) else list(demos)
+    if not demo_list:
+        raise ValueError("demos: at least one demonstration is needed")
+    for i, d in enumerate(demo_list):
+        if not isinstance(d, Demonstration):
+            raise ValueError(f"demos[{i}]: expected a Demonstration, got {type(d).__name__}")
+    n = demo_list[0].n_dims
+    if any(d.n_dims != n for d in demo_list):
+        raise ValueError("demos: all demonstrations must have the same number of dimensions")
+    if not (math.isfinite(tolerance) and tolerance > 0.0):
+        raise ValueError(f"tolerance: must be finite and > 0, got {tolerance!r}")
+    K_arr = _per_dim(K, n, "K")
+    if np.any(K_arr <= 0.0):
+        raise ValueError("K: spring constants must be > 0")
+    D_arr = 2.0 * np.sqrt(K_arr) if D is None else _per_dim(D, n, "D")
+    if np.any(D_arr < 0.0):
+        raise ValueError("D: damping must be >= 0")
+    alpha = alpha_for_final_phase(s_end)
+    cleaned = [clean(d, **clean_options) for d in demo_list]
+    ref = cleaned[0]
+
+    rows_s: list[NDArray[np.float64]] = []
+    rows_f: list[NDArray[np.float64]] = []
+    for c in cleaned:
+        s = np.exp(-alpha * c.t / c.duration)
+        rows_s.append(s)
+        rows_f.append(forcing_target(c.x, c.xd, c.xdd, s, c.duration, K_arr, D_arr, c.x[0], c.x[-1]))
+    s_all, f_all = np.concatenate(rows_s), np.concatenate(rows_f)
+    raw_kept = int(sum(int(c.kept.sum()) for c in cleaned))
+
+    def build(count: int) -> tuple[Motion, float, float]:
+        basis = make_basis(count, alpha, spacing, width)
+        weights = fit_weights(design_matrix(s_all, basis), f_all, ridge)
+        motion = Motion(
+            name=name,
+            weights=weights,
+            K=K_arr,
+            D=D_arr,
+            alpha=alpha,
+            basis=basis,
+            x0=ref.x[0],
+            g=ref.x[-1],
+            tau=ref.duration,
+            source=source,
+        )
+        rmse, max_err = _fit_errors(motion, cleaned, dt)
+        return motion, rmse, max_err
+
+    if n_bases is not None:
+        motion, rmse, max_err = build(n_bases)
+    else:
+        counts = [c for c in AUTO_BASIS_COUNTS if c <= max(raw_kept, AUTO_BASIS_COUNTS[0])]
+        best: tuple[Motion, float, float] | None = None
+        for count in counts:
+            trial = build(count)
+            if best is None or trial[1] < best[1]:
+                best = trial
+            if trial[1] <= tolerance:
+                best = trial
+                break
+        assert best is not None
+        motion, rmse, max_err = best
+    fit = {
+        "rmse": rmse,
+        "max_error": max_err,
+        "n_bases": motion.n_bases,
+        "n_demos": len(cleaned),
+        "n_samples": int(sum(d.t.size for d in demo_list)),
+        "outliers": int(sum(d.t.size for d in demo_list)) - raw_kept,
+        "duration": ref.duration,
+        "tolerance": tolerance,
+        "tolerance_met": bool(rmse <= tolerance),
+        "ridge": ridge,
+        "dt": dt,
+    }
+    return Motion(
+        name=name,
+        weights=motion.weights,
+        K=K_arr,
+        D=D_arr,
+        alpha=alpha,
+        basis=motion.basis,
+        x0=ref.x[0],
+        g=ref.x[-1],
+        tau=ref.duration,
+        fit=fit,
+        source=source,
+    )
+
+
+def _shape(x: NDArray[np.float64], t: NDArray[np.float64], samples: int) -> NDArray[np.float64]:
+    """Resample on normalised time, remove the mean and scale to unit RMS: position, size, duration gone."""
+    u = (t - t[0]) / (t[-1] - t[0])
+    grid = np.linspace(0.0, 1.0, samples)
+    res = np.stack([np.interp(grid, u, x[:, d]) for d in range(x.shape[1])], axis=1)
+    res -= res.mean(axis=0)
+    return res / math.sqrt(float(np.mean(np.sum(res**2, axis=1))))
+
+
+def recognize(
+    demo: Demonstration, motions: Sequence[Motion], *, samples: int = 100, **clean_options: Any
+) -> list[Match]:
+    """Rank ``motions`` by how well their shape matches ``demo``, best (smallest distance) first.
+
+    Both the cleaned demo and each motion's reproduction are resampled on normalised time and brought to
+    zero mean and unit RMS, so position, amplitude and duration do not count; the distance is the RMS of
+    the difference of those shapes (0 for the same shape, about 1.4 for unrelated ones).
+    """
+    if not isinstance(demo, Demonstration):
+        raise ValueError(f"demo: expected a Demonstration, got {type(demo).__name__}")
+    c = clean(demo, **clean_options)
+    target = _shape(c.x, c.t, samples)
+    ranking: list[Match] = []
+    for m in motions:
+        if m.n_dims != demo.n_dims:
+            raise ValueError(f"motions: {m.name!r} has {m.n_dims} dimensions, the demo {demo.n_dims}")
+        roll = reproduce(m, dt=m.tau / (2 * samples))
+        shape = _shape(roll.x, roll.t, samples)
+        ranking.append(Match(m.name, float(np.sqrt(np.mean(np.sum((shape - target) ** 2, axis=1))))))
+    return sorted(ranking, key=lambda match: match.distance)
