@@ -158,7 +158,12 @@ class Integrator:
         self._q = np.ones(3)
         self._c_min = float(centres.min())
         self._exponent = np.zeros(m)
-        self._ones = np.ones(m)
+        self._ones_row = np.ones((1, m))
+        self._psi_sum = np.zeros(1)
+        # 0-d arrays hold the per-cycle scalars: a ufunc given a Python float would allocate a 0-d array
+        self._psi_scale = np.zeros(())
+        self._phase0 = np.zeros(())
+        self._goal_decay = np.zeros(())
 
         self._kw = self._K[:, None] * w  # K_d w_di
         self._G = np.zeros((4 * n, 8 * n + m))
@@ -194,7 +199,7 @@ class Integrator:
                     G[row, col + d] = coef[3] * self._K[d]
         np.copyto(self._G, G)
         self._decay = math.exp(-self._alpha * self._dt / self._tau)
-        self._goal_decay = math.exp(-self._goal_rate * self._dt / self._tau)
+        self._goal_decay.fill(math.exp(-self._goal_rate * self._dt / self._tau))
 
     def _inputs(self, slots: _Slots, s: float) -> None:
         """Fill psi', s (x0 - g) and p/K of ``slots`` for phase ``s`` (its e must already be set).
@@ -206,9 +211,12 @@ class Integrator:
         q[2] = s_eval * s_eval
         np.dot(self._poly, q, out=self._exponent)
         np.exp(self._exponent, out=slots.psi)
-        np.multiply(slots.psi, s / np.dot(self._ones, slots.psi), out=slots.psi)
+        np.dot(self._ones_row, slots.psi, out=self._psi_sum)
+        self._psi_scale.fill(s / self._psi_sum[0])
+        np.multiply(slots.psi, self._psi_scale, out=slots.psi)
         np.subtract(self._x0_minus_gt, slots.e, out=slots.sd)
-        np.multiply(slots.sd, s, out=slots.sd)
+        self._phase0.fill(s)
+        np.multiply(slots.sd, self._phase0, out=slots.sd)
         if self._obstacles.shape[0]:
             p = obstacle_term(
                 self.x, self._tau * self.xd, self._obstacles, self._gamma, self._beta, self._obstacle_range

@@ -1,0 +1,68 @@
+"""One control cycle allocates no arrays: the traced peak memory does not rise during a step."""
+
+import tracemalloc
+
+import numpy as np
+from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis
+from dmpd.motion import Motion
+
+ALPHA = alpha_for_final_phase(0.01)
+# a step may create a few Python floats (24 bytes each); one new (3,) array is 120 bytes
+LIMIT = 100
+
+
+def _integrator() -> Integrator:
+    rng = np.random.default_rng(0)
+    m = Motion(
+        "m",
+        rng.normal(0, 0.05, (3, 25)),
+        [150.0] * 3,
+        [24.0] * 3,
+        ALPHA,
+        make_basis(25, ALPHA),
+        [0.0, 0.0, 0.0],
+        [0.3, 0.1, 0.2],
+        3.5,
+    )
+    return Integrator(m)
+
+
+def _transient_peak(fn, calls: int = 500) -> int:
+    fn()  # warm up
+    tracemalloc.start()
+    try:
+        worst = 0
+        for _ in range(calls):
+            base, _ = tracemalloc.get_traced_memory()
+            tracemalloc.reset_peak()
+            fn()
+            _, peak = tracemalloc.get_traced_memory()
+            worst = max(worst, peak - base)
+    finally:
+        tracemalloc.stop()
+    return worst
+
+
+def test_the_measure_sees_one_small_array():
+    assert _transient_peak(lambda: np.zeros(3)) > LIMIT
+
+
+def test_step_allocates_no_array():
+    integ = _integrator()
+    assert _transient_peak(integ.step) < LIMIT
+
+
+def test_step_with_tracking_error_and_goal_change_allocates_no_array():
+    integ = _integrator()
+    integ.set_goal([0.35, 0.05, 0.25])
+    assert _transient_peak(lambda: integ.step(tracking_error=0.003)) < LIMIT
+
+
+def test_outputs_are_updated_in_place():
+    integ = _integrator()
+    arrays = (integ.x, integ.xd, integ.xdd)
+    before = integ.x.copy()
+    for _ in range(10):
+        integ.step()
+    assert all(a is b for a, b in zip((integ.x, integ.xd, integ.xdd), arrays, strict=True))
+    assert not np.array_equal(integ.x, before)
