@@ -6,9 +6,14 @@ Pipeline of `clean` (each step on the real, irregular timestamps; a 15 Hz camera
    from a first smoothing spline; "far" is ``max(outlier_sigmas * 1.4826 * MAD, outlier_floor)``;
 2. smoothing: one cubic smoothing spline per axis (scipy ``make_smoothing_spline``, penalty by generalised
    cross-validation), so velocity and acceleration are the spline's derivatives, not differences of noise;
-3. rest at both ends: the movement runs from the first to the last instant the spline's speed exceeds
-   ``rest_speed_fraction`` of its peak, extended outwards to the neighbouring speed minima (the true
-   starts of the movement, below the noise floor of the threshold);
+3. rest at both ends: the movement lies between the first instant the smoothed path leaves a ball around
+   its start and the last instant it is outside a ball around its end (radius ``rest_noise_factor`` times
+   the noise, estimated from the spline's residuals, or ``rest_travel_fraction`` of the travel, >= 1 mm).
+   Walking outwards from those instants, the samples beyond the speed's fall below ``rest_speed_fraction``
+   of its peak are the ball at rest: they are replaced by their mean (one position, held still) and the
+   spline is fitted again with those samples weighted `REST_WEIGHT`, so that the movement starts and ends
+   at rest instead of with the velocity of the noise. The cut is where the new spline's speed, walking
+   outwards, falls below ``cut_speed_fraction`` of its peak;
 4. the cleaned movement is sampled on a uniform grid from t = 0 (duration = tau of the motion).
 
 `learn` then builds the target of DESIGN.md, ``f_target = (tau^2 ddx + D tau dx)/K - (g - x) + (g - x0) s``,
@@ -34,6 +39,7 @@ from dmpd.dmp.integrator import DEFAULT_DT
 from dmpd.motion import Motion
 
 MIN_SAMPLES = 8
+REST_WEIGHT = 100.0  # spline weight of the rest samples (their mean): pins the spline still there
 DEFAULT_K = 150.0
 AUTO_BASIS_COUNTS = (4, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 60, 80, 100)
 
@@ -91,6 +97,7 @@ class CleanDemo:
     xdd: NDArray[np.float64]
     t_start: float  # where the movement starts on the demonstration's clock
     kept: NDArray[np.bool_]  # raw samples that survived outlier rejection
+    splines: list[Any]  # the smoothing splines, one per axis, on the demonstration's clock
 
     @property
     def duration(self) -> float:
@@ -117,8 +124,10 @@ class Match:
     distance: float
 
 
-def _splines(t: NDArray[np.float64], x: NDArray[np.float64]) -> list[Any]:
-    return [make_smoothing_spline(t, x[:, d]) for d in range(x.shape[1])]
+def _splines(
+    t: NDArray[np.float64], x: NDArray[np.float64], weights: NDArray[np.float64] | None = None
+) -> list[Any]:
+    return [make_smoothing_spline(t, x[:, d], w=weights) for d in range(x.shape[1])]
 
 
 def _evaluate(splines: list[Any], t: NDArray[np.float64], nu: int = 0) -> NDArray[np.float64]:
@@ -130,12 +139,23 @@ def _far(residual: NDArray[np.float64], sigmas: float, floor: float) -> NDArray[
     return residual > max(sigmas * 1.4826 * mad, floor)
 
 
+def _walk_to_rest(speed: NDArray[np.float64], i: int, direction: int, threshold: float, limit: int) -> int:
+    """Walk from index i in ``direction`` while the speed is above ``threshold``, at most ``limit`` steps."""
+    stop = i + direction * limit
+    while 0 <= i + direction < speed.size and speed[i] > threshold and i != stop:
+        i += direction
+    return i
+
+
 def clean(
     demo: Demonstration,
     *,
     outlier_sigmas: float = 6.0,
     outlier_floor: float = 0.003,
-    rest_speed_fraction: float = 0.03,
+    rest_noise_factor: float = 4.0,
+    rest_travel_fraction: float = 0.01,
+    rest_speed_fraction: float = 0.05,
+    cut_speed_fraction: float = 0.002,
     min_travel: float = 0.005,
     grid_step: float = 0.005,
 ) -> CleanDemo:
@@ -156,7 +176,7 @@ def clean(
         )
     splines = _splines(t[kept], x[kept])
     residual = np.linalg.norm(x - _evaluate(splines, t), axis=1)
-    second = kept & ~_far(residual, outlier_sigmas, outlier_floor) | (kept & (residual <= outlier_floor))
+    second = kept & ~_far(residual, outlier_sigmas, outlier_floor)
     if second.sum() >= MIN_SAMPLES and second.sum() < kept.sum():
         kept = second
         splines = _splines(t[kept], x[kept])
@@ -170,16 +190,33 @@ def clean(
             f"demonstration does not move: it travels {travel * 1000:.2f} mm, at least "
             f"{min_travel * 1000:.1f} mm are needed"
         )
+    noise = 1.4826 * float(np.median(np.linalg.norm(x[kept] - _evaluate(splines, t[kept]), axis=1)))
+    radius = max(rest_noise_factor * noise, rest_travel_fraction * travel, 1e-3)
+    i0 = int(np.flatnonzero(np.linalg.norm(pos - pos[0], axis=1) > radius)[0])
+    i1 = int(np.flatnonzero(np.linalg.norm(pos - pos[-1], axis=1) > radius)[-1])
     speed = np.linalg.norm(_evaluate(splines, dense, 1), axis=1)
-    moving = np.flatnonzero(speed > rest_speed_fraction * speed.max())
-    i0, i1 = int(moving[0]), int(moving[-1])
-    while i0 > 0 and speed[i0 - 1] < speed[i0]:
-        i0 -= 1
-    while i1 < speed.size - 1 and speed[i1 + 1] < speed[i1]:
-        i1 += 1
-    t0, t1 = float(dense[i0]), float(dense[i1])
-    n_grid = max(math.ceil((t1 - t0) / grid_step) + 1, 50)
-    grid = np.linspace(t0, t1, n_grid)
+    slow = rest_speed_fraction * float(speed.max())
+    # noise may keep the speed of a long rest above the threshold: walk at most a quarter of the movement
+    limit = max((i1 - i0) // 4, 1)
+    j0, j1 = _walk_to_rest(speed, i0, -1, slow, limit), _walk_to_rest(speed, i1, 1, slow, limit)
+    # the ball rests before j0 and after j1: one position each, held still
+    t_kept, x_kept = t[kept], x[kept].copy()
+    weights = np.ones(t_kept.size)
+    for mask in (t_kept <= dense[j0], t_kept >= dense[j1]):
+        if mask.sum() >= 3:
+            x_kept[mask] = x_kept[mask].mean(axis=0)
+            weights[mask] = REST_WEIGHT
+    splines = _splines(t_kept, x_kept, weights)
+    speed = np.linalg.norm(_evaluate(splines, dense, 1), axis=1)
+    still = cut_speed_fraction * float(speed.max())
+    i0, i1 = _walk_to_rest(speed, j0, -1, still, limit), _walk_to_rest(speed, j1, 1, still, limit)
+    return _sampled(splines, float(dense[i0]), float(dense[i1]), grid_step, kept)
+
+
+def _sampled(
+    splines: list[Any], t0: float, t1: float, grid_step: float, kept: NDArray[np.bool_]
+) -> CleanDemo:
+    grid = np.linspace(t0, t1, max(math.ceil((t1 - t0) / grid_step) + 1, 50))
     return CleanDemo(
         t=grid - t0,
         x=_evaluate(splines, grid),
@@ -187,6 +224,7 @@ def clean(
         xdd=_evaluate(splines, grid, 2),
         t_start=t0,
         kept=kept,
+        splines=splines,
     )
 
 
@@ -452,8 +490,10 @@ def synthetic_demonstration(
         t = np.delete(t, np.arange(at, at + int(rng.integers(2, 5))))
 
     def truth(times: ArrayLike) -> NDArray[np.float64]:
-        p = _min_jerk((np.asarray(times, dtype=float) - rest[0]) / duration)
-        return origin + scale * _shape_offsets(shape, p)
+        tt = np.asarray(times, dtype=float)
+        p = _min_jerk((np.atleast_1d(tt) - rest[0]) / duration)
+        path = origin + scale * _shape_offsets(shape, p)
+        return path.reshape((*tt.shape, 3))
 
     x = truth(t) + rng.normal(0.0, noise, (t.size, 3))
     for i in rng.choice(np.arange(2, t.size - 2), size=outliers, replace=False):
