@@ -58,6 +58,10 @@ def _plain(value: Any) -> Any:
     return value
 
 
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"motion JSON: {name} is not a finite number")
+
+
 @dataclass(frozen=True, eq=False)
 class Motion:
     """A learned movement primitive (see the module docstring for the fields)."""
@@ -200,7 +204,7 @@ class Motion:
     def from_json(cls, text: str | bytes) -> Motion:
         """Parse `to_json` output; malformed JSON raises ValueError."""
         try:
-            data = json.loads(text)
+            data = json.loads(text, parse_constant=_reject_constant)
         except json.JSONDecodeError as exc:
             raise ValueError(f"motion JSON: {exc}") from None
         return cls.from_dict(data)

@@ -70,7 +70,10 @@ def discretise(K: float, D: float, tau: float, h: float) -> NDArray[np.float64]:
 
 
 def _vector(value: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
-    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected {n} numbers, got {value!r}") from None
     if arr.shape != (n,):
         raise ValueError(f"{name}: expected shape ({n},), got {arr.shape}")
     if not np.all(np.isfinite(arr)):

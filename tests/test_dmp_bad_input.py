@@ -1,0 +1,89 @@
+"""Bad inputs to the integrator raise a ValueError naming the field and change nothing."""
+
+import numpy as np
+import pytest
+from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis
+from dmpd.motion import Motion
+
+ALPHA = alpha_for_final_phase(0.01)
+
+
+def _integrator() -> Integrator:
+    m = Motion(
+        "m",
+        np.zeros((3, 5)),
+        [150.0] * 3,
+        [24.5] * 3,
+        ALPHA,
+        make_basis(5, ALPHA),
+        [0.0, 0.0, 0.0],
+        [0.3, 0.0, 0.0],
+        2.0,
+    )
+    integ = Integrator(m)
+    for _ in range(20):
+        integ.step()
+    return integ
+
+
+def _snapshot(integ: Integrator) -> tuple:
+    return (integ.x.copy(), integ.xd.copy(), integ.goal, integ.goal_target, integ.tau, integ.s, integ.t)
+
+
+def _same(a: tuple, b: tuple) -> bool:
+    return all(np.array_equal(u, v) for u, v in zip(a, b, strict=True))
+
+
+@pytest.mark.parametrize(
+    "goal", [[np.nan, 0.0, 0.0], [0.0, np.inf, 0.0], [0.1, 0.2], [[0.1, 0.2, 0.3]], "abc"]
+)
+def test_bad_goal(goal):
+    integ = _integrator()
+    before = _snapshot(integ)
+    with pytest.raises(ValueError, match="goal"):
+        integ.set_goal(goal)
+    assert _same(before, _snapshot(integ))
+
+
+@pytest.mark.parametrize("tau", [0.0, -1.0, np.nan, np.inf, "x"])
+def test_bad_tau(tau):
+    integ = _integrator()
+    before = _snapshot(integ)
+    with pytest.raises(ValueError, match="tau"):
+        integ.set_tau(tau)
+    assert _same(before, _snapshot(integ))
+    with pytest.raises(ValueError, match="tau"):
+        integ.start(tau=tau)
+
+
+@pytest.mark.parametrize("pts", [[0.1, 0.2, 0.3], [[0.1, 0.2]], [[np.nan, 0.0, 0.0]]])
+def test_bad_obstacles(pts):
+    integ = _integrator()
+    with pytest.raises(ValueError, match="obstacles"):
+        integ.set_obstacles(pts)
+
+
+def test_bad_dt_and_start():
+    integ = _integrator()
+    with pytest.raises(ValueError, match="dt"):
+        integ.step(dt=0.0)
+    with pytest.raises(ValueError, match="dt"):
+        Integrator(integ_motion(), dt=-1.0)
+    with pytest.raises(ValueError, match="x0"):
+        integ.start(x0=[0.0, 0.0])
+    with pytest.raises(ValueError, match="v0"):
+        integ.start(v0=[np.nan, 0.0, 0.0])
+
+
+def integ_motion() -> Motion:
+    return Motion(
+        "m",
+        np.zeros((3, 5)),
+        [150.0] * 3,
+        [24.5] * 3,
+        ALPHA,
+        make_basis(5, ALPHA),
+        [0.0, 0.0, 0.0],
+        [0.3, 0.0, 0.0],
+        2.0,
+    )
