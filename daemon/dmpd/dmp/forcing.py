@@ -12,11 +12,21 @@ from numpy.typing import ArrayLike, NDArray
 
 from dmpd.dmp.basis import Basis
 
+# Activations below exp(-200) are set to 0: far tails would otherwise produce subnormal numbers, which
+# make the least-squares products several times slower and change f by less than 1e-80 relative.
+EXPONENT_CUT = -200.0
+
 
 def activations(s: ArrayLike, basis: Basis) -> NDArray[np.float64]:
     """``psi_i(s)`` for phases ``s`` (any shape); result has shape ``s.shape + (M,)``."""
     s_eval = np.maximum(np.asarray(s, dtype=float), basis.centres.min())
-    return np.exp(-basis.widths * (s_eval[..., None] - basis.centres) ** 2)
+    exponent = s_eval[..., None] - basis.centres
+    np.square(exponent, out=exponent)
+    exponent *= -basis.widths
+    np.maximum(exponent, EXPONENT_CUT, out=exponent)
+    psi = np.exp(exponent, out=exponent)
+    psi[psi < np.exp(EXPONENT_CUT) * 1.5] = 0.0
+    return psi
 
 
 def normalised_activations(s: ArrayLike, basis: Basis) -> NDArray[np.float64]:
