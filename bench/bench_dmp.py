@@ -304,12 +304,13 @@ def _accuracy_section(quick: bool) -> tuple[dict, dict]:
     return rep, integ
 
 
-def _online_changes(m: Motion, kind: str, at: float = 0.5) -> tuple[float, float, float]:
-    """Peak |acceleration|, largest per-cycle |velocity change| / dt ratio to the median, final error."""
+def _online_changes(m: Motion, kind: str, at: float = 0.5) -> tuple[float, float, float, float]:
+    """Peak |acceleration|, |velocity change| in the cycle of the change and the largest elsewhere, final
+    error after 3 tau."""
     integ = Integrator(m)
     goal = m.g.copy()
     change = round(at * m.tau / DT)
-    vs, accs = [], []
+    vs, accs = [integ.xd.copy()], []
     for k in range(round(3.0 * m.tau / DT)):
         if k == change:
             if kind in ("goal", "both"):
@@ -321,7 +322,8 @@ def _online_changes(m: Motion, kind: str, at: float = 0.5) -> tuple[float, float
         vs.append(integ.xd.copy())
         accs.append(np.linalg.norm(integ.xdd))
     dv = np.linalg.norm(np.diff(np.array(vs), axis=0), axis=1)
-    return float(max(accs)), float(dv.max()), float(np.linalg.norm(integ.x - goal))
+    elsewhere = float(np.delete(dv, change).max())
+    return float(max(accs)), float(dv[change]), elsewhere, float(np.linalg.norm(integ.x - goal))
 
 
 def _mp_online_changes(mp_dmp: Any, mp_internal: Any, c: CleanDemo, kind: str, at: float = 0.5):
@@ -340,13 +342,9 @@ def _mp_online_changes(mp_dmp: Any, mp_internal: Any, c: CleanDemo, kind: str, a
                 d.execution_time_ = 1.5 * c.duration
         y, yd = d.step(y, yd, step_function=fn)
         vs.append(yd.copy())
-    v = np.array(vs)
-    acc = np.linalg.norm(np.diff(v, axis=0), axis=1) / DT
-    return (
-        float(acc.max()),
-        float(np.linalg.norm(np.diff(v, axis=0), axis=1).max()),
-        float(np.linalg.norm(y - goal)),
-    )
+    dv = np.linalg.norm(np.diff(np.array(vs), axis=0), axis=1)
+    elsewhere = float(np.delete(dv, change).max())
+    return float(dv.max() / DT), float(dv[change]), elsewhere, float(np.linalg.norm(y - goal))
 
 
 def _online_section(quick: bool) -> dict:
@@ -361,33 +359,33 @@ def _online_section(quick: bool) -> dict:
         ("tau", "tau x1.5 at tau/2"),
         ("both", "both at tau/2"),
     ):
-        a, dv, err = _online_changes(m, kind)
-        pa = pdv = perr = None
+        a, dv, dv_else, err = _online_changes(m, kind)
+        pa = pdv = pdv_else = perr = None
         if mp is not None:
-            pa, pdv, perr = _mp_online_changes(mp[0], mp[1], c, kind)
+            pa, pdv, pdv_else, perr = _mp_online_changes(mp[0], mp[1], c, kind)
         rows.append(
             [
                 label,
                 f"{a:.3g}",
                 _fmt(pa),
-                f"{dv * 1e3:.3g}",
-                _fmt(pdv, 1e3),
+                f"{dv * 1e3:.3g} ({dv_else * 1e3:.3g})",
+                "-" if pdv is None else f"{pdv * 1e3:.3g} ({pdv_else * 1e3:.3g})",
                 f"{err * 1e3:.3g}",
                 _fmt(perr, 1e3),
             ]
         )
     return {
         "title": "DMP: online changes mid-run (parabola, 25 bases)",
-        "note": "Peak acceleration (m/s^2), largest velocity change in one 7.1 ms cycle (mm/s; a jump "
-        "shows as a spike far above peak acceleration x 7.1 ms), final error after 3 tau (mm). "
-        "Ours: set_goal goes through "
+        "note": "Peak acceleration (m/s^2); velocity change in the cycle of the change, with the largest "
+        "change in any other cycle in brackets (mm/s; a velocity jump shows as a first figure far above the "
+        "second); final error after 3 tau (mm). Ours: set_goal goes through "
         "the goal filter; set_tau keeps dx/dt. movement_primitives: configure(goal_y), execution_time_.",
         "columns": [
             "change",
             "ours peak acc",
             "mp peak acc",
-            "ours max dv/cycle mm/s",
-            "mp max dv/cycle mm/s",
+            "ours dv at change (elsewhere) mm/s",
+            "mp dv at change (elsewhere) mm/s",
             "ours final err mm",
             "mp final err mm",
         ],

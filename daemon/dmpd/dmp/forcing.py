@@ -12,8 +12,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from dmpd.dmp.basis import Basis
 
-# Activations below exp(-200) are set to 0: far tails would otherwise produce subnormal numbers, which
-# make the least-squares products several times slower and change f by less than 1e-80 relative.
+# Activations are floored at exp(-200): far tails would otherwise be subnormal numbers, which make the
+# least-squares products several times slower; the floor changes f by less than 1e-80 relative.
 EXPONENT_CUT = -200.0
 
 
@@ -24,16 +24,15 @@ def activations(s: ArrayLike, basis: Basis) -> NDArray[np.float64]:
     np.square(exponent, out=exponent)
     exponent *= -basis.widths
     np.maximum(exponent, EXPONENT_CUT, out=exponent)
-    psi = np.exp(exponent, out=exponent)
-    psi[psi < np.exp(EXPONENT_CUT) * 1.5] = 0.0
-    return psi
+    return np.exp(exponent, out=exponent)
 
 
 def normalised_activations(s: ArrayLike, basis: Basis) -> NDArray[np.float64]:
     """``s psi_i(s) / sum_j psi_j(s)``: the regressors of f (thesis eq. 30)."""
     s_arr = np.asarray(s, dtype=float)
     psi = activations(s_arr, basis)
-    return psi * (s_arr[..., None] / psi.sum(axis=-1, keepdims=True))
+    psi *= s_arr[..., None] / psi.sum(axis=-1, keepdims=True)
+    return psi
 
 
 def forcing(s: ArrayLike, weights: ArrayLike, basis: Basis) -> NDArray[np.float64]:
