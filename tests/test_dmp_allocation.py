@@ -66,3 +66,22 @@ def test_outputs_are_updated_in_place():
         integ.step()
     assert all(a is b for a, b in zip((integ.x, integ.xd, integ.xdd), arrays, strict=True))
     assert not np.array_equal(integ.x, before)
+
+
+def test_step_with_obstacles_allocates_no_array():
+    integ = _integrator()
+    integ.set_obstacles([[0.15, 0.05, 0.1], [0.2, 0.0, 0.15]])
+    for _ in range(100):
+        integ.step()
+    assert _transient_peak(integ.step) < LIMIT
+
+
+def test_finished_check_allocates_no_array():
+    integ = _integrator()
+    while integ.progress < 1.0:
+        integ.step()
+    assert _transient_peak(lambda: integ.finished) < LIMIT
+    for _ in range(1000):
+        integ.step()
+    assert integ.finished
+    assert _transient_peak(lambda: integ.finished) < LIMIT

@@ -82,3 +82,21 @@ def test_range_option_limits_the_effect_to_near_obstacles():
     free, _ = _run(np.zeros((0, 3)))
     short, _ = _run(obs, obstacle_range=0.001)
     assert np.max(np.linalg.norm(short - free, axis=1)) < 5e-3
+
+
+def _reference(x, v, obstacles, gamma=1000.0, beta=20.0 / np.pi):
+    """Eq. 11 written out with np.cross, one obstacle at a time."""
+    p = np.zeros(3)
+    for o in obstacles:
+        d = o - x
+        r = np.cross(d, v)
+        phi = np.arccos(np.clip(d @ v / (np.linalg.norm(d) * np.linalg.norm(v)), -1.0, 1.0))
+        p += gamma * phi * np.exp(-beta * phi) * np.cross(r / np.linalg.norm(r), v)
+    return p
+
+
+def test_in_place_term_matches_eq_11():
+    rng = np.random.default_rng(9)
+    for _ in range(20):
+        x, v, obs = rng.normal(size=3), rng.normal(size=3), rng.normal(size=(3, 3))
+        assert np.allclose(obstacle_term(x, v, obs), _reference(x, v, obs), rtol=1e-10, atol=1e-12)

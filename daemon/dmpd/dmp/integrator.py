@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from dmpd.dmp.coupling import obstacle_term
+from dmpd.dmp.coupling import ObstacleField
 
 DEFAULT_DT = 0.0071  # MELFA CRn-500 real-time cycle, seconds
 
@@ -178,7 +178,14 @@ class Integrator:
         self._g_target = self._motion_g.copy()
         self._x0 = self._motion_x0.copy()
         self._x0_minus_gt = np.zeros(n)
-        self._obstacles = np.zeros((0, 3))
+        self._field = ObstacleField(np.zeros((0, 3)))
+        self._v_scaled = np.zeros(n)
+        self._p = np.zeros(n)
+        self._tau0 = np.zeros(())
+        self._err_row = np.zeros((1, n))
+        self._err = self._err_row[0]
+        self._xd_row = self._v.buf[n : 2 * n].reshape(1, n)
+        self._norm2 = np.zeros(1)
         self._s = 1.0
         self._t = 0.0
         self._tau = self._motion_tau
@@ -202,6 +209,7 @@ class Integrator:
                     G[row, col + d] = coef[3] * self._K[d]
         np.copyto(self._G, G)
         self._decay = math.exp(-self._alpha * self._dt / self._tau)
+        self._tau0.fill(self._tau)
         self._goal_decay.fill(math.exp(-self._goal_rate * self._dt / self._tau))
 
     def _inputs(self, slots: _Slots, s: float) -> None:
@@ -220,11 +228,10 @@ class Integrator:
         np.subtract(self._x0_minus_gt, slots.e, out=slots.sd)
         self._phase0.fill(s)
         np.multiply(slots.sd, self._phase0, out=slots.sd)
-        if self._obstacles.shape[0]:
-            p = obstacle_term(
-                self.x, self._tau * self.xd, self._obstacles, self._gamma, self._beta, self._obstacle_range
-            )
-            np.divide(p, self._K, out=slots.pk)
+        if self._field.count:
+            np.multiply(self.xd, self._tau0, out=self._v_scaled)
+            self._field.term(self.x, self._v_scaled, self._p)
+            np.divide(self._p, self._K, out=slots.pk)
 
     def start(
         self,
@@ -285,7 +292,7 @@ class Integrator:
             raise ValueError("obstacles: must be finite")
         if arr.shape[0] and self._n != 3:
             raise ValueError(f"obstacles: need a 3-D motion, this one has {self._n} dimensions")
-        self._obstacles = arr.copy()
+        self._field = ObstacleField(arr, self._gamma, self._beta, self._obstacle_range)
         if arr.shape[0] == 0:
             self._v.pk[:] = 0.0
 
@@ -356,7 +363,10 @@ class Integrator:
         """Phase done, at the goal target within position_tolerance and slower than velocity_tolerance."""
         if self.progress < 1.0:
             return False
-        err = self.x - self._g_target
-        return math.sqrt(float(err @ err)) <= self._pos_tol and math.sqrt(float(self.xd @ self.xd)) <= (
-            self._vel_tol
-        )
+        # (1, n) @ (n,) products: a dot of two 1-D arrays would allocate its result
+        np.subtract(self.x, self._g_target, out=self._err)
+        np.dot(self._err_row, self._err, out=self._norm2)
+        if math.sqrt(self._norm2[0]) > self._pos_tol:
+            return False
+        np.dot(self._xd_row, self.xd, out=self._norm2)
+        return math.sqrt(self._norm2[0]) <= self._vel_tol
