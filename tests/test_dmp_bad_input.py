@@ -63,6 +63,15 @@ def test_bad_obstacles(pts):
         integ.set_obstacles(pts)
 
 
+@pytest.mark.parametrize("err", [np.nan, np.inf])
+def test_bad_tracking_error(err):
+    integ = _integrator()
+    before = _snapshot(integ)
+    with pytest.raises(ValueError, match="tracking_error"):
+        integ.step(tracking_error=err)
+    assert _same(before, _snapshot(integ))
+
+
 def test_bad_dt_and_start():
     integ = _integrator()
     with pytest.raises(ValueError, match="dt"):

@@ -305,6 +305,8 @@ class Integrator:
             self._dt = _positive(dt, "dt")
             self._discretise()
         if tracking_error:
+            if not math.isfinite(tracking_error):
+                raise ValueError(f"tracking_error: must be finite, got {tracking_error!r}")
             factor = 1.0 + self._a_e * tracking_error * tracking_error
             s1 = self._s * math.exp(-self._alpha * self._dt / (self._tau * factor))
         else:
