@@ -71,18 +71,6 @@ def _pydmps_rollout(pydmps: Any, c: CleanDemo, n: int) -> tuple[np.ndarray, np.n
 
 
 # -- helpers -------------------------------------------------------------------------------------------
-def _median_time(fn: Callable[[], Any], calls: int, batches: int) -> float:
-    """Median seconds per call over ``batches`` batches of ``calls`` calls."""
-    fn()
-    per = []
-    for _ in range(batches):
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        per.append((time.perf_counter() - t0) / calls)
-    return float(np.median(per))
-
-
 def _rmse(t: np.ndarray, x: np.ndarray, c: CleanDemo) -> float:
     rep = np.stack([np.interp(c.t, t, x[:, d]) for d in range(3)], axis=1)
     return float(np.sqrt(np.mean(np.sum((rep - c.x) ** 2, axis=1))))
@@ -114,6 +102,53 @@ def _random_motion(n: int, seed: int = 0, tau: float = 3.5) -> Motion:
 
 
 # -- sections ------------------------------------------------------------------------------------------
+def _interleaved(
+    fns: dict[str, tuple[Callable[[], Any], int]], batches: int
+) -> dict[str, tuple[float, float]]:
+    """Seconds per call (median, best) over ``batches`` batches, the implementations taking turns batch by
+    batch so that they share the machine's load alike."""
+    per: dict[str, list[float]] = {name: [] for name in fns}
+    for fn, _ in fns.values():
+        fn()
+    for _ in range(batches):
+        for name, (fn, calls) in fns.items():
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                fn()
+            per[name].append((time.perf_counter() - t0) / calls)
+    return {name: (float(np.median(v)), float(np.min(v))) for name, v in per.items()}
+
+
+def _timing_rows(
+    times: dict[str, tuple[float, float]], ours: str, scale: float, unit: str
+) -> list[list[str]]:
+    rows = []
+    for name, (median, best) in times.items():
+        if name == ours:
+            continue
+        rows.append(
+            [
+                f"median {unit}",
+                f"{times[ours][0] * scale:.3g}",
+                name,
+                f"{median * scale:.3g}",
+                _ratio(times[ours][0], median),
+            ]
+        )
+        rows.append(
+            [
+                f"best batch {unit}",
+                f"{times[ours][1] * scale:.3g}",
+                name,
+                f"{best * scale:.3g}",
+                _ratio(times[ours][1], best),
+            ]
+        )
+    if len(times) == 1:
+        rows.append([f"median {unit}", f"{times[ours][0] * scale:.3g}", "-", "-", "-"])
+    return rows
+
+
 def _step_section(quick: bool) -> dict:
     calls, batches = (500, 7) if quick else (2000, 31)
     integ = Integrator(_random_motion(25))
@@ -123,9 +158,9 @@ def _step_section(quick: bool) -> dict:
             integ.start()
         integ.step()
 
-    t_ours = _median_time(ours, calls, batches)
-    rows = [["ours: Integrator.step (exact FOH, 25 bases)", f"{t_ours * 1e6:.2f}", "-", "-"]]
+    fns: dict[str, tuple[Callable[[], Any], int]] = {"ours": (ours, calls)}
     mp = _mp()
+    fn_name = "-"
     if mp is not None:
         mp_dmp, mp_internal = mp
         fn_name = _mp_cython_step(mp_internal)
@@ -140,15 +175,7 @@ def _step_section(quick: bool) -> dict:
                 state["y"], state["yd"] = d.start_y.copy(), np.zeros(3)
             state["y"], state["yd"] = d.step(state["y"], state["yd"], step_function=fn_name)
 
-        t_mp = _median_time(peer, calls, batches)
-        rows.append(
-            [
-                f"movement_primitives DMP.step ({fn_name})",
-                f"{t_mp * 1e6:.2f}",
-                f"{t_mp * 1e6:.2f}",
-                _ratio(t_ours, t_mp),
-            ]
-        )
+        fns[f"movement_primitives DMP.step ({fn_name})"] = (peer, calls)
     pyd = _pydmps()
     if pyd is not None:
         p = pyd.dmp_discrete.DMPs_discrete(n_dmps=3, n_bfs=25, dt=DT / 3.5)
@@ -160,17 +187,15 @@ def _step_section(quick: bool) -> dict:
                 p.reset_state()
             p.step()
 
-        t_py = _median_time(peer2, calls, batches)
-        rows.append(
-            ["pydmps DMPs_discrete.step", f"{t_py * 1e6:.2f}", f"{t_py * 1e6:.2f}", _ratio(t_ours, t_py)]
-        )
+        fns["pydmps DMPs_discrete.step"] = (peer2, calls)
     return {
         "title": "DMP: one online step, 3-D, 25 bases",
-        "note": "Median microseconds per call (ours includes goal filter, phase and coupling bookkeeping). "
-        "movement_primitives' compiled Cython RK4 step is used when its wheel ships dmp_fast (it does here). "
-        "Ratio = peer / ours.",
-        "columns": ["implementation", "us per step", "peer us", "ratio"],
-        "rows": rows,
+        "note": "Microseconds per call; implementations take turns batch by batch. Ours is Integrator.step "
+        "(exact first-order-hold discretisation, goal filter, phase, coupling bookkeeping). "
+        f"movement_primitives: DMP.step with step_function={fn_name!r} (its wheel ships the compiled Cython "
+        "module dmp_fast, so this is the Cython RK4). Ratio = peer / ours.",
+        "columns": ["figure", "ours", "peer", "peer's", "ratio"],
+        "rows": _timing_rows(_interleaved(fns, batches), "ours", 1e6, "us"),
     }
 
 
@@ -190,56 +215,38 @@ def _fit_section(quick: bool) -> dict:
         f = forcing_target(x, xd, xdd, s, c.duration, K, D, x[0], x[-1])
         return fit_weights(design_matrix(s, basis), f)
 
-    t_ours = _median_time(ours, calls, batches)
-    rows = [["ours: derivatives + f_target + ridge (500 samples, 50 bases)", f"{t_ours * 1e3:.3f}", "-", "-"]]
+    fns: dict[str, tuple[Callable[[], Any], int]] = {"ours": (ours, calls)}
     mp = _mp()
     if mp is not None:
-        mp_dmp, _ = mp
-        d = mp_dmp.DMP(3, execution_time=c.duration, dt=DT, n_weights_per_dim=50)
-        t_mp = _median_time(lambda: d.imitate(grid, x), calls, batches)
-        rows.append(
-            [
-                "movement_primitives DMP.imitate",
-                f"{t_mp * 1e3:.3f}",
-                f"{t_mp * 1e3:.3f}",
-                _ratio(t_ours, t_mp),
-            ]
-        )
+        d = mp[0].DMP(3, execution_time=c.duration, dt=DT, n_weights_per_dim=50)
+        fns["movement_primitives DMP.imitate"] = (lambda: d.imitate(grid, x), calls)
     pyd = _pydmps()
     if pyd is not None:
         p = pyd.dmp_discrete.DMPs_discrete(n_dmps=3, n_bfs=50, dt=1.0 / 500)
-        t_py = _median_time(lambda: p.imitate_path(y_des=x.T), max(1, calls // 5), batches)
-        rows.append(["pydmps imitate_path", f"{t_py * 1e3:.3f}", f"{t_py * 1e3:.3f}", _ratio(t_ours, t_py)])
-    pipe_batches = 3 if quick else 7
-    t_clean = _median_time(lambda: clean(demo), 1, pipe_batches)
-    t_learn = _median_time(lambda: learn(demo, "p"), 1, pipe_batches)
-    t_learn_fixed = _median_time(lambda: learn(demo, "p", n_bases=25), 1, pipe_batches)
-    rows += [
-        [
-            f"ours: clean() of a {demo.t.size}-sample 15 Hz demo (outliers, spline, trim)",
-            f"{t_clean * 1e3:.1f}",
-            "-",
-            "-",
-        ],
-        [
-            "ours: learn(), 25 bases (clean + fit + fit report rollout)",
-            f"{t_learn_fixed * 1e3:.1f}",
-            "-",
-            "-",
-        ],
-        [
-            "ours: learn(), automatic basis count (one rollout per candidate)",
-            f"{t_learn * 1e3:.1f}",
-            "-",
-            "-",
-        ],
-    ]
+        fns["pydmps imitate_path"] = (lambda: p.imitate_path(y_des=x.T), max(1, calls // 5))
+    rows = _timing_rows(_interleaved(fns, batches), "ours", 1e3, "ms")
+    pipe = _interleaved(
+        {
+            "clean": (lambda: clean(demo), 1),
+            "learn25": (lambda: learn(demo, "p", n_bases=25), 1),
+            "learn_auto": (lambda: learn(demo, "p"), 1),
+        },
+        3 if quick else 7,
+    )
+    for key, label in (
+        ("clean", f"clean() of a {demo.t.size}-sample 15 Hz demo (outliers, 3 spline fits, trim) ms"),
+        ("learn25", "learn(), 25 bases (clean + fit + fit-report rollout) ms"),
+        ("learn_auto", "learn(), automatic basis count (a rollout per candidate) ms"),
+    ):
+        rows.append([label, f"{pipe[key][0] * 1e3:.1f}", "-", "-", "-"])
     return {
-        "title": "DMP: fit and learning pipeline",
-        "note": "Median milliseconds. The fit rows take 500 uniform samples and differentiate them "
-        "numerically, "
-        "as the peers do; learn() takes the raw irregular recording and derives from the smoothing spline.",
-        "columns": ["what", "ms", "peer ms", "ratio"],
+        "title": "DMP: fit (500 samples, 50 bases) and learning pipeline",
+        "note": "Milliseconds. The fit rows take 500 uniform samples and differentiate them numerically, as "
+        "the peers do (ours: np.gradient + f_target + ridge); learn() takes the raw irregular recording and "
+        "derives from the smoothing spline. Ratio = peer / ours. movement_primitives' imitate calls a "
+        "multi-threaded BLAS pseudo-inverse: on a loaded 2-core machine run with OPENBLAS_NUM_THREADS=1, "
+        "else thread contention makes it ~20x slower than its real cost.",
+        "columns": ["figure", "ours", "peer", "peer's", "ratio"],
         "rows": rows,
     }
 
