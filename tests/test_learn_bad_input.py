@@ -82,3 +82,20 @@ def test_bad_demo_list():
     two_d = Demonstration(GOOD.t, GOOD.x[:, :2])
     with pytest.raises(ValueError, match="same number of dimensions"):
         learn([GOOD, two_d], "p")
+
+
+def test_motion_buried_in_noise():
+    rng = np.random.default_rng(1)
+    t = np.arange(60) / 15.0
+    x = (
+        np.array([0.4, 0.0, 0.3])
+        + np.outer(np.clip(t - 1.0, 0, 1), [0.006, 0, 0])
+        + rng.normal(0, 0.004, (60, 3))
+    )
+    with pytest.raises(ValueError, match="does not move"):
+        learn(Demonstration(t, x), "noise")
+
+
+def test_gain_of_wrong_type():
+    with pytest.raises(ValueError, match="K"):
+        learn(GOOD, "p", K="stiff")

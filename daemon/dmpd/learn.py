@@ -192,8 +192,14 @@ def clean(
         )
     noise = 1.4826 * float(np.median(np.linalg.norm(x[kept] - _evaluate(splines, t[kept]), axis=1)))
     radius = max(rest_noise_factor * noise, rest_travel_fraction * travel, 1e-3)
-    i0 = int(np.flatnonzero(np.linalg.norm(pos - pos[0], axis=1) > radius)[0])
-    i1 = int(np.flatnonzero(np.linalg.norm(pos - pos[-1], axis=1) > radius)[-1])
+    left_start = np.flatnonzero(np.linalg.norm(pos - pos[0], axis=1) > radius)
+    left_end = np.flatnonzero(np.linalg.norm(pos - pos[-1], axis=1) > radius)
+    if left_start.size == 0 or left_end.size == 0 or left_start[0] >= left_end[-1]:
+        raise ValueError(
+            f"demonstration does not move clearly: its travel ({travel * 1000:.1f} mm) is within the noise "
+            f"band of {radius * 1000:.1f} mm"
+        )
+    i0, i1 = int(left_start[0]), int(left_end[-1])
     speed = np.linalg.norm(_evaluate(splines, dense, 1), axis=1)
     slow = rest_speed_fraction * float(speed.max())
     # noise may keep the speed of a long rest above the threshold: walk at most a quarter of the movement
@@ -229,11 +235,12 @@ def _sampled(
 
 
 def _per_dim(value: float | ArrayLike, n: int, name: str) -> NDArray[np.float64]:
-    arr = (
-        np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
-        if np.ndim(value) == 0
-        else np.asarray(value, dtype=float)
-    )
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a number or {n} numbers, got {value!r}") from None
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
     if arr.shape != (n,):
         raise ValueError(f"{name}: expected a number or shape ({n},), got shape {np.shape(value)}")
     if not np.all(np.isfinite(arr)):
