@@ -54,3 +54,13 @@ def test_not_finished_before_the_phase_has_run():
         integ.step()
         assert not integ.finished
     assert 0.85 < integ.progress < 0.95
+
+
+def test_extremely_narrow_bases_stay_finite():
+    basis = make_basis(3, ALPHA, width=1e7)  # Gaussians far narrower than their spacing
+    m = Motion("m", np.full((3, 3), 0.01), [150.0] * 3, [24.5] * 3, ALPHA, basis, [0, 0, 0], [0.3, 0, 0], 2.0)
+    integ = Integrator(m)
+    while integ.t < 3 * m.tau:
+        integ.step()
+        assert np.all(np.isfinite(integ.x))
+    assert np.linalg.norm(integ.x - m.g) < 5e-4

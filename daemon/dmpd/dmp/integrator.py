@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dmpd.dmp.coupling import ObstacleField
+from dmpd.dmp.forcing import EXPONENT_CUT
 
 DEFAULT_DT = 0.0071  # MELFA CRn-500 real-time cycle, seconds
 
@@ -161,6 +162,7 @@ class Integrator:
         self._q = np.ones(3)
         self._c_min = float(centres.min())
         self._exponent = np.zeros(m)
+        self._exponent_cut = np.full((), EXPONENT_CUT)
         self._ones_row = np.ones((1, m))
         self._psi_sum = np.zeros(1)
         # 0-d arrays hold the per-cycle scalars: a ufunc given a Python float would allocate a 0-d array
@@ -221,6 +223,7 @@ class Integrator:
         q[1] = s_eval
         q[2] = s_eval * s_eval
         np.dot(self._poly, q, out=self._exponent)
+        np.maximum(self._exponent, self._exponent_cut, out=self._exponent)  # as `activations` does
         np.exp(self._exponent, out=slots.psi)
         np.dot(self._ones_row, slots.psi, out=self._psi_sum)
         self._psi_scale.fill(s / self._psi_sum[0])
