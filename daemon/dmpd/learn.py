@@ -12,7 +12,8 @@ Pipeline of `clean` (each step on the real, irregular timestamps; a 15 Hz camera
    Walking outwards from those instants, the samples beyond the speed's fall below ``rest_speed_fraction``
    of its peak are the ball at rest: they are replaced by their mean (one position, held still) and the
    spline is fitted again with those samples weighted `REST_WEIGHT`, so that the movement starts and ends
-   at rest instead of with the velocity of the noise. The cut is where the new spline's speed, walking
+   at rest instead of with the velocity of the noise (unless that fit strays from the unweighted one by
+   more than the noise: the weights also sway the cross-validated smoothing of a fast, sparse movement). The cut is where the new spline's speed, walking
    outwards, falls below ``cut_speed_fraction`` of its peak;
 4. the cleaned movement is sampled on a uniform grid from t = 0 (duration = tau of the motion).
 
@@ -212,7 +213,15 @@ def clean(
         if mask.sum() >= 3:
             x_kept[mask] = x_kept[mask].mean(axis=0)
             weights[mask] = REST_WEIGHT
-    splines = _splines(t_kept, x_kept, weights)
+    splines = _splines(t_kept, x_kept)
+    if np.any(weights > 1.0):
+        # the weights pin the rest still, but they also sway the cross-validated smoothing; keep the pinned
+        # fit only where it stays within the noise of the unweighted one over the movement
+        pinned = _splines(t_kept, x_kept, weights)
+        span = dense[j0 : j1 + 1]
+        sway = float(np.max(np.linalg.norm(_evaluate(pinned, span) - _evaluate(splines, span), axis=1)))
+        if sway <= max(3.0 * noise, 1e-3):
+            splines = pinned
     speed = np.linalg.norm(_evaluate(splines, dense, 1), axis=1)
     still = cut_speed_fraction * float(speed.max())
     i0, i1 = _walk_to_rest(speed, j0, -1, still, limit), _walk_to_rest(speed, j1, 1, still, limit)
