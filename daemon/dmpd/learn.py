@@ -13,8 +13,9 @@ Pipeline of `clean` (each step on the real, irregular timestamps; a 15 Hz camera
    of its peak are the ball at rest: they are replaced by their mean (one position, held still) and the
    spline is fitted again with those samples weighted `REST_WEIGHT`, so that the movement starts and ends
    at rest instead of with the velocity of the noise (unless that fit strays from the unweighted one by
-   more than the noise: the weights also sway the cross-validated smoothing of a fast, sparse movement). The cut is where the new spline's speed, walking
-   outwards, falls below ``cut_speed_fraction`` of its peak;
+   more than the noise: the weights also sway the cross-validated smoothing of a fast, sparse movement).
+   The cut is where the new spline's speed, walking outwards, falls below ``cut_speed_fraction`` of its
+   peak (at most a quarter of the movement beyond the rest boundary);
 4. the cleaned movement is sampled on a uniform grid from t = 0 (duration = tau of the motion).
 
 `learn` then builds the target of DESIGN.md, ``f_target = (tau^2 ddx + D tau dx)/K - (g - x) + (g - x0) s``,
