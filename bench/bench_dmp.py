@@ -333,7 +333,9 @@ def _online_changes(m: Motion, kind: str, at: float = 0.5) -> tuple[float, float
     return float(max(accs)), float(dv[change]), elsewhere, float(np.linalg.norm(integ.x - goal))
 
 
-def _mp_online_changes(mp_dmp: Any, mp_internal: Any, c: CleanDemo, kind: str, at: float = 0.5):
+def _mp_online_changes(
+    mp_dmp: Any, mp_internal: Any, c: CleanDemo, kind: str, at: float = 0.5
+) -> tuple[float, float, float, float]:
     d = _mp_fit(mp_dmp, c, 25)
     fn = _mp_cython_step(mp_internal)
     goal = c.x[-1].copy()
