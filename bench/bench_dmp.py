@@ -17,6 +17,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
 from dmpd.dmp import Integrator, alpha_for_final_phase, design_matrix, fit_weights, forcing_target, make_basis
 from dmpd.learn import CleanDemo, clean, learn, reproduce, synthetic_demonstration
 from dmpd.motion import Motion

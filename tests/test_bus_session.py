@@ -19,11 +19,11 @@ def test_client_put_reaches_a_ringchannel_subscriber(zenoh_pair: tuple[zenoh.Ses
     assert [r.ok.payload.to_bytes() for r in client.get(keys.status, timeout=5.0)] == [b"up"]
     for v in (b"[1,2,3]", b"[0.4,0.1,0.3]"):
         client.put(keys.goal, v)
-    sample = sub.recv()  # blocks until the first arrives; RingChannel(1) keeps the newest
-    latest = sample.payload.to_bytes()
-    while (s := sub.try_recv()) is not None:
-        latest = s.payload.to_bytes()
-    assert latest == b"[0.4,0.1,0.3]"
+    seen = [sub.recv().payload.to_bytes()]  # blocks until a sample arrives
+    if seen[-1] != b"[0.4,0.1,0.3]":
+        seen.append(sub.recv().payload.to_bytes())
+    # In order, the newest last; RingChannel(1) may have dropped the first if both arrived before recv.
+    assert seen in ([b"[0.4,0.1,0.3]"], [b"[1,2,3]", b"[0.4,0.1,0.3]"])
     ready.undeclare()
     sub.undeclare()
 

@@ -3,6 +3,7 @@
 import tracemalloc
 
 import numpy as np
+
 from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis
 from dmpd.motion import Motion
 

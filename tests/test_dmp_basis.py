@@ -4,9 +4,10 @@ import math
 
 import numpy as np
 import pytest
-from dmpd.dmp import Basis, activations, alpha_for_final_phase, make_basis, phase_time
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+from dmpd.dmp import Basis, activations, alpha_for_final_phase, make_basis, phase_time
 
 ALPHA = alpha_for_final_phase(0.01)
 

@@ -1,11 +1,12 @@
 """The learning target (DESIGN.md's corrected eq. 13) and the ridge fit."""
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from dmpd.dmp import alpha_for_final_phase, design_matrix, fit_weights, forcing, forcing_target, make_basis
 from dmpd.learn import reproduce
 from dmpd.motion import Motion
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 ALPHA = alpha_for_final_phase(0.01)
 

@@ -1,6 +1,7 @@
 """K and D per dimension (thesis 7.3.2): each axis uses its own spring and damping."""
 
 import numpy as np
+
 from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis
 from dmpd.learn import learn, reproduce, synthetic_demonstration
 from dmpd.motion import Motion

@@ -1,10 +1,11 @@
 """A goal change at any cycle goes through the goal filter: no jump, and convergence to the new goal."""
 
 import numpy as np
-from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis
-from dmpd.motion import Motion
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis
+from dmpd.motion import Motion
 
 ALPHA = alpha_for_final_phase(0.01)
 

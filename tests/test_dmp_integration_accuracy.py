@@ -2,12 +2,13 @@
 adaptive solver of the textbook (x, v) equations."""
 
 import numpy as np
-from dmpd.dmp import alpha_for_final_phase, forcing, make_basis
-from dmpd.learn import reproduce
-from dmpd.motion import Motion
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
+
+from dmpd.dmp import alpha_for_final_phase, forcing, make_basis
+from dmpd.learn import reproduce
+from dmpd.motion import Motion
 
 ALPHA = alpha_for_final_phase(0.01)
 

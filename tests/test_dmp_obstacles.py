@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis, obstacle_term
 from dmpd.motion import Motion
 

@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+
 from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis, phase_rate_factor
 from dmpd.motion import Motion
 

@@ -1,10 +1,11 @@
 """Sequencing (thesis 2.7): the next motion takes over x and v before the previous one ends."""
 
 import numpy as np
-from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis
-from dmpd.motion import Motion
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis
+from dmpd.motion import Motion
 
 ALPHA = alpha_for_final_phase(0.01)
 

@@ -1,11 +1,12 @@
 """tau scales the duration and keeps the shape; a tau change mid-run does not make the velocity jump."""
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis
 from dmpd.learn import reproduce
 from dmpd.motion import Motion
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 ALPHA = alpha_for_final_phase(0.01)
 

@@ -1,9 +1,10 @@
 """Spatial invariance: a translated demonstration gives the translated motion (same weights)."""
 
 import numpy as np
-from dmpd.learn import Demonstration, learn, reproduce, synthetic_demonstration
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+from dmpd.learn import Demonstration, learn, reproduce, synthetic_demonstration
 
 DEMO, _ = synthetic_demonstration("s_curve", seed=60)
 MOTION = learn(DEMO, "s", n_bases=15)

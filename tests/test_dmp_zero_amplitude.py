@@ -2,10 +2,11 @@
 axis must neither diverge nor amplify: the forcing term is in metres, never divided or scaled by g - x0."""
 
 import numpy as np
-from dmpd.dmp import Integrator
-from dmpd.learn import Demonstration, learn
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+from dmpd.dmp import Integrator
+from dmpd.learn import Demonstration, learn
 
 
 def _demo_with_flat_axis() -> Demonstration:

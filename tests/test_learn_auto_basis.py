@@ -1,6 +1,7 @@
 """The basis count is given or chosen automatically: the smallest candidate count meeting the tolerance."""
 
 import pytest
+
 from dmpd.learn import AUTO_BASIS_COUNTS, learn, synthetic_demonstration
 
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from dmpd.learn import MIN_SAMPLES, Demonstration, learn, synthetic_demonstration
 
 GOOD, _ = synthetic_demonstration("parabola", seed=80)

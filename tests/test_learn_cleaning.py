@@ -1,6 +1,7 @@
 """Cleaning a demonstration: outliers rejected, rest trimmed at both ends, spline on the real timestamps."""
 
 import numpy as np
+
 from dmpd.learn import Demonstration, clean, synthetic_demonstration
 
 

@@ -1,6 +1,7 @@
 """Several demonstrations of one motion are learned together (rows stacked, each with its tau, x0, g)."""
 
 import numpy as np
+
 from dmpd.learn import clean, learn, reproduce, synthetic_demonstration
 
 

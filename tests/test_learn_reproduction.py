@@ -3,6 +3,7 @@ its cleaned trajectory, and the fit report says so."""
 
 import numpy as np
 import pytest
+
 from dmpd.learn import SHAPES, clean, learn, reproduce, synthetic_demonstration
 
 

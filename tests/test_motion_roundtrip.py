@@ -5,11 +5,12 @@ import json
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from dmpd.dmp import Basis, alpha_for_final_phase, make_basis
 from dmpd.learn import learn, synthetic_demonstration
 from dmpd.motion import SCHEMA_VERSION, Motion
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 positive = st.floats(min_value=1e-300, max_value=1e300, allow_nan=False)

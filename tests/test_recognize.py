@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from dmpd.learn import SHAPES, Demonstration, learn, recognize, synthetic_demonstration
 
 LIBRARY = [
