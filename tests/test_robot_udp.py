@@ -47,10 +47,17 @@ def test_session_pose_follows_commands(server: SimServer, caplog: pytest.LogCapt
     start = opened.position.copy()
     assert server.controller.client == ("127.0.0.1", driver.local_address[1])
     step = np.array([0.0003, 0.0002, -0.0002])
+    behind = []
     for k in range(1, 151):
         state = _exchange(driver, start + k * step)
         assert state is not None and state.alarm is None
-        np.testing.assert_allclose(state.position, start + k * step, atol=2e-6)
+        # The reply carries no echo of the command it answers (CCount is the controller's own counter):
+        # on a loaded machine the simulator thread may answer the previous command late, so the reply
+        # is this cycle's command or, rarely, one of the last few.
+        lag = [j for j in range(4) if np.allclose(state.position, start + (k - j) * step, atol=2e-6)]
+        assert lag, f"cycle {k}: reply {state.position} matches none of the last commands"
+        behind.append(lag[0])
+    assert sum(behind) <= 15  # almost every reply answers its own command
     target = start + 150 * step
     for _ in range(60):
         state = _exchange(driver, target)
