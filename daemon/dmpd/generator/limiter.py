@@ -1,0 +1,357 @@
+"""The ruckig limiter: the last stage before the robot, which never lets a command break a limit.
+
+Notation (per axis i of the Cartesian position, robot base frame, SI units):
+    p, v, a          the commanded state (position m, velocity m/s, acceleration m/s^2) after each cycle
+    V, A, J          the configured limits ``limits.velocity``, ``limits.acceleration``, ``limits.jerk``
+    [lo, hi]         the workspace box ``workspace.min``, ``workspace.max``
+    x*, v*, a*       the target: the DMP state of this cycle, made reachable (below)
+    dt               the control cycle
+
+Every cycle is one ruckig update (Berscheid and Kroeger 2021, "Jerk-limited real-time trajectory generation
+with arbitrary target states"): a time-optimal, jerk-limited trajectory from (p, v, a) to the target,
+evaluated at dt. The state is continuous in position, velocity and acceleration across cycles and the jerk
+between is piecewise constant with |j| <= J, so the commanded positions satisfy the limits also by finite
+differences (a k-th difference over k cycles divided by dt^k is a weighted mean of the k-th derivative).
+
+Making the target reachable (ruckig refuses a target it cannot hold):
+    x* = clip(x, lo, hi), with v* = a* = 0 on an axis where x was clipped
+    v* = clip(v, -V, V),  a* = clip(a, -A, A)
+    |v* - a*|a*| / (2J)| <= V      (the velocity the target is reached from at best), by shrinking a*
+
+The box is kept with an invariant rather than a final clamp (which would break the jerk limit): the state
+after each cycle can always be braked to rest inside the box (a jerk-limited stop, ruckig's velocity
+interface with target velocity 0). A candidate state that could not is replaced, on the offending axes, by one
+cycle of that stop from the previous state, which by the invariant stays inside. The test needs a ruckig call
+only within the worst-case stopping distance of a wall.
+
+A robot that rests outside the box (a MELFA's home pose may be) must still be able to come in: the walls used
+by the invariant start as the box widened to the reset position and tighten, per axis, to the box widened to
+the current position whenever the state cannot move outwards any more (at rest, or velocity and
+acceleration both inwards: the stop from there is monotone inwards). So no position farther out than where
+the robot already was is ever commanded.
+
+Modes: FOLLOW (track the DMP, :meth:`Limiter.follow`), APPROACH (a straight, phase-synchronised trajectory to
+a point, at rest there), STOP (the jerk-limited stop; also the fallback when ruckig reports an error), HOLD
+(at rest, the position repeated).
+
+The ruckig parameter objects, the trajectory used for the wall check and the state lists are allocated once;
+a cycle creates only the short lists the ruckig binding returns and Python floats.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from enum import Enum
+
+from ruckig import (
+    ControlInterface,
+    InputParameter,
+    OutputParameter,
+    Result,
+    Ruckig,
+    RuckigError,
+    Synchronization,
+    Trajectory,
+)
+
+from dmpd.config import LimitsConfig, WorkspaceConfig
+
+DOF = 3
+FEASIBILITY_MARGIN = 0.999
+"""Targets are made reachable with this factor on V so that rounding never makes ruckig refuse them."""
+WALL_EPS = 1e-9
+"""A stop that passes a wall by more than this (m) counts as leaving the box."""
+
+
+class LimiterMode(str, Enum):
+    FOLLOW = "follow"
+    APPROACH = "approach"
+    STOP = "stop"
+    HOLD = "hold"
+
+
+def _input(limits: LimitsConfig, interface: ControlInterface, sync: Synchronization) -> InputParameter:
+    inp = InputParameter(DOF)
+    inp.max_velocity = list(limits.velocity)
+    inp.max_acceleration = list(limits.acceleration)
+    inp.max_jerk = list(limits.jerk)
+    inp.control_interface = interface
+    inp.synchronization = sync
+    if interface == ControlInterface.Velocity:
+        inp.target_velocity = [0.0] * DOF
+        inp.target_acceleration = [0.0] * DOF
+    return inp
+
+
+class Limiter:
+    """A ruckig tracking filter with the workspace box kept, plus stop, hold and approach.
+
+    ``position``, ``velocity`` and ``acceleration`` are lists of three floats updated in place each cycle
+    (copy them to keep a value). ``limited`` is True when this cycle's target had to be changed to be
+    reachable or a wall forced a stop on some axis. ``error`` holds the last ruckig error (then the limiter
+    has fallen back to STOP) until :meth:`reset`.
+    """
+
+    def __init__(self, limits: LimitsConfig, workspace: WorkspaceConfig, dt: float) -> None:
+        if not dt > 0:
+            raise ValueError(f"dt: must be > 0, got {dt!r}")
+        self.dt = dt
+        self._V = tuple(limits.velocity)
+        self._A = tuple(limits.acceleration)
+        self._J = tuple(limits.jerk)
+        self._lo = tuple(workspace.min)
+        self._hi = tuple(workspace.max)
+        self._lo_wall = list(self._lo)
+        self._hi_wall = list(self._hi)
+        self._otg_follow = Ruckig(DOF, dt)
+        self._otg_approach = Ruckig(DOF, dt)
+        self._otg_stop = Ruckig(DOF, dt)
+        self._otg_check = Ruckig(DOF)
+        self._in_follow = _input(limits, ControlInterface.Position, Synchronization.No)
+        self._in_approach = _input(limits, ControlInterface.Position, Synchronization.Phase)
+        self._in_stop = _input(limits, ControlInterface.Velocity, Synchronization.No)
+        self._in_check = _input(limits, ControlInterface.Velocity, Synchronization.No)
+        self._out = OutputParameter(DOF)
+        self._out_stop = OutputParameter(DOF)
+        self._traj = Trajectory(DOF)
+        self._x_target = [0.0] * DOF
+        self._v_target = [0.0] * DOF
+        self._a_target = [0.0] * DOF
+        self._bad_axes = [False] * DOF
+        self.position = [0.0] * DOF
+        self.velocity = [0.0] * DOF
+        self.acceleration = [0.0] * DOF
+        self.mode = LimiterMode.HOLD
+        self.limited = False
+        self.error: str | None = None
+        self.wall_margin = self._worst_stop_distance()
+
+    # -- set-up ------------------------------------------------------------------------------------------
+    def _worst_stop_distance(self) -> float:
+        """An upper bound of the distance any in-limits state travels while braking to rest.
+
+        The longest stop starts at (V, A) (moving and still accelerating); a state within limits covers at
+        most V times that duration. Within this distance of a wall the invariant is checked with ruckig.
+        """
+        inp = self._in_check
+        inp.current_position = [0.0] * DOF
+        inp.current_velocity = list(self._V)
+        inp.current_acceleration = list(self._A)
+        result = self._otg_check.calculate(inp, self._traj)
+        if result not in (Result.Working, Result.Finished):
+            raise ValueError(f"limits: ruckig cannot plan a stop with these limits ({result.name})")
+        return max(self._V) * self._traj.duration + 1e-3
+
+    def reset(self, position: Sequence[float]) -> None:
+        """Rest at ``position`` (the robot's pose): HOLD, errors cleared."""
+        p = [float(c) for c in position]
+        if len(p) != DOF or not all(math.isfinite(c) for c in p):
+            raise ValueError(f"position: expected 3 finite numbers, got {position!r}")
+        self.position[:] = p
+        self.velocity[:] = (0.0, 0.0, 0.0)
+        self.acceleration[:] = (0.0, 0.0, 0.0)
+        for i in range(DOF):
+            self._lo_wall[i] = min(self._lo[i], p[i])
+            self._hi_wall[i] = max(self._hi[i], p[i])
+        self.mode = LimiterMode.HOLD
+        self.limited = False
+        self.error = None
+
+    def inside(self, position: Sequence[float]) -> bool:
+        """True when the point lies inside the workspace box."""
+        return all(lo <= c <= hi for lo, c, hi in zip(self._lo, position, self._hi, strict=True))
+
+    @property
+    def at_rest(self) -> bool:
+        return self.mode == LimiterMode.HOLD
+
+    # -- mode changes ------------------------------------------------------------------------------------
+    def stop(self) -> None:
+        """Begin the jerk-limited stop (velocity to 0, then HOLD). Nothing to do when already resting."""
+        if self.mode != LimiterMode.HOLD:
+            self.mode = LimiterMode.STOP
+
+    def approach(self, target: Sequence[float]) -> None:
+        """Begin a straight trajectory to ``target`` (inside the box), at rest there, then HOLD."""
+        t = [float(c) for c in target]
+        if len(t) != DOF or not all(math.isfinite(c) for c in t):
+            raise ValueError(f"start: expected 3 finite numbers, got {target!r}")
+        if not self.inside(t):
+            raise ValueError(f"start: {t} is outside the workspace box {self._lo}..{self._hi}")
+        inp = self._in_approach
+        inp.target_position = t
+        inp.target_velocity = [0.0] * DOF
+        inp.target_acceleration = [0.0] * DOF
+        self.mode = LimiterMode.APPROACH
+
+    # -- one cycle ---------------------------------------------------------------------------------------
+    def follow(self, x: Sequence[float], xd: Sequence[float], xdd: Sequence[float]) -> list[float]:
+        """One cycle tracking the DMP state (x, xd, xdd); returns the commanded position.
+
+        After a ruckig error the limiter is stopping and ignores the target until :meth:`reset`.
+        """
+        if self.error is not None:
+            return self.step()
+        self.mode = LimiterMode.FOLLOW
+        limited = self._make_target(x, xd, xdd)
+        inp = self._in_follow
+        inp.target_position = self._x_target
+        inp.target_velocity = self._v_target
+        inp.target_acceleration = self._a_target
+        self.limited = self._advance(self._otg_follow, inp) or limited
+        return self.position
+
+    def step(self) -> list[float]:
+        """One cycle in the current mode without a new target (APPROACH, STOP, HOLD; FOLLOW holds course)."""
+        if self.mode == LimiterMode.HOLD:
+            self.limited = False
+            return self.position
+        if self.mode == LimiterMode.APPROACH:
+            otg, inp = self._otg_approach, self._in_approach
+        elif self.mode == LimiterMode.STOP:
+            otg, inp = self._otg_stop, self._in_stop
+        else:
+            otg, inp = self._otg_follow, self._in_follow
+        self.limited = self._advance(otg, inp)
+        return self.position
+
+    def _make_target(self, x: Sequence[float], xd: Sequence[float], xdd: Sequence[float]) -> bool:
+        """Fill the target from the DMP state as the module docstring says; True if anything changed."""
+        changed = False
+        for i in range(DOF):
+            xi, vi, ai = float(x[i]), float(xd[i]), float(xdd[i])
+            if not (math.isfinite(xi) and math.isfinite(vi) and math.isfinite(ai)):
+                xi, vi, ai = self.position[i], 0.0, 0.0  # never hand ruckig a NaN; rest where we are
+                changed = True
+            lo, hi, V, A, J = self._lo[i], self._hi[i], self._V[i], self._A[i], self._J[i]
+            if xi < lo or xi > hi:
+                xi = lo if xi < lo else hi
+                vi = ai = 0.0
+                changed = True
+            if vi > V or vi < -V:
+                vi = V if vi > 0 else -V
+                changed = True
+            if ai > A or ai < -A:
+                ai = A if ai > 0 else -A
+                changed = True
+            # Arriving with acceleration a* means coming from v* - a*|a*|/(2J) at best: within V, or
+            # ruckig refuses the target.
+            room = FEASIBILITY_MARGIN * V - vi if ai < 0 else FEASIBILITY_MARGIN * V + vi
+            if ai * ai > 2.0 * J * max(room, 0.0):
+                ai = math.copysign(math.sqrt(2.0 * J * max(room, 0.0)), ai)
+                changed = True
+            self._x_target[i] = xi
+            self._v_target[i] = vi
+            self._a_target[i] = ai
+        return changed
+
+    def _load(self, inp: InputParameter) -> None:
+        inp.current_position = self.position
+        inp.current_velocity = self.velocity
+        inp.current_acceleration = self.acceleration
+
+    def _advance(self, otg: Ruckig, inp: InputParameter) -> bool:
+        """One ruckig cycle from the current state; keeps the box invariant. True when a wall acted."""
+        self._load(inp)
+        out = self._out
+        try:
+            result = otg.update(inp, out)
+        except RuckigError as e:  # the binding raises for invalid input instead of returning a Result
+            result, why = Result.ErrorInvalidInput, str(e).strip().removeprefix("[ruckig] ")
+        else:
+            why = result.name
+        if result not in (Result.Working, Result.Finished):
+            self.error = f"ruckig in {self.mode.value}: {why}"
+            self.mode = LimiterMode.STOP
+            return self._brake_cycle(all_axes=True)
+        p, v, a = out.new_position, out.new_velocity, out.new_acceleration
+        walled = self._check_walls(p, v, a)
+        if walled:
+            self._brake_cycle(all_axes=False, p=p, v=v, a=a)
+        else:
+            self.position[:] = p
+            self.velocity[:] = v
+            self.acceleration[:] = a
+        if result == Result.Finished and self.mode in (LimiterMode.APPROACH, LimiterMode.STOP) and not walled:
+            self._rest()
+        self._tighten_walls()
+        return walled
+
+    def _tighten_walls(self) -> None:
+        """Narrow the walls towards the box where the state can no longer move outwards."""
+        for i in range(DOF):
+            p, v, a = self.position[i], self.velocity[i], self.acceleration[i]
+            if self._hi_wall[i] > self._hi[i] and v <= 0.0 and a <= 0.0:
+                self._hi_wall[i] = max(self._hi[i], p)
+            if self._lo_wall[i] < self._lo[i] and v >= 0.0 and a >= 0.0:
+                self._lo_wall[i] = min(self._lo[i], p)
+
+    def _rest(self) -> None:
+        self.velocity[:] = (0.0, 0.0, 0.0)
+        self.acceleration[:] = (0.0, 0.0, 0.0)
+        self.mode = LimiterMode.HOLD
+
+    def _brake_cycle(
+        self,
+        all_axes: bool,
+        p: Sequence[float] = (),
+        v: Sequence[float] = (),
+        a: Sequence[float] = (),
+    ) -> bool:
+        """One cycle of the jerk-limited stop from the current state, on every axis or on the bad ones.
+
+        The other axes take the candidate (p, v, a): with Synchronization.No the axes are independent, so
+        a mixed state is still continuous and within limits per axis.
+        """
+        inp = self._in_stop
+        self._load(inp)
+        try:
+            result = self._otg_stop.update(inp, self._out_stop)
+        except RuckigError:
+            result = Result.ErrorInvalidInput
+        if result not in (Result.Working, Result.Finished):  # cannot happen within limits; hold as is
+            self.error = self.error or f"ruckig {result.name} while stopping"
+            self._rest()
+            return True
+        bp, bv, ba = self._out_stop.new_position, self._out_stop.new_velocity, self._out_stop.new_acceleration
+        for i in range(DOF):
+            if all_axes or self._bad_axes[i]:
+                self.position[i], self.velocity[i], self.acceleration[i] = bp[i], bv[i], ba[i]
+            else:
+                self.position[i], self.velocity[i], self.acceleration[i] = p[i], v[i], a[i]
+        if all_axes and result == Result.Finished:
+            self._rest()
+        return True
+
+    def _check_walls(self, p: Sequence[float], v: Sequence[float], a: Sequence[float]) -> bool:
+        """Mark the axes whose stop from (p, v, a) would leave the box; True when there is one."""
+        m = self.wall_margin
+        near = False
+        for i in range(DOF):
+            if p[i] < self._lo_wall[i] + m or p[i] > self._hi_wall[i] - m:
+                near = True
+            self._bad_axes[i] = False
+        if not near:
+            return False
+        inp = self._in_check
+        inp.current_position = p
+        inp.current_velocity = v
+        inp.current_acceleration = a
+        try:
+            result = self._otg_check.calculate(inp, self._traj)
+        except RuckigError:
+            result = Result.ErrorInvalidInput
+        traj = self._traj
+        bad = False
+        for i in range(DOF):
+            lo, hi = self._lo_wall[i] - WALL_EPS, self._hi_wall[i] + WALL_EPS
+            if (
+                result not in (Result.Working, Result.Finished)
+                or not lo <= p[i] <= hi
+                or traj.get_first_time_at_position(i, lo) is not None
+                or traj.get_first_time_at_position(i, hi) is not None
+            ):
+                self._bad_axes[i] = True
+                bad = True
+        return bad

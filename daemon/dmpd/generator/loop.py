@@ -1,0 +1,575 @@
+"""The generator loop: one hard-timed cycle per control period, from the bus inputs to the robot.
+
+Each cycle k has the absolute deadline ``t_k = t_0 + k dt``. The loop sleeps to it, then:
+
+1. takes the newest goal, tau, stop and obstacles from the Zenoh subscribers (RingChannel(1), polled with
+   ``try_recv``; no Python callbacks in this process) and any message from the daemon's pipe, and validates
+   them cheaply with :mod:`dmpd.bus.payloads` (a rejected value changes nothing and publishes an error event
+   naming the key and the reason on ``events``);
+2. steps the mode's state machine: in PLAYING/SETTLING one DMP step of the elapsed time with the phase
+   stopping error ``e = |x_cmd - x_dmp|`` of the previous cycle, then the limiter;
+3. sends the limiter's position to the robot (also the hold position in IDLE and HOLD: the controller expects
+   a packet every cycle; nothing in FAULT) and reads the reply;
+4. publishes ``state`` every ``round(1 / (state_rate dt))`` cycles and a status to the daemon a few times a
+   second and on every mode change.
+
+A wake-up later than one cycle counts ``floor(lateness / dt)`` missed cycles; they are skipped, not caught
+up: the deadlines move on, the DMP steps the whole elapsed time (the phase stays true to the clock) and the
+limiter one cycle (the controller saw a missing packet, not a faster arm).
+
+Modes: IDLE (at rest, ready) -> [APPROACH, a ruckig trajectory to the start] -> PLAYING (phase running)
+-> SETTLING (phase done, until the command is at the goal and at rest) -> IDLE. A stop goes to STOPPING (a
+jerk-limited stop) then HOLD. A lost link or a controller alarm goes to FAULT: no MOVE is sent, play is
+refused until an ``ack`` reopens the robot. A queued plan starts when the running motion's phase is done,
+from the commanded position and velocity, so the arm does not stop between motions.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+from dmpd.bus.keys import Keys
+from dmpd.bus.payloads import (
+    PayloadError,
+    check_in_workspace,
+    decode_json,
+    event,
+    parse_goal,
+    parse_obstacles,
+    parse_point,
+    parse_tau,
+)
+from dmpd.config import Config
+from dmpd.dmp import Integrator
+from dmpd.generator.limiter import Limiter
+from dmpd.generator.stats import CycleStats
+from dmpd.generator.timing import Clock, RealClock
+from dmpd.motion import Motion
+from dmpd.robot import Backend, RobotError, RobotState
+
+log = logging.getLogger("dmpd.generator")
+
+STATUS_PERIOD = 0.25
+"""Seconds between status messages to the daemon (and cycle-statistics summaries)."""
+REST_VELOCITY = 1e-3
+"""Command speed (m/s) below which SETTLING counts the arm at rest."""
+
+
+class Mode(str, Enum):
+    IDLE = "IDLE"
+    APPROACH = "APPROACH"
+    PLAYING = "PLAYING"
+    SETTLING = "SETTLING"
+    STOPPING = "STOPPING"
+    HOLD = "HOLD"
+    FAULT = "FAULT"
+
+
+@dataclass
+class Plan:
+    """A validated play plan (see docs/ARCHITECTURE.md, "Generator process")."""
+
+    run_id: str
+    motion: Motion
+    goal: np.ndarray | None
+    tau: float | None
+    start: np.ndarray | None
+    queue: bool
+
+
+def parse_plan(msg: dict[str, Any], config: Config) -> Plan:
+    """Validate a play message again in the generator; PayloadError (key ``plan``) naming the field."""
+    key = "plan"
+    run_id = msg.get("run_id", "")
+    if not isinstance(run_id, str):
+        raise PayloadError(key, "run_id", f"expected a string, got {type(run_id).__name__}")
+    try:
+        motion = Motion.from_dict(msg["motion"])
+    except KeyError:
+        raise PayloadError(key, "motion", "missing") from None
+    except (TypeError, ValueError) as e:
+        raise PayloadError(key, "motion", str(e)) from None
+    if motion.weights.shape[0] != 3:
+        raise PayloadError(key, "motion", f"needs 3 dimensions (x, y, z), has {motion.weights.shape[0]}")
+    ws = config.workspace
+    goal = None if msg.get("goal") is None else parse_goal(key, msg["goal"], ws)
+    tau = None if msg.get("tau") is None else parse_tau(key, msg["tau"])
+    start = msg.get("start")
+    if start is None or start == "current":
+        start_arr = None
+    else:
+        start_arr = check_in_workspace(key, "start", parse_point(key, "start", start), ws)
+    queue = msg.get("queue", False)
+    if not isinstance(queue, bool):
+        raise PayloadError(key, "queue", f"expected true or false, got {queue!r}")
+    return Plan(run_id, motion, goal, tau, start_arr, queue)
+
+
+def _norm3(a: Any, b: Any) -> float:
+    dx, dy, dz = a[0] - b[0], a[1] - b[1], a[2] - b[2]
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+class GeneratorLoop:
+    """The loop, runnable in-process (tests, with a VirtualClock) and inside the generator process.
+
+    ``backend``: a :class:`dmpd.robot.Backend` (not yet open). ``session``: a Zenoh session to subscribe and
+    publish on, or None (no bus). ``clock``: RealClock (default) or VirtualClock. ``conn``: the pipe end to
+    the daemon (``poll``/``recv``/``send``), or None; ``on_message`` receives every outgoing message too.
+    ``keep``: cycles of statistics to keep in full (benchmarks).
+    """
+
+    def __init__(
+        self,
+        config: Config,
+        backend: Backend,
+        session: Any = None,
+        clock: Clock | None = None,
+        conn: Any = None,
+        on_message: Callable[[dict[str, Any]], None] | None = None,
+        keep: int = 0,
+    ) -> None:
+        self.config = config
+        self.backend = backend
+        self.clock: Clock = clock if clock is not None else RealClock()
+        self.conn = conn
+        self.on_message = on_message
+        self.dt = config.robot.cycle
+        self._dt_ns = round(self.dt * 1e9)
+        self.limiter = Limiter(config.limits, config.workspace, self.dt)
+        self.stats = CycleStats(keep=keep)
+        self.keys = Keys(config.zenoh.prefix)
+        self.mode = Mode.IDLE
+        self.fault: str | None = None
+        self.integ: Integrator | None = None
+        self.plan: Plan | None = None  # the running (or approaching) plan
+        self.queued: Plan | None = None
+        self.robot: RobotState | None = None
+        self.tracking_error = 0.0
+        self.bus_goal: np.ndarray | None = None
+        self.obstacles = np.zeros((0, 3))
+        self.shutdown_requested = False
+        self.cycle_index = 0
+        self.put_count = {"goal": 0, "tau": 0, "stop": 0, "obstacles": 0}
+        self._state_every = max(1, round(1.0 / (config.generator.state_rate * self.dt)))
+        self._status_every = max(1, round(STATUS_PERIOD / self.dt))
+        self._summary: dict[str, float | int] = {}
+        self._next_deadline = 0
+        self._put_t_ns = 0
+        self._session = session
+        self._subs: list[tuple[str, Any]] = []
+        self._pub_state = self._pub_events = None
+        if session is not None:
+            import zenoh
+
+            for name in ("goal", "tau", "stop", "obstacles"):
+                sub = session.declare_subscriber(getattr(self.keys, name), zenoh.handlers.RingChannel(1))
+                self._subs.append((name, sub))
+            self._pub_state = session.declare_publisher(self.keys.state)
+            self._pub_events = session.declare_publisher(self.keys.events)
+
+    # -- life cycle --------------------------------------------------------------------------------------
+    def open(self) -> RobotState:
+        """Open the robot (NULL), rest the limiter at its pose; IDLE. Raises RobotError."""
+        state = self.backend.open()
+        self.robot = state
+        self.limiter.reset(state.pose[:3])
+        self._set_mode(Mode.IDLE)
+        self._next_deadline = self.clock.now_ns() + self._dt_ns
+        self._emit({"op": "ready", "pose": [float(v) for v in state.pose]})
+        return state
+
+    def run(self, stop_after: float | None = None) -> None:
+        """Cycle until a shutdown is requested (``request_shutdown``, a ``shutdown`` message, the pipe
+        closing) or ``stop_after`` seconds of loop time passed; then stop smoothly (see ``finish``)."""
+        end = None if stop_after is None else self.clock.now_ns() + round(stop_after * 1e9)
+        while not self.shutdown_requested and (end is None or self.clock.now_ns() < end):
+            self.cycle()
+        self.finish()
+
+    def request_shutdown(self) -> None:
+        """Ask ``run`` to stop smoothly and return (safe to call from a signal handler)."""
+        self.shutdown_requested = True
+
+    def finish(self, max_seconds: float = 5.0) -> None:
+        """Stop the arm smoothly (jerk-limited, cycling on), then END the robot session."""
+        if self.mode not in (Mode.FAULT, Mode.IDLE, Mode.HOLD):
+            self.stop("shutdown")
+        for _ in range(round(max_seconds / self.dt)):
+            if self.mode in (Mode.FAULT, Mode.IDLE, Mode.HOLD):
+                break
+            self.cycle()
+        self.backend.close()
+
+    def close(self) -> None:
+        """Undeclare the subscribers and publishers (the session belongs to the caller)."""
+        for _, sub in self._subs:
+            sub.undeclare()
+        self._subs.clear()
+        for pub in (self._pub_state, self._pub_events):
+            if pub is not None:
+                pub.undeclare()
+        self._pub_state = self._pub_events = None
+
+    # -- the cycle ---------------------------------------------------------------------------------------
+    def cycle(self) -> None:
+        """One control cycle (see the module docstring)."""
+        clock = self.clock
+        deadline = self._next_deadline
+        clock.sleep_until(deadline)
+        woke = clock.now_ns()
+        late = woke - deadline
+        missed = late // self._dt_ns if late >= self._dt_ns else 0
+        if missed:
+            self.stats.misses += missed
+        self._next_deadline = deadline + (missed + 1) * self._dt_ns
+        t0 = time.perf_counter_ns()
+        self._poll_pipe()
+        self._poll_bus()
+        command = self._advance((missed + 1) * self.dt)
+        io_ns = 0
+        if command is not None:
+            t_io = time.perf_counter_ns()
+            try:
+                self.backend.send(command)
+                if self._put_t_ns:
+                    self.stats.put_latency.append(clock.now_ns() - self._put_t_ns)
+                    self._put_t_ns = 0
+                reply = self.backend.receive()
+            except RobotError as e:
+                reply = None
+                self._enter_fault(f"robot: {e}")
+            io_ns = time.perf_counter_ns() - t_io
+            self._feedback(reply)
+        self.cycle_index += 1
+        if self.cycle_index % self._state_every == 0:
+            self._publish_state()
+        if self.cycle_index % self._status_every == 0:
+            self._summary = self.stats.summary()
+            self._emit_status()
+        self.stats.record(late, time.perf_counter_ns() - t0 - io_ns)
+
+    def _advance(self, elapsed: float) -> list[float] | None:
+        """The state machine for one cycle; returns the position to command, or None (FAULT)."""
+        lim = self.limiter
+        mode = self.mode
+        if mode == Mode.FAULT:
+            return None
+        if mode in (Mode.PLAYING, Mode.SETTLING):
+            integ = self.integ
+            assert integ is not None
+            integ.step(self.tracking_error, elapsed)
+            cmd = lim.follow(integ.x, integ.xd, integ.xdd)
+            self.tracking_error = _norm3(cmd, integ.x)
+            if lim.error is not None:
+                self._publish_event("error", f"limiter: {lim.error}; stopping")
+                self._set_mode(Mode.STOPPING)
+            elif mode == Mode.PLAYING and integ.progress >= 1.0:
+                if self.queued is not None:
+                    queued, self.queued = self.queued, None
+                    self._finished(stopped=False)  # handed over: the phase ran its course
+                    self._begin(queued)
+                else:
+                    self._set_mode(Mode.SETTLING)
+            elif mode == Mode.SETTLING and self._settled(integ):
+                self._finished(stopped=False)
+                lim.stop()
+                self._set_mode(Mode.IDLE)
+            return cmd
+        cmd = lim.step()
+        if mode == Mode.APPROACH and lim.at_rest:
+            plan = self.plan
+            assert plan is not None
+            self._start_integrator(plan, lim.position, None)
+        elif mode == Mode.STOPPING and lim.at_rest:
+            self._set_mode(Mode.HOLD)
+        return cmd
+
+    def _settled(self, integ: Integrator) -> bool:
+        lim = self.limiter
+        v = lim.velocity
+        speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        goal = integ.goal_target
+        return (
+            integ.finished
+            and _norm3(lim.position, goal) <= self.config.generator.settle_tolerance
+            and speed <= REST_VELOCITY
+        )
+
+    def _feedback(self, reply: RobotState | None) -> None:
+        if reply is not None:
+            self.robot = reply
+            if reply.alarm is not None and self.mode != Mode.FAULT:
+                self._enter_fault(f"controller alarm {reply.alarm}")
+        if self.backend.link_lost and self.mode != Mode.FAULT:
+            self._enter_fault(f"robot link lost: no reply for {self.backend.lost_after} cycles")
+
+    # -- inputs --------------------------------------------------------------------------------------------
+    def _poll_pipe(self) -> None:
+        conn = self.conn
+        if conn is None:
+            return
+        try:
+            while conn.poll():
+                self.handle(conn.recv())
+        except (EOFError, OSError):  # the daemon is gone: stop smoothly and exit
+            self.conn = None
+            self.request_shutdown()
+
+    def _poll_bus(self) -> None:
+        for name, sub in self._subs:
+            sample = sub.try_recv()
+            if sample is not None:
+                attachment = sample.attachment
+                t_put = 0
+                if attachment is not None:
+                    raw = attachment.to_bytes()
+                    if len(raw) == 8:  # the sender's CLOCK_MONOTONIC ns (benchmarks)
+                        t_put = int.from_bytes(raw, "little")
+                if self.apply_put(name, sample.payload.to_bytes()) and t_put:
+                    self._put_t_ns = t_put
+
+    def apply_put(self, name: str, payload: bytes) -> bool:
+        """Apply one put on ``goal``, ``tau``, ``stop`` or ``obstacles``; False (and an error event) if
+        rejected, in which case nothing changed."""
+        key = getattr(self.keys, name)
+        try:
+            if name == "stop":
+                self.put_count[name] += 1
+                self.stop("stop put on the bus")
+                return True
+            value = decode_json(key, payload)
+            if name == "goal":
+                goal = parse_goal(key, value, self.config.workspace)
+                self.bus_goal = goal
+                if self.mode in (Mode.PLAYING, Mode.SETTLING) and self.integ is not None:
+                    self.integ.set_goal(goal)
+                elif self.mode == Mode.APPROACH and self.plan is not None:
+                    self.plan.goal = goal
+            elif name == "tau":
+                tau = parse_tau(key, value)
+                if self.mode in (Mode.PLAYING, Mode.SETTLING) and self.integ is not None:
+                    self.integ.set_tau(tau)
+                elif self.mode == Mode.APPROACH and self.plan is not None:
+                    self.plan.tau = tau
+            elif name == "obstacles":
+                pts = parse_obstacles(key, value)
+                self.obstacles = pts
+                if self.integ is not None:
+                    self.integ.set_obstacles(pts)
+            else:
+                raise ValueError(f"{name}: not an input key of the generator")
+        except PayloadError as e:
+            self._publish_event("error", str(e), key=e.key, field=e.field, reason=e.reason)
+            return False
+        self.put_count[name] += 1
+        return True
+
+    def handle(self, msg: Any) -> None:
+        """One message from the daemon (play, stop, ack, shutdown); bad messages are reported, not raised."""
+        op = msg.get("op") if isinstance(msg, dict) else None
+        if op == "play":
+            self.play(msg)
+        elif op == "stop":
+            self.stop("stop from the daemon")
+        elif op == "ack":
+            self.acknowledge()
+        elif op == "shutdown":
+            self.request_shutdown()
+        else:
+            self._publish_event("error", f"plan: unknown message {str(msg)[:80]!r}")
+
+    # -- commands ------------------------------------------------------------------------------------------
+    def play(self, msg: dict[str, Any]) -> bool:
+        """Validate and start (or queue) a plan; False with a ``rejected`` message when refused."""
+        run_id = msg.get("run_id") if isinstance(msg.get("run_id"), str) else ""
+        if self.mode == Mode.FAULT:
+            return self._reject(run_id, f"in FAULT ({self.fault}); acknowledge it first")
+        try:
+            plan = parse_plan(msg, self.config)
+        except PayloadError as e:
+            return self._reject(run_id, str(e))
+        goal = self._goal_for(plan)
+        if not self.limiter.inside(goal):
+            return self._reject(run_id, f"goal {goal.tolist()} is outside the workspace box")
+        if self.limiter.error is not None:
+            if not self.limiter.at_rest:
+                return self._reject(run_id, f"still stopping after a limiter error ({self.limiter.error})")
+            self.limiter.reset(self.limiter.position)
+        if plan.queue and self.mode in (Mode.APPROACH, Mode.PLAYING, Mode.SETTLING):
+            self.queued = plan
+            return True
+        self.queued = None
+        self._begin(plan)
+        return True
+
+    def _goal_for(self, plan: Plan) -> np.ndarray:
+        if plan.goal is not None:
+            return plan.goal
+        if self.bus_goal is not None:
+            return self.bus_goal
+        return np.asarray(plan.motion.g, dtype=float)
+
+    def _begin(self, plan: Plan) -> None:
+        """Start ``plan`` now: approach its start (or, from outside the box, the nearest point inside), else
+        play from the commanded position and velocity (a moving arm is taken over, not stopped)."""
+        plan.goal = self._goal_for(plan)
+        self.bus_goal = None
+        lim = self.limiter
+        start = plan.start
+        if start is None and not lim.inside(lim.position):
+            ws = self.config.workspace
+            start = np.clip(np.asarray(lim.position), ws.min, ws.max)
+        self._finished(stopped=True)  # a plan still running is replaced
+        self.plan = plan
+        if start is not None:
+            lim.approach(start)
+            self._set_mode(Mode.APPROACH)
+            return
+        self._start_integrator(plan, lim.position, None if lim.at_rest else lim.velocity)
+
+    def _start_integrator(self, plan: Plan, x0: list[float], v0: list[float] | None) -> None:
+        gen = self.config.generator
+        tau = plan.tau if plan.tau is not None else float(plan.motion.tau)
+        integ = Integrator(
+            plan.motion,
+            self.dt,
+            goal_rate=tau / gen.goal_filter,
+            a_e=gen.phase_stop_gain,
+            position_tolerance=gen.settle_tolerance,
+        )
+        integ.start(x0=list(x0), v0=None if v0 is None else list(v0), goal=plan.goal, tau=tau)
+        if self.obstacles.shape[0]:
+            integ.set_obstacles(self.obstacles)
+        self.integ = integ
+        self.tracking_error = 0.0
+        self._set_mode(Mode.PLAYING)
+
+    def stop(self, why: str = "stop") -> None:
+        """Jerk-limited stop then HOLD; drops the queued plan. Nothing to do at rest or in FAULT."""
+        self.queued = None
+        if self.mode in (Mode.PLAYING, Mode.SETTLING, Mode.APPROACH):
+            self._finished(stopped=True)
+            self.limiter.stop()
+            self._set_mode(Mode.STOPPING, why)
+
+    def acknowledge(self) -> None:
+        """Clear a FAULT: reopen the robot session; IDLE when it answers, else still FAULT."""
+        if self.mode != Mode.FAULT:
+            return
+        try:
+            self.backend.close()
+            state = self.backend.open()
+        except RobotError as e:
+            self._enter_fault(f"acknowledged, but the robot does not answer: {e}")
+            return
+        if state.alarm is not None:
+            self._enter_fault(f"acknowledged, but the controller still reports {state.alarm}")
+            return
+        self.robot = state
+        self.limiter.reset(state.pose[:3])
+        self.fault = None
+        self._set_mode(Mode.IDLE, "fault acknowledged")
+
+    def _enter_fault(self, reason: str) -> None:
+        self._finished(stopped=True)
+        self.fault = reason
+        self.queued = None
+        self.integ = None
+        self._emit({"op": "fault", "reason": reason})
+        self._publish_event("error", f"FAULT: {reason}", fault=reason)
+        self._set_mode(Mode.FAULT, reason)
+
+    def _reject(self, run_id: str, reason: str) -> bool:
+        self._emit({"op": "rejected", "run_id": run_id, "reason": reason})
+        self._publish_event("error", f"play refused: {reason}", key="plan", run_id=run_id)
+        return False
+
+    def _finished(self, stopped: bool) -> None:
+        """Report the end of the running plan (``stopped``: ended early) and forget it."""
+        plan, self.plan = self.plan, None
+        if plan is None:
+            return
+        goal = self.integ.goal_target if self.integ is not None else plan.goal
+        final_error = _norm3(self.limiter.position, goal) if goal is not None else None
+        self._emit({"op": "finished", "run_id": plan.run_id, "final_error": final_error, "stopped": stopped})
+
+    # -- outputs -------------------------------------------------------------------------------------------
+    def _set_mode(self, mode: Mode, why: str = "") -> None:
+        if mode == self.mode:
+            return
+        old, self.mode = self.mode, mode
+        if mode in (Mode.IDLE, Mode.HOLD, Mode.FAULT):
+            self.integ = None
+        self._publish_event("info", f"mode {old.value} -> {mode.value}" + (f": {why}" if why else ""))
+        self._emit_status()
+
+    def status(self) -> dict[str, Any]:
+        """The status message (also what ``poll`` hands the daemon)."""
+        integ, plan = self.integ, self.plan
+        return {
+            "op": "status",
+            "mode": self.mode.value,
+            "run_id": plan.run_id if plan is not None else None,
+            "motion": plan.motion.name if plan is not None else None,
+            "progress": integ.progress if integ is not None else None,
+            "x": list(self.limiter.position),
+            "goal": integ.goal_target.tolist() if integ is not None else None,
+            "tau": integ.tau if integ is not None else None,
+            "link": not self.backend.link_lost and self.mode != Mode.FAULT,
+            "fault": self.fault,
+            "stats": self._summary,
+        }
+
+    def _emit_status(self) -> None:
+        self._emit(self.status())
+
+    def _emit(self, msg: dict[str, Any]) -> None:
+        if self.on_message is not None:
+            self.on_message(msg)
+        if self.conn is not None:
+            try:
+                self.conn.send(msg)
+            except (OSError, EOFError, BrokenPipeError):
+                self.conn = None
+                self.request_shutdown()
+
+    def _publish_event(self, level: str, message: str, **extra: Any) -> None:
+        if level == "error":
+            log.warning(message)
+        else:
+            log.info(message)
+        if self._pub_events is not None:
+            self._pub_events.put(event(level, "generator", message, **extra))
+
+    def _publish_state(self) -> None:
+        if self._pub_state is None:
+            return
+        integ, lim, plan = self.integ, self.limiter, self.plan
+        robot = self.robot
+        state = {
+            "mode": self.mode.value,
+            "motion": plan.motion.name if plan is not None else None,
+            "run_id": plan.run_id if plan is not None else None,
+            "s": integ.s if integ is not None else None,
+            "progress": integ.progress if integ is not None else None,
+            "x": integ.x.tolist() if integ is not None else list(lim.position),
+            "cmd": list(lim.position),
+            "v": list(lim.velocity),
+            "goal": integ.goal_target.tolist() if integ is not None else None,
+            "tau": integ.tau if integ is not None else None,
+            "limited": lim.limited,
+            "pose": robot.feedback_pose.tolist() if robot is not None else None,
+            "t": self.clock.now_ns() / 1e9,
+            "stats": self._summary,
+        }
+        self._pub_state.put(json.dumps(state).encode())

@@ -1,0 +1,60 @@
+"""Cycle statistics of the generator: lateness, compute time, missed cycles, put-to-command latency.
+
+Samples go into preallocated rings (the last ``window`` cycles) so that recording allocates nothing;
+percentiles are computed only when a summary is asked for (a few times a second). ``keep`` > 0 also keeps
+every sample of a run up to that many (benchmarks).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+WINDOW = 2048
+
+
+class CycleStats:
+    """Lateness (wake-up minus deadline) and compute time per cycle in ns, misses, put latencies."""
+
+    def __init__(self, window: int = WINDOW, keep: int = 0) -> None:
+        self._late = np.zeros(window, dtype=np.int64)
+        self._compute = np.zeros(window, dtype=np.int64)
+        self._i = 0
+        self.cycles = 0
+        self.misses = 0
+        self.late_max = 0
+        self.compute_max = 0
+        self._keep = keep
+        self.all_late = np.zeros(keep, dtype=np.int64)
+        self.all_compute = np.zeros(keep, dtype=np.int64)
+        self.put_latency: list[int] = []
+
+    def record(self, late_ns: int, compute_ns: int) -> None:
+        i = self._i
+        self._late[i] = late_ns
+        self._compute[i] = compute_ns
+        self._i = (i + 1) % self._late.shape[0]
+        if self.cycles < self._keep:
+            self.all_late[self.cycles] = late_ns
+            self.all_compute[self.cycles] = compute_ns
+        self.cycles += 1
+        if late_ns > self.late_max:
+            self.late_max = late_ns
+        if compute_ns > self.compute_max:
+            self.compute_max = compute_ns
+
+    def summary(self) -> dict[str, float | int]:
+        """Percentiles over the window (microseconds), all-time maxima, miss and cycle counts."""
+        n = min(self.cycles, self._late.shape[0])
+        out: dict[str, float | int] = {"cycles": self.cycles, "misses": self.misses}
+        if n:
+            late = np.percentile(self._late[:n], (50, 99)) / 1e3
+            comp = np.percentile(self._compute[:n], (50, 99)) / 1e3
+            out.update(
+                late_p50_us=round(float(late[0]), 1),
+                late_p99_us=round(float(late[1]), 1),
+                late_max_us=round(self.late_max / 1e3, 1),
+                compute_p50_us=round(float(comp[0]), 1),
+                compute_p99_us=round(float(comp[1]), 1),
+                compute_max_us=round(self.compute_max / 1e3, 1),
+            )
+        return out
