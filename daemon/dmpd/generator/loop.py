@@ -221,11 +221,20 @@ class GeneratorLoop:
         self._pub_state = self._pub_events = None
 
     # -- the cycle ---------------------------------------------------------------------------------------
+    @property
+    def next_deadline(self) -> int:
+        """The absolute deadline (clock ns) of the next cycle."""
+        return self._next_deadline
+
     def cycle(self) -> None:
-        """One control cycle (see the module docstring)."""
+        """One control cycle (see the module docstring): sleep to the deadline, then do the cycle's work."""
+        self.clock.sleep_until(self._next_deadline)
+        self.after_wake()
+
+    def after_wake(self) -> None:
+        """The work of one cycle, once woken at (or after) ``next_deadline`` by whatever slept."""
         clock = self.clock
         deadline = self._next_deadline
-        clock.sleep_until(deadline)
         woke = clock.now_ns()
         late = woke - deadline
         missed = late // self._dt_ns if late >= self._dt_ns else 0
@@ -271,7 +280,7 @@ class GeneratorLoop:
             cmd = lim.follow(integ.x, integ.xd, integ.xdd)
             self.tracking_error = _norm3(cmd, integ.x)
             if lim.error is not None:
-                self._publish_event("error", f"limiter: {lim.error}; stopping")
+                self.publish_event("error", f"limiter: {lim.error}; stopping")
                 self._set_mode(Mode.STOPPING)
             elif mode == Mode.PLAYING and integ.progress >= 1.0:
                 if self.queued is not None:
@@ -369,7 +378,7 @@ class GeneratorLoop:
             else:
                 raise ValueError(f"{name}: not an input key of the generator")
         except PayloadError as e:
-            self._publish_event("error", str(e), key=e.key, field=e.field, reason=e.reason)
+            self.publish_event("error", str(e), key=e.key, field=e.field, reason=e.reason)
             return False
         self.put_count[name] += 1
         return True
@@ -386,7 +395,7 @@ class GeneratorLoop:
         elif op == "shutdown":
             self.request_shutdown()
         else:
-            self._publish_event("error", f"plan: unknown message {str(msg)[:80]!r}")
+            self.publish_event("error", f"plan: unknown message {str(msg)[:80]!r}")
 
     # -- commands ------------------------------------------------------------------------------------------
     def play(self, msg: dict[str, Any]) -> bool:
@@ -486,12 +495,12 @@ class GeneratorLoop:
         self.queued = None
         self.integ = None
         self._emit({"op": "fault", "reason": reason})
-        self._publish_event("error", f"FAULT: {reason}", fault=reason)
+        self.publish_event("error", f"FAULT: {reason}", fault=reason)
         self._set_mode(Mode.FAULT, reason)
 
     def _reject(self, run_id: str, reason: str) -> bool:
         self._emit({"op": "rejected", "run_id": run_id, "reason": reason})
-        self._publish_event("error", f"play refused: {reason}", key="plan", run_id=run_id)
+        self.publish_event("error", f"play refused: {reason}", key="plan", run_id=run_id)
         return False
 
     def _finished(self, stopped: bool) -> None:
@@ -510,7 +519,7 @@ class GeneratorLoop:
         old, self.mode = self.mode, mode
         if mode in (Mode.IDLE, Mode.HOLD, Mode.FAULT):
             self.integ = None
-        self._publish_event("info", f"mode {old.value} -> {mode.value}" + (f": {why}" if why else ""))
+        self.publish_event("info", f"mode {old.value} -> {mode.value}" + (f": {why}" if why else ""))
         self._emit_status()
 
     def status(self) -> dict[str, Any]:
@@ -543,7 +552,7 @@ class GeneratorLoop:
                 self.conn = None
                 self.request_shutdown()
 
-    def _publish_event(self, level: str, message: str, **extra: Any) -> None:
+    def publish_event(self, level: str, message: str, **extra: Any) -> None:
         if level == "error":
             log.warning(message)
         else:

@@ -1,0 +1,219 @@
+"""The generator process and the daemon's handle on it (docs/ARCHITECTURE.md, "Generator process").
+
+The daemon owns one :class:`GeneratorProcess`. ``start()`` spawns a fresh interpreter (multiprocessing
+"spawn": nothing of the daemon's threads, asyncio loop or Zenoh session is inherited), which asks for
+SCHED_FIFO and its CPU, opens its own Zenoh session in client mode to the daemon's first listen endpoint,
+opens the robot and runs :class:`dmpd.generator.loop.GeneratorLoop` with the real clock. Messages both ways
+are pickled dicts over a multiprocessing Pipe. SIGTERM or SIGINT to the generator, a ``shutdown`` message or
+the daemon's end of the pipe closing: a smooth stop, END to the robot, the Zenoh session closed, exit.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import logging
+import multiprocessing
+import signal
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from dmpd.config import Config
+from dmpd.robot import Backend, InProcessSim, MelfaDriver, RobotError
+
+log = logging.getLogger("dmpd.generator")
+
+START_TIMEOUT = 15.0
+"""Seconds ``start()`` waits for the generator to report the robot open (a spawn imports numpy, zenoh)."""
+
+
+class GeneratorError(RuntimeError):
+    """The generator process could not start, or died."""
+
+
+def make_backend_for(config: Config) -> Backend:
+    """The robot backend ``config.robot`` describes (not yet open)."""
+    robot = config.robot
+    if robot.backend == "sim":
+        return InProcessSim(cycle=robot.cycle, filter_ms=float(robot.filter_ms), lost_after=robot.lost_after)
+    return MelfaDriver(robot.host, robot.port, cycle=robot.cycle, lost_after=robot.lost_after)
+
+
+def connect_endpoints(config: Config) -> list[str]:
+    """Where the generator's client session connects: the daemon's first listen endpoint, with a wildcard
+    address (0.0.0.0, [::]) replaced by the loopback address."""
+    if not config.zenoh.listen:
+        raise GeneratorError("zenoh.listen: the daemon listens nowhere, so the generator cannot connect")
+    ep = config.zenoh.listen[0].replace("/0.0.0.0:", "/127.0.0.1:").replace("/[::]:", "/[::1]:")
+    return [ep]
+
+
+def run_generator(config: Config, conn: Any, connect: Sequence[str] | None = None) -> int:
+    """The generator process' main: returns the exit status (0 after a clean shutdown)."""
+    import zenoh
+
+    from dmpd.bus.session import client_config
+    from dmpd.generator.loop import GeneratorLoop
+    from dmpd.generator.timing import RealClock, configure_realtime
+
+    logging.basicConfig(level=logging.INFO, format="dmpd-generator: %(levelname)s %(message)s")
+    shutdown = {"asked": False, "loop": None}
+
+    def on_signal(signum: int, frame: object) -> None:  # a flag only: the loop stops at its next cycle
+        shutdown["asked"] = True
+        if shutdown["loop"] is not None:
+            shutdown["loop"].request_shutdown()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    warnings = configure_realtime(config.generator.priority, config.generator.cpu)
+    endpoints = list(connect) if connect is not None else connect_endpoints(config)
+    session = zenoh.open(client_config(endpoints, config.zenoh.config_file))
+    loop = None
+    try:
+        backend = make_backend_for(config)
+        loop = GeneratorLoop(config, backend, session, RealClock(), conn)
+        shutdown["loop"] = loop
+        for w in warnings:
+            loop.publish_event("warning", w)
+        try:
+            loop.open()
+        except (RobotError, OSError) as e:
+            reason = f"robot: cannot open the session ({e})"
+            log.error(reason)
+            if conn is not None:
+                conn.send({"op": "fault", "reason": reason})
+            return 1
+        if shutdown["asked"]:
+            loop.request_shutdown()
+        gc.collect()
+        gc.freeze()  # what exists now is never scanned again; a cycle allocates little and frees by refcount
+        gc.disable()
+        loop.run()
+        return 0
+    finally:
+        gc.enable()
+        if loop is not None:
+            loop.backend.close()
+            loop.close()
+        session.close()
+        if conn is not None:
+            conn.close()
+
+
+def _child(config: Config, conn: Any, connect: Sequence[str] | None) -> None:
+    sys.exit(run_generator(config, conn, connect))
+
+
+class GeneratorProcess:
+    """The daemon's handle on the generator process (see the module docstring and ARCHITECTURE.md).
+
+    ``connect``: Zenoh endpoints for the generator's client session (default: the daemon's first listen
+    endpoint, see :func:`connect_endpoints`).
+    """
+
+    def __init__(self, config: Config, connect: Sequence[str] | None = None) -> None:
+        self.config = config
+        self._connect = None if connect is None else list(connect)
+        self._proc: Any = None
+        self._conn: Any = None
+        self.status: dict[str, Any] = {}
+        self.ready: dict[str, Any] | None = None
+        self._pending: list[dict[str, Any]] = []
+
+    @property
+    def connection(self) -> Any:
+        """The daemon's end of the pipe (for ``loop.add_reader``); None before ``start``."""
+        return self._conn
+
+    def start(self, timeout: float = START_TIMEOUT) -> None:
+        """Spawn the generator; return once it reports the robot open, else raise GeneratorError."""
+        if self._proc is not None:
+            raise GeneratorError("start: the generator was already started")
+        connect = self._connect if self._connect is not None else connect_endpoints(self.config)
+        ctx = multiprocessing.get_context("spawn")
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=_child, args=(self.config, child, connect), name="dmpd-generator")
+        proc.start()
+        child.close()
+        self._proc, self._conn = proc, parent
+        while True:
+            if not parent.poll(timeout):
+                self.shutdown()
+                raise GeneratorError(f"start: the generator did not report ready within {timeout:g} s")
+            try:
+                msg = parent.recv()
+            except EOFError:
+                proc.join(1.0)
+                raise GeneratorError(f"start: the generator exited (status {proc.exitcode})") from None
+            if msg.get("op") == "ready":
+                self.ready = msg
+                return
+            if msg.get("op") == "fault":
+                self.shutdown()
+                raise GeneratorError(f"start: {msg.get('reason')}")
+            self._keep(msg)
+
+    def _send(self, msg: dict[str, Any]) -> None:
+        if self._conn is None or not self.is_alive():
+            raise GeneratorError(f"{msg['op']}: the generator is not running")
+        self._conn.send(msg)
+
+    def play(self, plan: dict[str, Any]) -> None:
+        """Hand a plan to the generator (validated again there; a refusal comes back as ``rejected``)."""
+        self._send({**plan, "op": "play"})
+
+    def stop(self) -> None:
+        self._send({"op": "stop"})
+
+    def acknowledge(self) -> None:
+        self._send({"op": "ack"})
+
+    def _keep(self, msg: dict[str, Any]) -> None:
+        if msg.get("op") == "status":
+            self.status = msg
+        self._pending.append(msg)
+
+    def poll(self) -> list[dict[str, Any]]:
+        """Messages from the generator since the last poll (non-blocking)."""
+        if self._conn is not None:
+            try:
+                while self._conn.poll():
+                    self._keep(self._conn.recv())
+            except (EOFError, OSError):
+                self._conn.close()
+                self._conn = None
+        out, self._pending = self._pending, []
+        return out
+
+    def is_alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
+
+    @property
+    def exitcode(self) -> int | None:
+        return None if self._proc is None else self._proc.exitcode
+
+    def shutdown(self, timeout: float = 2.0) -> None:
+        """Smooth stop, END to the robot, Zenoh closed, process joined (SIGTERM, then SIGKILL, if it hangs).
+
+        Idempotent."""
+        proc = self._proc
+        if proc is None:
+            return
+        if proc.is_alive() and self._conn is not None:
+            with contextlib.suppress(OSError):
+                self._conn.send({"op": "shutdown"})
+        proc.join(timeout)
+        if proc.is_alive():
+            log.warning("generator did not exit within %.1f s: SIGTERM", timeout)
+            proc.terminate()
+            proc.join(timeout)
+        if proc.is_alive():
+            log.error("generator ignores SIGTERM: SIGKILL")
+            proc.kill()
+            proc.join(1.0)
+        self.poll()
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
