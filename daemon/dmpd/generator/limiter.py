@@ -4,19 +4,30 @@ Notation (per axis i of the Cartesian position, robot base frame, SI units):
     p, v, a          the commanded state (position m, velocity m/s, acceleration m/s^2) after each cycle
     V, A, J          the configured limits ``limits.velocity``, ``limits.acceleration``, ``limits.jerk``
     [lo, hi]         the workspace box ``workspace.min``, ``workspace.max``
-    x*, v*, a*       the target: the DMP state of this cycle, made reachable (below)
+    x*, v*, a*       the target: the DMP state predicted to the horizon (below), made reachable
     dt               the control cycle
 
 Every cycle is one ruckig update (Berscheid and Kroeger 2021, "Jerk-limited real-time trajectory generation
-with arbitrary target states"): a time-optimal, jerk-limited trajectory from (p, v, a) to the target,
-evaluated at dt. The state is continuous in position, velocity and acceleration across cycles and the jerk
+with arbitrary target states"): a jerk-limited trajectory from (p, v, a) to the target, evaluated at dt.
+
+A time-optimal planner aimed at where the DMP is now lags a moving target (it plans to arrive there, with
+that velocity, as soon as possible, by when the target has moved on: 0.1-0.3 mm at 0.1 m/s, converging over
+seconds). So the target is the DMP state predicted to the end of a horizon H = ``HORIZON_CYCLES`` dt from the
+start of the cycle, with constant acceleration, and ruckig is asked to arrive exactly then (time
+synchronisation, ``minimum_duration = H``):
+
+    x^ = x + xd h + xdd h^2 / 2,   v^ = xd + xdd h,   a^ = xdd,     h = H - dt
+
+(x, xd, xdd: the DMP at the end of this cycle). A smooth DMP is then followed to about 1 um; when the DMP
+is faster than the limits allow, ruckig needs longer than H and the command lags (the phase stopping term
+waits for it). The state is continuous in position, velocity and acceleration across cycles and the jerk
 between is piecewise constant with |j| <= J, so the commanded positions satisfy the limits also by finite
 differences (a k-th difference over k cycles divided by dt^k is a weighted mean of the k-th derivative).
 
 Making the target reachable (ruckig refuses a target it cannot hold):
-    x* = clip(x, lo, hi), with v* = a* = 0 on an axis where x was clipped
-    v* = clip(v, -V, V),  a* = clip(a, -A, A)
-    |v* - a*|a*| / (2J)| <= V      (the velocity the target is reached from at best), by shrinking a*
+    x* = clip(x^, lo, hi), with v* = a* = 0 on an axis where x^ was clipped
+    v* = clip(v^, -0.999 V, 0.999 V),  a* = clip(a^, -A, A)
+    |v*| + a*^2 / (2J) <= 0.999 V  (the velocities the target is reached from and leads to), by shrinking a*
 
 The box is kept with an invariant rather than a final clamp (which would break the jerk limit): the state
 after each cycle can always be braked to rest inside the box (a jerk-limited stop, ruckig's velocity
@@ -58,8 +69,13 @@ from ruckig import (
 from dmpd.config import LimitsConfig, WorkspaceConfig
 
 DOF = 3
+HORIZON_CYCLES = 2
+"""H / dt: measured, 2 cycles follow a smooth target to 1 um; 1 cycle lags (ruckig cannot arrive within one
+cycle once there is any error), longer horizons extrapolate further and err more."""
 FEASIBILITY_MARGIN = 0.999
-"""Targets are made reachable with this factor on V so that rounding never makes ruckig refuse them."""
+"""Target velocities stay within this fraction of V: at exactly V ruckig's profile search can fail."""
+TINY = 1e-9
+"""Target accelerations below this (m/s^2) are taken as 0."""
 WALL_EPS = 1e-9
 """A stop that passes a wall by more than this (m) counts as leaving the box."""
 
@@ -108,7 +124,9 @@ class Limiter:
         self._otg_approach = Ruckig(DOF, dt)
         self._otg_stop = Ruckig(DOF, dt)
         self._otg_check = Ruckig(DOF)
-        self._in_follow = _input(limits, ControlInterface.Position, Synchronization.No)
+        self._in_follow = _input(limits, ControlInterface.Position, Synchronization.Time)
+        self._in_follow.minimum_duration = HORIZON_CYCLES * dt
+        self._lead = (HORIZON_CYCLES - 1) * dt
         self._in_approach = _input(limits, ControlInterface.Position, Synchronization.Phase)
         self._in_stop = _input(limits, ControlInterface.Velocity, Synchronization.No)
         self._in_check = _input(limits, ControlInterface.Velocity, Synchronization.No)
@@ -220,7 +238,10 @@ class Limiter:
         """Fill the target from the DMP state as the module docstring says; True if anything changed."""
         changed = False
         for i in range(DOF):
-            xi, vi, ai = float(x[i]), float(xd[i]), float(xdd[i])
+            h = self._lead
+            ai = float(xdd[i])
+            vi = float(xd[i]) + ai * h
+            xi = float(x[i]) + (float(xd[i]) + 0.5 * ai * h) * h
             if not (math.isfinite(xi) and math.isfinite(vi) and math.isfinite(ai)):
                 xi, vi, ai = self.position[i], 0.0, 0.0  # never hand ruckig a NaN; rest where we are
                 changed = True
@@ -229,17 +250,21 @@ class Limiter:
                 xi = lo if xi < lo else hi
                 vi = ai = 0.0
                 changed = True
-            if vi > V or vi < -V:
-                vi = V if vi > 0 else -V
+            vmax = FEASIBILITY_MARGIN * V
+            if vi > vmax or vi < -vmax:
+                vi = vmax if vi > 0 else -vmax
                 changed = True
+            if -TINY < ai < TINY:
+                ai = 0.0  # denormal accelerations make ruckig's root finding fail
             if ai > A or ai < -A:
                 ai = A if ai > 0 else -A
                 changed = True
-            # Arriving with acceleration a* means coming from v* - a*|a*|/(2J) at best: within V, or
-            # ruckig refuses the target.
-            room = FEASIBILITY_MARGIN * V - vi if ai < 0 else FEASIBILITY_MARGIN * V + vi
-            if ai * ai > 2.0 * J * max(room, 0.0):
-                ai = math.copysign(math.sqrt(2.0 * J * max(room, 0.0)), ai)
+            # Arriving with acceleration a* means coming from v* - a*|a*|/(2J) at best (else ruckig refuses
+            # the target) and going on to v* + a*|a*|/(2J) at least (else every state near the target
+            # overshoots V, and so would the next cycle's plan): both within V.
+            room = vmax - abs(vi)
+            if ai * ai > 2.0 * J * room:
+                ai = math.copysign(math.sqrt(2.0 * J * room), ai)
                 changed = True
             self._x_target[i] = xi
             self._v_target[i] = vi
@@ -301,8 +326,9 @@ class Limiter:
     ) -> bool:
         """One cycle of the jerk-limited stop from the current state, on every axis or on the bad ones.
 
-        The other axes take the candidate (p, v, a): with Synchronization.No the axes are independent, so
-        a mixed state is still continuous and within limits per axis.
+        The other axes take the candidate (p, v, a). Either way an axis moves over this cycle along a
+        jerk-limited trajectory from its own current state, so a mixed state is still continuous and within
+        the limits per axis (the axes' limits are independent).
         """
         inp = self._in_stop
         self._load(inp)
