@@ -12,16 +12,22 @@ with arbitrary target states"): a jerk-limited trajectory from (p, v, a) to the 
 
 A time-optimal planner aimed at where the DMP is now lags a moving target (it plans to arrive there, with
 that velocity, as soon as possible, by when the target has moved on: 0.1-0.3 mm at 0.1 m/s, converging over
-seconds). So the target is the DMP state predicted to the end of a horizon H = ``HORIZON_CYCLES`` dt from the
-start of the cycle, with constant acceleration, and ruckig is asked to arrive exactly then (time
-synchronisation, ``minimum_duration = H``):
+seconds). So the target is the DMP state predicted to the end of a horizon H from the start of the cycle,
+with constant acceleration, and ruckig is asked to arrive exactly then (time synchronisation,
+``minimum_duration = H``):
 
     x^ = x + xd h + xdd h^2 / 2,   v^ = xd + xdd h,   a^ = xdd,     h = H - dt
 
-(x, xd, xdd: the DMP at the end of this cycle). A smooth DMP is then followed to about 1 um; when the DMP
-is faster than the limits allow, ruckig needs longer than H and the command lags (the phase stopping term
-waits for it). The state is continuous in position, velocity and acceleration across cycles and the jerk
-between is piecewise constant with |j| <= J, so the commanded positions satisfy the limits also by finite
+(x, xd, xdd: the DMP at the end of this cycle). With H = 2 dt a smooth DMP is followed to about 1 um. After
+a step in the DMP's acceleration (a tau change), or with any lag, that snapshot is unreachable within H and a
+time-optimal plan to it loops (overshoot and come back: measured 0.45 s long, 30 mm off). So when ruckig
+needs more than 1.5 H the cycle is planned again with a longer horizon, ``HORIZONS`` = 2, 4, 8 cycles, and
+last 8 cycles with a* = 0 (always reachable); the first plan within 1.5 of its H is taken. Measured: an
+acceleration step of 0.2 m/s^2 is followed to 0.1 mm and back to 1 um within 100 cycles. A DMP faster than
+the limits is not reachable at all: the command lags at the limits and the phase stopping term waits for it.
+
+The state is continuous in position, velocity and acceleration across cycles and the jerk between is
+piecewise constant with |j| <= J, so the commanded positions satisfy the limits also by finite
 differences (a k-th difference over k cycles divided by dt^k is a weighted mean of the k-th derivative).
 
 Making the target reachable (ruckig refuses a target it cannot hold):
@@ -69,9 +75,13 @@ from ruckig import (
 from dmpd.config import LimitsConfig, WorkspaceConfig
 
 DOF = 3
-HORIZON_CYCLES = 2
-"""H / dt: measured, 2 cycles follow a smooth target to 1 um; 1 cycle lags (ruckig cannot arrive within one
-cycle once there is any error), longer horizons extrapolate further and err more."""
+HORIZONS = ((2, True), (4, True), (8, True), (8, False))
+"""(H / dt, with the target acceleration) of the plans tried in turn. Measured: 2 cycles follow a smooth
+target to 1 um, 1 cycle lags (ruckig cannot arrive within one cycle once there is any error); the longer
+ones bring a lagging command back to where 2 cycles work again; 8 cycles with a* = 0 is reachable from
+anywhere."""
+HORIZON_SLACK = 1.5
+"""A plan is taken when ruckig's duration is within this factor of its horizon."""
 FEASIBILITY_MARGIN = 0.999
 """Target velocities stay within this fraction of V: at exactly V ruckig's profile search can fail."""
 TINY = 1e-9
@@ -121,18 +131,22 @@ class Limiter:
         self._lo_wall = list(self._lo)
         self._hi_wall = list(self._hi)
         self._otg_follow = Ruckig(DOF, dt)
+        # One Ruckig, input and output per use: ruckig keeps the last input in the Ruckig and the trajectory
+        # in the OutputParameter, and continues that trajectory when it sees the same input again.
         self._otg_approach = Ruckig(DOF, dt)
         self._otg_stop = Ruckig(DOF, dt)
+        self._otg_brake = Ruckig(DOF, dt)
         self._otg_check = Ruckig(DOF)
         self._in_follow = _input(limits, ControlInterface.Position, Synchronization.Time)
-        self._in_follow.minimum_duration = HORIZON_CYCLES * dt
-        self._lead = (HORIZON_CYCLES - 1) * dt
         self._in_approach = _input(limits, ControlInterface.Position, Synchronization.Phase)
         self._in_stop = _input(limits, ControlInterface.Velocity, Synchronization.No)
+        self._in_brake = _input(limits, ControlInterface.Velocity, Synchronization.No)
         self._in_check = _input(limits, ControlInterface.Velocity, Synchronization.No)
-        self._out = OutputParameter(DOF)
+        self._out_approach = OutputParameter(DOF)
         self._out_stop = OutputParameter(DOF)
+        self._out_brake = OutputParameter(DOF)
         self._traj = Trajectory(DOF)
+        self._traj_follow = Trajectory(DOF)
         self._x_target = [0.0] * DOF
         self._v_target = [0.0] * DOF
         self._a_target = [0.0] * DOF
@@ -212,36 +226,71 @@ class Limiter:
         if self.error is not None:
             return self.step()
         self.mode = LimiterMode.FOLLOW
-        limited = self._make_target(x, xd, xdd)
-        inp = self._in_follow
-        inp.target_position = self._x_target
-        inp.target_velocity = self._v_target
-        inp.target_acceleration = self._a_target
-        self.limited = self._advance(self._otg_follow, inp) or limited
+        inp, traj, dt = self._in_follow, self._traj_follow, self.dt
+        self._load(inp)
+        limited = False
+        for n, (cycles, with_acceleration) in enumerate(HORIZONS):
+            limited = self._make_target(inp, x, xd, xdd, cycles, with_acceleration) or n > 0
+            result, why = self._calculate(self._otg_follow, inp, traj)
+            if result != Result.Working or traj.duration <= HORIZON_SLACK * cycles * dt:
+                break
+        if result in (Result.Working, Result.Finished):
+            p, v, a = traj.at_time(dt)
+        else:
+            p = v = a = ()
+        self.limited = self._commit(result, why, p, v, a) or limited
         return self.position
 
     def step(self) -> list[float]:
-        """One cycle in the current mode without a new target (APPROACH, STOP, HOLD; FOLLOW holds course)."""
+        """One cycle in the current mode without a new target: APPROACH, STOP, HOLD (FOLLOW stops)."""
         if self.mode == LimiterMode.HOLD:
             self.limited = False
             return self.position
         if self.mode == LimiterMode.APPROACH:
-            otg, inp = self._otg_approach, self._in_approach
-        elif self.mode == LimiterMode.STOP:
-            otg, inp = self._otg_stop, self._in_stop
+            otg, inp, out = self._otg_approach, self._in_approach, self._out_approach
         else:
-            otg, inp = self._otg_follow, self._in_follow
-        self.limited = self._advance(otg, inp)
+            self.mode = LimiterMode.STOP
+            otg, inp, out = self._otg_stop, self._in_stop, self._out_stop
+        self.limited = self._advance(otg, inp, out)
         return self.position
 
-    def _make_target(self, x: Sequence[float], xd: Sequence[float], xdd: Sequence[float]) -> bool:
-        """Fill the target from the DMP state as the module docstring says; True if anything changed."""
+    @staticmethod
+    def _calculate(otg: Ruckig, inp: InputParameter, traj: Trajectory) -> tuple[Result, str]:
+        """Plan with time synchronisation; where ruckig finds no synchronised profile (it reports a
+        calculation error for some states), plan the axes independently instead."""
+        for sync in (Synchronization.Time, Synchronization.No):
+            inp.synchronization = sync
+            try:
+                result = otg.calculate(inp, traj)
+            except RuckigError as e:  # the binding raises instead of returning an error Result
+                result, why = Result.ErrorInvalidInput, str(e).strip().removeprefix("[ruckig] ")
+            else:
+                why = result.name
+            if result in (Result.Working, Result.Finished):
+                break
+        inp.synchronization = Synchronization.Time
+        return result, why
+
+    def _make_target(
+        self,
+        inp: InputParameter,
+        x: Sequence[float],
+        xd: Sequence[float],
+        xdd: Sequence[float],
+        horizon_cycles: int,
+        with_acceleration: bool,
+    ) -> bool:
+        """Set ``inp``'s target and minimum duration from the DMP state as the module docstring says;
+        True if the limits or the box changed the prediction."""
         changed = False
+        h = (horizon_cycles - 1) * self.dt
+        inp.minimum_duration = horizon_cycles * self.dt
         for i in range(DOF):
-            h = self._lead
             ai = float(xdd[i])
             vi = float(xd[i]) + ai * h
             xi = float(x[i]) + (float(xd[i]) + 0.5 * ai * h) * h
+            if not with_acceleration:
+                ai = 0.0
             if not (math.isfinite(xi) and math.isfinite(vi) and math.isfinite(ai)):
                 xi, vi, ai = self.position[i], 0.0, 0.0  # never hand ruckig a NaN; rest where we are
                 changed = True
@@ -269,6 +318,9 @@ class Limiter:
             self._x_target[i] = xi
             self._v_target[i] = vi
             self._a_target[i] = ai
+        inp.target_position = self._x_target
+        inp.target_velocity = self._v_target
+        inp.target_acceleration = self._a_target
         return changed
 
     def _load(self, inp: InputParameter) -> None:
@@ -276,10 +328,9 @@ class Limiter:
         inp.current_velocity = self.velocity
         inp.current_acceleration = self.acceleration
 
-    def _advance(self, otg: Ruckig, inp: InputParameter) -> bool:
+    def _advance(self, otg: Ruckig, inp: InputParameter, out: OutputParameter) -> bool:
         """One ruckig cycle from the current state; keeps the box invariant. True when a wall acted."""
         self._load(inp)
-        out = self._out
         try:
             result = otg.update(inp, out)
         except RuckigError as e:  # the binding raises for invalid input instead of returning a Result
@@ -287,10 +338,18 @@ class Limiter:
         else:
             why = result.name
         if result not in (Result.Working, Result.Finished):
+            return self._commit(result, why, (), (), ())
+        return self._commit(result, why, out.new_position, out.new_velocity, out.new_acceleration)
+
+    def _commit(
+        self, result: Result, why: str, p: Sequence[float], v: Sequence[float], a: Sequence[float]
+    ) -> bool:
+        """Take the candidate state (p, v, a) of a plan, keeping the box invariant; on a ruckig error fall
+        back to the stop. True when a wall (or the error) acted."""
+        if result not in (Result.Working, Result.Finished):
             self.error = f"ruckig in {self.mode.value}: {why}"
             self.mode = LimiterMode.STOP
             return self._brake_cycle(all_axes=True)
-        p, v, a = out.new_position, out.new_velocity, out.new_acceleration
         walled = self._check_walls(p, v, a)
         if walled:
             self._brake_cycle(all_axes=False, p=p, v=v, a=a)
@@ -330,17 +389,17 @@ class Limiter:
         jerk-limited trajectory from its own current state, so a mixed state is still continuous and within
         the limits per axis (the axes' limits are independent).
         """
-        inp = self._in_stop
+        inp, out = self._in_brake, self._out_brake
         self._load(inp)
         try:
-            result = self._otg_stop.update(inp, self._out_stop)
+            result = self._otg_brake.update(inp, out)
         except RuckigError:
             result = Result.ErrorInvalidInput
         if result not in (Result.Working, Result.Finished):  # cannot happen within limits; hold as is
             self.error = self.error or f"ruckig {result.name} while stopping"
             self._rest()
             return True
-        bp, bv, ba = self._out_stop.new_position, self._out_stop.new_velocity, self._out_stop.new_acceleration
+        bp, bv, ba = out.new_position, out.new_velocity, out.new_acceleration
         for i in range(DOF):
             if all_axes or self._bad_axes[i]:
                 self.position[i], self.velocity[i], self.acceleration[i] = bp[i], bv[i], ba[i]

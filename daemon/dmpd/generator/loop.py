@@ -20,8 +20,8 @@ limiter one cycle (the controller saw a missing packet, not a faster arm).
 Modes: IDLE (at rest, ready) -> [APPROACH, a ruckig trajectory to the start] -> PLAYING (phase running)
 -> SETTLING (phase done, until the command is at the goal and at rest) -> IDLE. A stop goes to STOPPING (a
 jerk-limited stop) then HOLD. A lost link or a controller alarm goes to FAULT: no MOVE is sent, play is
-refused until an ``ack`` reopens the robot. A queued plan starts when the running motion's phase is done,
-from the commanded position and velocity, so the arm does not stop between motions.
+refused until an ``ack`` reopens the robot. A queued plan starts when the running motion's phase is 90 %
+done, from the commanded position and velocity, so the arm does not stop between motions.
 """
 
 from __future__ import annotations
@@ -62,6 +62,9 @@ STATUS_PERIOD = 0.25
 """Seconds between status messages to the daemon (and cycle-statistics summaries)."""
 REST_VELOCITY = 1e-3
 """Command speed (m/s) below which SETTLING counts the arm at rest."""
+HANDOVER_PROGRESS = 0.9
+"""Phase progress of the running motion at which a queued one takes over (thesis 2.7: before it ends, so the
+arm blends into the next motion instead of stopping at the first goal)."""
 
 
 class Mode(str, Enum):
@@ -282,13 +285,12 @@ class GeneratorLoop:
             if lim.error is not None:
                 self.publish_event("error", f"limiter: {lim.error}; stopping")
                 self._set_mode(Mode.STOPPING)
+            elif self.queued is not None and integ.progress >= HANDOVER_PROGRESS:
+                queued, self.queued = self.queued, None
+                self._finished(stopped=False)  # handed over, not stopped
+                self._begin(queued)
             elif mode == Mode.PLAYING and integ.progress >= 1.0:
-                if self.queued is not None:
-                    queued, self.queued = self.queued, None
-                    self._finished(stopped=False)  # handed over: the phase ran its course
-                    self._begin(queued)
-                else:
-                    self._set_mode(Mode.SETTLING)
+                self._set_mode(Mode.SETTLING)
             elif mode == Mode.SETTLING and self._settled(integ):
                 self._finished(stopped=False)
                 lim.stop()
