@@ -191,6 +191,11 @@ class GeneratorProcess:
         return self._proc is not None and self._proc.is_alive()
 
     @property
+    def pid(self) -> int | None:
+        """The generator's process id (for signals and systemd), None before ``start``."""
+        return None if self._proc is None else self._proc.pid
+
+    @property
     def exitcode(self) -> int | None:
         return None if self._proc is None else self._proc.exitcode
 
