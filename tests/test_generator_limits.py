@@ -28,7 +28,7 @@ from dmpd.generator import GeneratorLoop, Mode, VirtualClock, make_backend_for
 from dmpd.learn import Demonstration, learn
 
 # A box the simulated RV-3SB reaches everywhere with the tool down (the default box is larger than its reach).
-WS = WorkspaceConfig(min=(0.28, -0.22, 0.22), max=(0.47, 0.22, 0.52))
+WS = WorkspaceConfig(min=(0.30, -0.22, 0.25), max=(0.47, 0.22, 0.52))
 CFG = dataclasses.replace(Config(), workspace=WS)
 DT = CFG.robot.cycle
 V, A, J = (np.array(v) for v in (CFG.limits.velocity, CFG.limits.acceleration, CFG.limits.jerk))

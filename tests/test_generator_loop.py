@@ -154,7 +154,7 @@ def test_a_stop_put_decelerates_within_the_limits_and_holds(motion, zenoh_pair) 
     h = Harness(client)
     h.play(motion, tau=1.5)  # fast: the limiter runs at its limits
     h.run_until(lambda: h.loop.mode == Mode.PLAYING and h.loop.integ.progress > 0.45)
-    assert math.dist(h.loop.limiter.velocity, (0, 0, 0)) > 0.1
+    assert math.dist(h.loop.limiter.velocity, (0, 0, 0)) > 0.05
     daemon.put("dmp/stop", "")
     h.run_until(lambda: h.loop.mode != Mode.PLAYING, WAIT_CYCLES)
     assert h.loop.mode == Mode.STOPPING

@@ -39,7 +39,7 @@ The box is kept with an invariant rather than a final clamp (which would break t
 after each cycle can always be braked to rest inside the box (a jerk-limited stop, ruckig's velocity
 interface with target velocity 0). A candidate state that could not is replaced, on the offending axes, by one
 cycle of that stop from the previous state, which by the invariant stays inside. The test needs a ruckig call
-only within the worst-case stopping distance of a wall.
+only where a cheap bound of the stopping distance reaches a wall.
 
 A robot that rests outside the box (a MELFA's home pose may be) must still be able to come in: the walls used
 by the invariant start as the box widened to the reset position and tighten, per axis, to the box widened to
@@ -157,24 +157,8 @@ class Limiter:
         self.mode = LimiterMode.HOLD
         self.limited = False
         self.error: str | None = None
-        self.wall_margin = self._worst_stop_distance()
 
     # -- set-up ------------------------------------------------------------------------------------------
-    def _worst_stop_distance(self) -> float:
-        """An upper bound of the distance any in-limits state travels while braking to rest.
-
-        The longest stop starts at (V, A) (moving and still accelerating); a state within limits covers at
-        most V times that duration. Within this distance of a wall the invariant is checked with ruckig.
-        """
-        inp = self._in_check
-        inp.current_position = [0.0] * DOF
-        inp.current_velocity = list(self._V)
-        inp.current_acceleration = list(self._A)
-        result = self._otg_check.calculate(inp, self._traj)
-        if result not in (Result.Working, Result.Finished):
-            raise ValueError(f"limits: ruckig cannot plan a stop with these limits ({result.name})")
-        return max(self._V) * self._traj.duration + 1e-3
-
     def reset(self, position: Sequence[float]) -> None:
         """Rest at ``position`` (the robot's pose): HOLD, errors cleared."""
         p = [float(c) for c in position]
@@ -410,11 +394,18 @@ class Limiter:
         return True
 
     def _check_walls(self, p: Sequence[float], v: Sequence[float], a: Sequence[float]) -> bool:
-        """Mark the axes whose stop from (p, v, a) would leave the box; True when there is one."""
-        m = self.wall_margin
+        """Mark the axes whose stop from (p, v, a) would leave the box; True when there is one.
+
+        Cheap first: during the stop the speed stays below w = |v| + a^2 / (2J) and the stop takes at most
+        |a|/J + w/A + A/J (bring a to 0, then brake from w), so it travels at most w times that. Only an
+        axis within that distance of a wall needs ruckig's exact answer.
+        """
         near = False
         for i in range(DOF):
-            if p[i] < self._lo_wall[i] + m or p[i] > self._hi_wall[i] - m:
+            vi, ai, A, J = abs(v[i]), abs(a[i]), self._A[i], self._J[i]
+            w = vi + ai * ai / (2.0 * J)
+            reach = w * (ai / J + w / A + A / J) + WALL_EPS
+            if p[i] - reach < self._lo_wall[i] or p[i] + reach > self._hi_wall[i]:
                 near = True
             self._bad_axes[i] = False
         if not near:

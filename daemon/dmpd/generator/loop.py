@@ -59,7 +59,9 @@ from dmpd.robot import Backend, RobotError, RobotState
 log = logging.getLogger("dmpd.generator")
 
 STATUS_PERIOD = 0.25
-"""Seconds between status messages to the daemon (and cycle-statistics summaries)."""
+"""Seconds between status messages to the daemon."""
+STATS_PERIOD = 1.0
+"""Seconds between cycle-statistics summaries (percentiles of the last cycles: ~50 us, kept rare)."""
 REST_VELOCITY = 1e-3
 """Command speed (m/s) below which SETTLING counts the arm at rest."""
 HANDOVER_PROGRESS = 0.9
@@ -165,6 +167,7 @@ class GeneratorLoop:
         self.put_count = {"goal": 0, "tau": 0, "stop": 0, "obstacles": 0}
         self._state_every = max(1, round(1.0 / (config.generator.state_rate * self.dt)))
         self._status_every = max(1, round(STATUS_PERIOD / self.dt))
+        self._stats_every = max(1, round(STATS_PERIOD / self.dt))
         self._summary: dict[str, float | int] = {}
         self._next_deadline = 0
         self._put_t_ns = 0
@@ -265,8 +268,9 @@ class GeneratorLoop:
         self.cycle_index += 1
         if self.cycle_index % self._state_every == 0:
             self._publish_state()
-        if self.cycle_index % self._status_every == 0:
+        if self.cycle_index % self._stats_every == 0:
             self._summary = self.stats.summary()
+        if self.cycle_index % self._status_every == 0:
             self._emit_status()
         self.stats.record(late, time.perf_counter_ns() - t0 - io_ns)
 

@@ -1,0 +1,242 @@
+"""Generator timing: cycle lateness, compute per cycle and put-to-command latency, with baselines.
+
+Each run is a fresh generator process (multiprocessing "spawn", as the daemon starts it) running
+``GeneratorLoop`` with the in-process simulated controller, playing a slow motion while this process puts a
+new goal on ``dmp/goal`` every ~100 ms (random phase) over a real Zenoh session on loopback. The put carries
+its CLOCK_MONOTONIC time as attachment; the loop records the time from it to the first command sent after
+the goal was applied (the first changed command: the goal filter moves the DMP's acceleration at once).
+
+Loops compared in the same run, same code per cycle, only the wait differs:
+- ``ours``: clock_nanosleep(TIMER_ABSTIME) to 100 us before the deadline, then spin;
+- ``time.sleep``: time.sleep to the same absolute deadline;
+- ``asyncio.sleep``: an asyncio loop awaiting asyncio.sleep to the deadline, as if the loop ran in the daemon.
+Load: none, or a stand-in for the daemon tracking a recording at full rate in another process (OpenCV ops
+of the ball tracker on 640x480 frames, back to back: HSV conversion, inRange, closing, moments).
+
+Lateness is wake-up minus deadline; a wake-up later than a cycle counts the skipped cycles as missed.
+Compute is the cycle's own work (inputs, DMP, limiter, publishing), without the simulated controller's
+model, which runs in the cycle here but in the controller on a real robot.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import multiprocessing
+import os
+import random
+import socket
+import time
+from typing import Any
+
+import numpy as np
+
+PERIODS = (0.0071, 0.0035)
+METHODS = ("ours", "time.sleep", "asyncio.sleep")
+GOALS = ([0.40, 0.10, 0.40], [0.33, -0.10, 0.32])
+
+
+def _free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _motion_dict() -> dict:
+    from dmpd.learn import Demonstration, learn
+
+    t = np.linspace(0.0, 3.0, 150)
+    s = 10 * (t / 3) ** 3 - 15 * (t / 3) ** 4 + 6 * (t / 3) ** 5
+    x = np.array([0.33, -0.10, 0.32]) + np.outer(s, [0.07, 0.2, 0.08])
+    x[:, 2] += 0.05 * np.sin(np.pi * s)
+    m = learn(Demonstration(t, x), "bench", n_bases=15)
+    return m.to_dict()
+
+
+def _child(period: float, method: str, seconds: float, endpoint: str, motion: dict, conn: Any) -> None:
+    import zenoh
+
+    from dmpd.bus.session import client_config
+    from dmpd.config import Config, GeneratorConfig, RobotConfig, WorkspaceConfig
+    from dmpd.generator import GeneratorLoop, make_backend_for
+    from dmpd.generator.stats import CycleStats
+    from dmpd.generator.timing import RealClock, configure_realtime
+
+    cfg = dataclasses.replace(
+        Config(),
+        robot=RobotConfig(cycle=period),
+        workspace=WorkspaceConfig(min=(0.30, -0.22, 0.25), max=(0.47, 0.22, 0.52)),
+        generator=GeneratorConfig(),
+    )
+    warnings = configure_realtime(cfg.generator.priority, cfg.generator.cpu)
+    session = zenoh.open(client_config([endpoint]))
+    n = int(seconds / period) + 10
+    clock = RealClock() if method == "ours" else RealClock(spin_ns=0, use_nanosleep=False)
+    loop = GeneratorLoop(cfg, make_backend_for(cfg), session, clock, keep=n)
+    loop.open()
+    start = [0.33, -0.10, 0.32]
+    loop.play({"op": "play", "run_id": "bench", "motion": motion, "start": start, "tau": seconds + 30.0})
+    while loop.mode.value != "PLAYING":  # the approach from the home pose is not what is measured
+        loop.cycle()
+    loop.stats = CycleStats(keep=n)
+    conn.send("ready")
+    end = time.monotonic_ns() + int(seconds * 1e9)
+    if method == "asyncio.sleep":
+
+        async def run() -> None:
+            while time.monotonic_ns() < end:
+                await asyncio.sleep(max(0.0, (loop.next_deadline - time.monotonic_ns()) / 1e9))
+                loop.after_wake()
+
+        asyncio.run(run())
+    else:
+        while time.monotonic_ns() < end:
+            loop.cycle()
+    st = loop.stats
+    k = min(st.cycles, n)
+    conn.send(
+        {
+            "late": st.all_late[:k].copy(),
+            "compute": st.all_compute[:k].copy(),
+            "misses": st.misses,
+            "cycles": st.cycles,
+            "put": list(st.put_latency),
+            "mode": loop.mode.value,
+            "warnings": warnings,
+        }
+    )
+    loop.finish()
+    loop.close()
+    session.close()
+
+
+def _load(stop: Any) -> None:
+    """The stand-in for the daemon's tracker: its OpenCV operations on 640x480 frames, back to back."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (480, 640, 3), dtype=np.uint8) for _ in range(4)]
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
+    i = 0
+    while not stop.is_set():
+        hsv = cv2.cvtColor(frames[i % 4], cv2.COLOR_BGR2HSV)
+        mask = cv2.inRange(hsv, (0, 120, 70), (10, 255, 255)) | cv2.inRange(
+            hsv, (170, 120, 70), (180, 255, 255)
+        )
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
+        cv2.moments(mask, binaryImage=True)
+        i += 1
+
+
+def _run_one(period: float, method: str, loaded: bool, seconds: float, motion: dict) -> dict:
+    import zenoh
+
+    from dmpd.bus.session import daemon_config
+    from dmpd.config import ZenohConfig
+
+    ctx = multiprocessing.get_context("spawn")
+    endpoint = _free_endpoint()
+    peer = zenoh.open(daemon_config(ZenohConfig(listen=(endpoint,))))
+    stop = ctx.Event()
+    load = ctx.Process(target=_load, args=(stop,), daemon=True) if loaded else None
+    if load is not None:
+        load.start()
+    parent, child = ctx.Pipe()
+    proc = ctx.Process(target=_child, args=(period, method, seconds, endpoint, motion, child))
+    proc.start()
+    try:
+        if not parent.poll(60):
+            raise RuntimeError("the generator did not start")
+        parent.recv()
+        pub = peer.declare_publisher("dmp/goal")
+        rnd = random.Random(1)
+        end = time.monotonic() + seconds - 0.2
+        k = 0
+        while time.monotonic() < end:
+            time.sleep(0.08 + 0.04 * rnd.random())
+            pub.put(str(GOALS[k % 2]), attachment=time.monotonic_ns().to_bytes(8, "little"))
+            k += 1
+        if not parent.poll(seconds + 60):
+            raise RuntimeError("the generator did not report")
+        result = parent.recv()
+        proc.join(10)
+    finally:
+        if proc.is_alive():
+            proc.terminate()
+        stop.set()
+        if load is not None:
+            load.join(5)
+        peer.close()
+    result["puts"] = k
+    return result
+
+
+def _row(period: float, loaded: bool, method: str, r: dict) -> list:
+    late = r["late"] / 1e3
+    comp = r["compute"] / 1e3
+    put = np.array(r["put"]) / 1e6
+    p = np.percentile(late, (50, 99, 99.9)) if late.size else (np.nan,) * 3
+    c = np.percentile(comp, (50, 99)) if comp.size else (np.nan,) * 2
+    q = np.percentile(put, (50, 99)) if put.size else (np.nan,) * 2
+    return [
+        f"{period * 1e3:.1f}",
+        "tracker stand-in" if loaded else "none",
+        method,
+        f"{p[0]:.0f}",
+        f"{p[1]:.0f}",
+        f"{p[2]:.0f}",
+        f"{late.max():.0f}",
+        r["misses"],
+        r["cycles"],
+        f"{c[0]:.0f}",
+        f"{c[1]:.0f}",
+        f"{q[0]:.2f}",
+        f"{q[1]:.2f}",
+        f"{put.size}/{r['puts']}",
+    ]
+
+
+def run(quick: bool = False, soak: float | None = None) -> list[dict]:
+    seconds = soak if soak is not None else (5.0 if quick else 60.0)
+    motion = _motion_dict()
+    rows = []
+    warnings: set[str] = set()
+    for period in PERIODS:
+        for loaded in (False, True):
+            for method in METHODS:
+                r = _run_one(period, method, loaded, seconds, motion)
+                warnings.update(r["warnings"])
+                rows.append(_row(period, loaded, method, r))
+    sched = "; ".join(sorted(warnings)) or f"SCHED_FIFO granted (priority 50), {os.cpu_count()} CPUs"
+    note = (
+        f"{seconds:g} s per row, one fresh generator process each (spawn), in-process simulated controller, "
+        f"a goal put every ~100 ms over Zenoh on loopback. Lateness in us (wake-up minus deadline; goal: "
+        f"p99.9 <= 300 us, 0 missed), compute per cycle in us (goal: p99 <= 100 us), put -> first changed "
+        f"command in ms (goal: p99 <= one cycle + 1 ms). Load: OpenCV ops of the ball tracker (HSV, inRange, "
+        f"closing, moments on 640x480) back to back in another process, standing in for the daemon tracking "
+        f"a recording. Scheduling: {sched}. The machine ({os.cpu_count()} CPUs) is shared with other jobs "
+        f"while this ran: figures are upper bounds."
+    )
+    return [
+        {
+            "title": "Generator cycle timing",
+            "note": note,
+            "columns": [
+                "cycle ms",
+                "load",
+                "wait",
+                "late p50",
+                "late p99",
+                "late p99.9",
+                "late max",
+                "missed",
+                "cycles",
+                "compute p50",
+                "compute p99",
+                "put->cmd p50 ms",
+                "put->cmd p99 ms",
+                "puts seen",
+            ],
+            "rows": rows,
+        }
+    ]
