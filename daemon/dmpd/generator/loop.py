@@ -211,7 +211,7 @@ class GeneratorLoop:
         if self.mode not in (Mode.FAULT, Mode.IDLE, Mode.HOLD):
             self.stop("shutdown")
         for _ in range(round(max_seconds / self.dt)):
-            if self.mode in (Mode.FAULT, Mode.IDLE, Mode.HOLD):
+            if self.mode == Mode.FAULT or (self.mode in (Mode.IDLE, Mode.HOLD) and self.limiter.at_rest):
                 break
             self.cycle()
         self.backend.close()
