@@ -16,7 +16,7 @@ import zenoh
 from dmpd.config import Config, RobotConfig
 from dmpd.generator import GeneratorLoop, Mode, VirtualClock, make_backend_for
 from dmpd.learn import Demonstration, learn
-from dmpd.robot import InProcessSim
+from dmpd.robot import Alarm, InProcessSim
 from dmpd.robot.kinematics import RV3SB
 
 CFG = Config()
@@ -381,3 +381,14 @@ def test_pipe_messages_drive_the_loop(motion) -> None:
         ops.append(daemon_end.recv()["op"])
     assert "status" in ops and "finished" in ops
     assert sim.controller.client is None  # END was sent
+
+
+def test_an_alarm_latched_before_open_faults_without_a_single_move(motion) -> None:
+    sim = InProcessSim(cycle=DT)
+    sim.controller.alarm = Alarm("speed_exceed", "latched before this session")  # as found at power-up
+    h = Harness(sim=sim)
+    assert h.loop.mode == Mode.FAULT and "speed_exceed" in h.loop.fault
+    for _ in range(20):
+        h.loop.cycle()
+    assert len(h.received) == 0
+    assert not h.loop.play({"op": "play", "run_id": "r", "motion": motion.to_dict()})

@@ -192,6 +192,8 @@ class GeneratorLoop:
         self._set_mode(Mode.IDLE)
         self._next_deadline = self.clock.now_ns() + self._dt_ns
         self._emit({"op": "ready", "pose": [float(v) for v in state.pose]})
+        if state.alarm is not None:  # open, but nothing may move until the alarm is reset and acknowledged
+            self._enter_fault(f"controller alarm {state.alarm}")
         return state
 
     def run(self, stop_after: float | None = None) -> None:
