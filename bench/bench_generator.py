@@ -196,6 +196,50 @@ def _row(period: float, loaded: bool, method: str, r: dict) -> list:
     ]
 
 
+def _compute_back_to_back(motion: dict, cycles: int) -> list[list]:
+    """The cycle's parts timed in-process with the virtual clock (warm caches, no sleeping)."""
+    from dmpd.config import Config, WorkspaceConfig
+    from dmpd.generator import GeneratorLoop, VirtualClock, make_backend_for
+    from dmpd.generator.stats import CycleStats
+
+    cfg = dataclasses.replace(
+        Config(), workspace=WorkspaceConfig(min=(0.30, -0.22, 0.25), max=(0.47, 0.22, 0.52))
+    )
+    loop = GeneratorLoop(cfg, make_backend_for(cfg), None, VirtualClock(), keep=cycles)
+    loop.open()
+    loop.play({"op": "play", "run_id": "c", "motion": motion, "start": [0.33, -0.10, 0.32], "tau": 60.0})
+    while loop.mode.value != "PLAYING":
+        loop.cycle()
+    loop.stats = CycleStats(keep=cycles)
+    parts: dict[str, list[int]] = {"DMP step": [], "limiter (follow)": []}
+    integ, lim = loop.integ, loop.limiter
+    step, follow = integ.step, lim.follow
+
+    def timed(name: str, fn: Any) -> Any:
+        def call(*args: Any) -> Any:
+            t0 = time.perf_counter_ns()
+            out = fn(*args)
+            parts[name].append(time.perf_counter_ns() - t0)
+            return out
+
+        return call
+
+    integ.step = timed("DMP step", step)
+    lim.follow = timed("limiter (follow)", follow)
+    for k in range(cycles):
+        if k % 15 == 0:
+            loop.apply_put("goal", str(GOALS[(k // 15) % 2]).encode())
+        loop.cycle()
+    rows = [["whole cycle (no controller model)", *_p(loop.stats.all_compute[:cycles])]]
+    rows += [[name, *_p(np.array(v))] for name, v in parts.items()]
+    return rows
+
+
+def _p(ns: np.ndarray) -> list[str]:
+    p = np.percentile(ns / 1e3, (50, 99))
+    return [f"{p[0]:.1f}", f"{p[1]:.1f}"]
+
+
 def run(quick: bool = False, soak: float | None = None) -> list[dict]:
     seconds = soak if soak is not None else (5.0 if quick else 60.0)
     motion = _motion_dict()
@@ -217,7 +261,16 @@ def run(quick: bool = False, soak: float | None = None) -> list[dict]:
         f"a recording. Scheduling: {sched}. The machine ({os.cpu_count()} CPUs) is shared with other jobs "
         f"while this ran: figures are upper bounds."
     )
+    back_to_back = _compute_back_to_back(motion, 1000 if quick else 5000)
     return [
+        {
+            "title": "Generator compute per cycle, back to back",
+            "note": "In-process, virtual clock (no sleeping, so caches stay warm), the same loop and plan as "
+            "below with a goal put every 15 cycles; us. The gap to the compute columns below is what "
+            "sleeping between cycles on this shared machine costs (cold caches, frequency).",
+            "columns": ["part", "p50 us", "p99 us"],
+            "rows": back_to_back,
+        },
         {
             "title": "Generator cycle timing",
             "note": note,
@@ -238,5 +291,5 @@ def run(quick: bool = False, soak: float | None = None) -> list[dict]:
                 "puts seen",
             ],
             "rows": rows,
-        }
+        },
     ]

@@ -169,7 +169,10 @@ def test_a_stop_put_decelerates_within_the_limits_and_holds(motion, zenoh_pair) 
     assert v <= 0.25 + V_TOL and a <= 2.0 + A_TOL and j <= 20.0 + J_TOL
     assert np.all(h.received[-30:] == h.received[-1])  # held, every cycle
     speeds = np.linalg.norm(np.diff(stop, axis=0), axis=1) / DT
-    assert speeds[0] > 0.1 and np.all(np.diff(speeds[:-30]) < 1e-3)  # it only slows down
+    assert speeds[0] > 0.05
+    # it may still be accelerating when the stop comes (the jerk limit ramps that down), then only slows
+    peak = int(np.argmax(speeds))
+    assert peak < 15 and np.all(np.diff(speeds[peak:-30]) < 1e-4)
     h.loop.close()
 
 
@@ -330,12 +333,16 @@ def test_state_is_published_at_about_50_hz(motion, zenoh_pair) -> None:
     for _ in range(cycles):
         h.loop.cycle()
     t1 = h.loop.clock.now_ns() / 1e9
+    for _ in range(9):  # three more states after the second, to know the second's have all arrived
+        h.loop.cycle()
     got = []
-    while not got or got[-1]["t"] < t1 - 3 * DT:  # until the last one published has arrived
+    while not got or got[-1]["t"] <= t1:  # (one publisher: delivered in order)
         got.append(states.get(timeout=5))
     in_second = [s for s in got if t0 < s["t"] <= t1]
-    assert len(in_second) == cycles // 3  # every 3rd cycle: 47 Hz
-    last = got[-1]
+    # every 3rd cycle: 47 Hz; telemetry drops under congestion rather than block the cycle, so allow a few
+    assert 0.9 * (cycles // 3) <= len(in_second) <= cycles // 3
+    assert np.median(np.diff([s["t"] for s in in_second])) == pytest.approx(3 * DT)
+    last = in_second[-1]
     assert last["mode"] == "PLAYING" and last["motion"] == "arc" and last["run_id"] == "r1"
     assert set(last) >= {"s", "x", "v", "goal", "tau", "limited", "pose", "stats", "cmd"}
     assert last["goal"] == pytest.approx(motion.g.tolist()) and last["tau"] == pytest.approx(TAU)

@@ -22,9 +22,10 @@ with constant acceleration, and ruckig is asked to arrive exactly then (time syn
 a step in the DMP's acceleration (a tau change), or with any lag, that snapshot is unreachable within H and a
 time-optimal plan to it loops (overshoot and come back: measured 0.45 s long, 30 mm off). So when ruckig
 needs more than 1.5 H the cycle is planned again with a longer horizon, ``HORIZONS`` = 2, 4, 8 cycles, and
-last 8 cycles with a* = 0 (always reachable); the first plan within 1.5 of its H is taken. Measured: an
-acceleration step of 0.2 m/s^2 is followed to 0.1 mm and back to 1 um within 100 cycles. A DMP faster than
-the limits is not reachable at all: the command lags at the limits and the phase stopping term waits for it.
+last 8 cycles with a* = 0 (always reachable); the first plan within 1.5 of its H is taken. The next cycle
+starts one horizon shorter than the last one taken (a lagging cycle costs two plans, not four). Measured:
+an acceleration step of 0.2 m/s^2 is followed to 0.1 mm and back to 1 um within 100 cycles. A DMP faster
+than the limits is not reachable at all: the command lags at the limits and the phase stopping term waits.
 
 The state is continuous in position, velocity and acceleration across cycles and the jerk between is
 piecewise constant with |j| <= J, so the commanded positions satisfy the limits also by finite
@@ -151,6 +152,7 @@ class Limiter:
         self._v_target = [0.0] * DOF
         self._a_target = [0.0] * DOF
         self._bad_axes = [False] * DOF
+        self._level = 0  # index into HORIZONS of the last plan taken
         self.position = [0.0] * DOF
         self.velocity = [0.0] * DOF
         self.acceleration = [0.0] * DOF
@@ -213,11 +215,14 @@ class Limiter:
         inp, traj, dt = self._in_follow, self._traj_follow, self.dt
         self._load(inp)
         limited = False
-        for n, (cycles, with_acceleration) in enumerate(HORIZONS):
+        first = max(0, self._level - 1)  # step back down one horizon per cycle, not all at once
+        for n in range(first, len(HORIZONS)):
+            cycles, with_acceleration = HORIZONS[n]
             limited = self._make_target(inp, x, xd, xdd, cycles, with_acceleration) or n > 0
             result, why = self._calculate(self._otg_follow, inp, traj)
             if result != Result.Working or traj.duration <= HORIZON_SLACK * cycles * dt:
                 break
+        self._level = n
         if result in (Result.Working, Result.Finished):
             p, v, a = traj.at_time(dt)
         else:
