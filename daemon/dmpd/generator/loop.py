@@ -36,6 +36,7 @@ from enum import Enum
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from dmpd.bus.keys import Keys
 from dmpd.bus.payloads import (
@@ -164,19 +165,15 @@ class GeneratorLoop:
         self.obstacles = np.zeros((0, 3))
         self.shutdown_requested = False
         self.cycle_index = 0
-        self.put_count = {"goal": 0, "tau": 0, "stop": 0, "obstacles": 0}
         self._state_every = max(1, round(1.0 / (config.generator.state_rate * self.dt)))
         self._status_every = max(1, round(STATUS_PERIOD / self.dt))
         self._stats_every = max(1, round(STATS_PERIOD / self.dt))
         self._summary: dict[str, float | int] = {}
         self._next_deadline = 0
         self._put_t_ns = 0
-        self._session = session
         self._subs: list[tuple[str, Any]] = []
         self._pub_state = self._pub_events = None
         if session is not None:
-            import zenoh
-
             for name in ("goal", "tau", "stop", "obstacles"):
                 sub = session.declare_subscriber(getattr(self.keys, name), zenoh.handlers.RingChannel(1))
                 self._subs.append((name, sub))
@@ -361,7 +358,6 @@ class GeneratorLoop:
         key = getattr(self.keys, name)
         try:
             if name == "stop":
-                self.put_count[name] += 1
                 self.stop("stop put on the bus")
                 return True
             value = decode_json(key, payload)
@@ -388,7 +384,6 @@ class GeneratorLoop:
         except PayloadError as e:
             self.publish_event("error", str(e), key=e.key, field=e.field, reason=e.reason)
             return False
-        self.put_count[name] += 1
         return True
 
     def handle(self, msg: Any) -> None:
