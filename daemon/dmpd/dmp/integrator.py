@@ -31,7 +31,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from dmpd.dmp.coupling import obstacle_term
+from dmpd.dmp.coupling import ObstacleField
+from dmpd.dmp.forcing import EXPONENT_CUT
 
 DEFAULT_DT = 0.0071  # MELFA CRn-500 real-time cycle, seconds
 
@@ -70,7 +71,10 @@ def discretise(K: float, D: float, tau: float, h: float) -> NDArray[np.float64]:
 
 
 def _vector(value: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
-    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected {n} numbers, got {value!r}") from None
     if arr.shape != (n,):
         raise ValueError(f"{name}: expected shape ({n},), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -158,7 +162,13 @@ class Integrator:
         self._q = np.ones(3)
         self._c_min = float(centres.min())
         self._exponent = np.zeros(m)
-        self._ones = np.ones(m)
+        self._exponent_cut = np.full((), EXPONENT_CUT)
+        self._ones_row = np.ones((1, m))
+        self._psi_sum = np.zeros(1)
+        # 0-d arrays hold the per-cycle scalars: a ufunc given a Python float would allocate a 0-d array
+        self._psi_scale = np.zeros(())
+        self._phase0 = np.zeros(())
+        self._goal_decay = np.zeros(())
 
         self._kw = self._K[:, None] * w  # K_d w_di
         self._G = np.zeros((4 * n, 8 * n + m))
@@ -170,7 +180,14 @@ class Integrator:
         self._g_target = self._motion_g.copy()
         self._x0 = self._motion_x0.copy()
         self._x0_minus_gt = np.zeros(n)
-        self._obstacles = np.zeros((0, 3))
+        self._field = ObstacleField(np.zeros((0, 3)))
+        self._v_scaled = np.zeros(n)
+        self._p = np.zeros(n)
+        self._tau0 = np.zeros(())
+        self._err_row = np.zeros((1, n))
+        self._err = self._err_row[0]
+        self._xd_row = self._v.buf[n : 2 * n].reshape(1, n)
+        self._norm2 = np.zeros(1)
         self._s = 1.0
         self._t = 0.0
         self._tau = self._motion_tau
@@ -194,7 +211,8 @@ class Integrator:
                     G[row, col + d] = coef[3] * self._K[d]
         np.copyto(self._G, G)
         self._decay = math.exp(-self._alpha * self._dt / self._tau)
-        self._goal_decay = math.exp(-self._goal_rate * self._dt / self._tau)
+        self._tau0.fill(self._tau)
+        self._goal_decay.fill(math.exp(-self._goal_rate * self._dt / self._tau))
 
     def _inputs(self, slots: _Slots, s: float) -> None:
         """Fill psi', s (x0 - g) and p/K of ``slots`` for phase ``s`` (its e must already be set).
@@ -205,15 +223,18 @@ class Integrator:
         q[1] = s_eval
         q[2] = s_eval * s_eval
         np.dot(self._poly, q, out=self._exponent)
+        np.maximum(self._exponent, self._exponent_cut, out=self._exponent)  # as `activations` does
         np.exp(self._exponent, out=slots.psi)
-        np.multiply(slots.psi, s / np.dot(self._ones, slots.psi), out=slots.psi)
+        np.dot(self._ones_row, slots.psi, out=self._psi_sum)
+        self._psi_scale.fill(s / self._psi_sum[0])
+        np.multiply(slots.psi, self._psi_scale, out=slots.psi)
         np.subtract(self._x0_minus_gt, slots.e, out=slots.sd)
-        np.multiply(slots.sd, s, out=slots.sd)
-        if self._obstacles.shape[0]:
-            p = obstacle_term(
-                self.x, self._tau * self.xd, self._obstacles, self._gamma, self._beta, self._obstacle_range
-            )
-            np.divide(p, self._K, out=slots.pk)
+        self._phase0.fill(s)
+        np.multiply(slots.sd, self._phase0, out=slots.sd)
+        if self._field.count:
+            np.multiply(self.xd, self._tau0, out=self._v_scaled)
+            self._field.term(self.x, self._v_scaled, self._p)
+            np.divide(self._p, self._K, out=slots.pk)
 
     def start(
         self,
@@ -274,7 +295,7 @@ class Integrator:
             raise ValueError("obstacles: must be finite")
         if arr.shape[0] and self._n != 3:
             raise ValueError(f"obstacles: need a 3-D motion, this one has {self._n} dimensions")
-        self._obstacles = arr.copy()
+        self._field = ObstacleField(arr, self._gamma, self._beta, self._obstacle_range)
         if arr.shape[0] == 0:
             self._v.pk[:] = 0.0
 
@@ -287,6 +308,8 @@ class Integrator:
             self._dt = _positive(dt, "dt")
             self._discretise()
         if tracking_error:
+            if not math.isfinite(tracking_error):
+                raise ValueError(f"tracking_error: must be finite, got {tracking_error!r}")
             factor = 1.0 + self._a_e * tracking_error * tracking_error
             s1 = self._s * math.exp(-self._alpha * self._dt / (self._tau * factor))
         else:
@@ -345,7 +368,10 @@ class Integrator:
         """Phase done, at the goal target within position_tolerance and slower than velocity_tolerance."""
         if self.progress < 1.0:
             return False
-        err = self.x - self._g_target
-        return math.sqrt(float(err @ err)) <= self._pos_tol and math.sqrt(float(self.xd @ self.xd)) <= (
-            self._vel_tol
-        )
+        # (1, n) @ (n,) products: a dot of two 1-D arrays would allocate its result
+        np.subtract(self.x, self._g_target, out=self._err)
+        np.dot(self._err_row, self._err, out=self._norm2)
+        if math.sqrt(self._norm2[0]) > self._pos_tol:
+            return False
+        np.dot(self._xd_row, self.xd, out=self._norm2)
+        return math.sqrt(self._norm2[0]) <= self._vel_tol

@@ -4,8 +4,9 @@ Session: NULL with the monitor types wanted (:data:`dmpd.robot.session.MONITORS`
 reply, then one MOVE per cycle with an absolute pose (x, y, z from the caller; a, b, c, additional axes and
 structural flags held from the NULL reply), END on close. Each reply is awaited at most one cycle after its
 command was sent; ``lost_after`` consecutive missing replies is a lost link. A datagram that is short, long,
-not a reply to our monitors, from another address, or answering an older command is counted, logged and
-dropped: nothing the network delivers can crash the driver.
+not a reply to our monitors or from another address is counted, logged and dropped: nothing the network
+delivers can crash the driver. Datagrams that arrive after a cycle's wait are drained before the next command
+(counted in ``dropped_stale``), so a late reply never answers the wrong command.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import logging
 import socket
 import time
+from collections.abc import Callable
 
 from numpy.typing import ArrayLike
 
@@ -85,6 +87,7 @@ class MelfaDriver:
 
     # ------------------------------------------------------------------------------------------ session
     def open(self) -> RobotState:
+        """Bind, send NULL each cycle until the controller answers (``open_timeout``); hold its pose."""
         if self._sock is not None:
             raise RobotError("open: the session is already open")
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -97,19 +100,16 @@ class MelfaDriver:
         self._session = MxtSession(alarm_bit_top=self.alarm_bit_top)
         self.missed = 0
         give_up = time.monotonic() + self.open_timeout
-        while time.monotonic() < give_up:
-            self._send(self._session.null())
-            data = self._await_reply()
-            if data is None:
-                continue
-            try:
-                state = self._session.hold_from(data)
-            except (codec.CodecError, RobotError) as exc:
-                self.dropped_malformed += 1
-                log.warning("dropped the reply to NULL from %s:%d: %s", *self.peer, exc)
-                continue
-            log.info("MXT session open with %s:%d", *self.peer)
-            return state
+        try:
+            while time.monotonic() < give_up:
+                self._send(self._session.null())
+                state = self._await_reply(self._session.hold_from)
+                if state is not None:
+                    log.info("MXT session open with %s:%d", *self.peer)
+                    return state
+        except RobotError:
+            self._close_socket()
+            raise
         self._close_socket()
         raise RobotError(
             f"open: no MXT reply from {self.peer[0]}:{self.peer[1]} within {self.open_timeout:g} s "
@@ -117,35 +117,31 @@ class MelfaDriver:
         )
 
     def send(self, position: ArrayLike) -> None:
+        """One MOVE to x, y, z in metres (ValueError for a bad position, nothing sent)."""
         if self._sock is None:
             raise RobotError("send: the session is not open (call open() first)")
         self._send(self._session.move(position))
 
     def receive(self) -> RobotState | None:
+        """The reply to the last command, awaited until one cycle after it was sent; None if missing."""
         if not self._awaiting:
             return None
-        data = self._await_reply()
-        if data is None:
+        state = self._await_reply(self._session.parse)
+        if state is None:
             self.missed += 1
             if self.missed == self.lost_after:
                 log.error("MXT link to %s:%d lost: %d replies missing", *self.peer, self.missed)
-            return None
-        try:
-            state = self._session.parse(data)
-        except codec.CodecError as exc:
-            self.dropped_malformed += 1
-            self.missed += 1
-            log.warning("dropped a reply from %s:%d: %s", *self.peer, exc)
             return None
         self.missed = 0
         return state
 
     def close(self) -> None:
+        """Send END, wait at most one cycle for its reply, close the socket; idempotent."""
         if self._sock is None:
             return
         try:
             self._send(self._session.end())
-            self._await_reply()
+            self._await_reply(self._session.parse)
         except RobotError as exc:
             log.warning("END not delivered: %s", exc)
         finally:
@@ -167,6 +163,7 @@ class MelfaDriver:
 
     def _send(self, data: bytes) -> None:
         assert self._sock is not None
+        self._drain()
         try:
             self._sock.sendto(data, self.peer)
         except OSError as exc:
@@ -174,8 +171,45 @@ class MelfaDriver:
         self._deadline = time.monotonic() + self.cycle
         self._awaiting = True
 
-    def _await_reply(self) -> memoryview | None:
-        """The datagram answering the last command, or None once its cycle is over."""
+    def _is_candidate(self, size: int, sender: tuple) -> bool:
+        """True for a datagram of the packet size from the controller; counts and logs everything else."""
+        if sender[:2] != self.peer:
+            self.dropped_foreign += 1
+            log.warning("dropped a datagram from %s:%d: not the controller", *sender[:2])
+            return False
+        if size != codec.PACKET_SIZE:
+            self.dropped_malformed += 1
+            kind = "short" if size < codec.PACKET_SIZE else "long"
+            log.warning("dropped a %s datagram (%d bytes) from the controller", kind, size)
+            return False
+        return True
+
+    def _drain(self) -> None:
+        """Drop what arrived after the last cycle's wait: a late reply must not answer the next command.
+
+        The controller's CCount counts its own communications (it does not echo ours), so the only way to pair
+        a reply with its command is to send on an empty socket and take the first reply after.
+        """
+        sock = self._sock
+        assert sock is not None
+        sock.setblocking(False)
+        try:
+            while True:
+                try:
+                    size, sender = sock.recvfrom_into(self._buf, _RECV_SIZE)
+                except (BlockingIOError, InterruptedError):
+                    return
+                except OSError as exc:
+                    log.warning("receive from %s:%d failed: %s", *self.peer, exc)
+                    return
+                if self._is_candidate(size, sender):
+                    self.dropped_stale += 1
+                    log.debug("dropped a late reply from the controller")
+        finally:
+            sock.setblocking(True)
+
+    def _await_reply(self, parse: Callable[[memoryview], RobotState]) -> RobotState | None:
+        """The parsed reply to the last command, or None once its cycle is over."""
         sock = self._sock
         assert sock is not None
         self._awaiting = False
@@ -192,19 +226,10 @@ class MelfaDriver:
                 # e.g. ICMP port unreachable surfaced on some systems; the cycle goes on.
                 log.warning("receive from %s:%d failed: %s", *self.peer, exc)
                 continue
-            if sender[:2] != self.peer:
-                self.dropped_foreign += 1
-                log.warning("dropped a datagram from %s:%d: not the controller", *sender[:2])
+            if not self._is_candidate(size, sender):
                 continue
-            if size != codec.PACKET_SIZE:
+            try:
+                return parse(self._view[:size])
+            except (codec.CodecError, RobotError) as exc:
                 self.dropped_malformed += 1
-                kind = "short" if size < codec.PACKET_SIZE else "long"
-                log.warning("dropped a %s datagram (%d bytes) from the controller", kind, size)
-                continue
-            data = self._view[:size]
-            ccount = int.from_bytes(data[60:64], "little")
-            if ccount != self._session.ccount:
-                self.dropped_stale += 1
-                log.debug("dropped a late reply (CCount %d, expected %d)", ccount, self._session.ccount)
-                continue
-            return data
+                log.warning("dropped a reply from the controller: %s", exc)
