@@ -102,7 +102,7 @@ def test_play_approaches_the_start_then_converges_to_the_goal(motion) -> None:
     h.run_until(lambda: h.loop.mode == Mode.PLAYING)
     np.testing.assert_allclose(h.received[-1], START, atol=2e-6)
     playing = h.run_until(lambda: h.loop.mode != Mode.PLAYING)
-    assert playing * DT == pytest.approx(TAU, rel=0.02)  # the phase ran for tau
+    assert playing * DT == pytest.approx(motion.tau, rel=0.02)  # the phase ran for tau (the trimmed demo)
     h.run_until(lambda: h.loop.mode == Mode.IDLE)
     (finished,) = h.ops("finished")
     assert finished["run_id"] == "r1" and not finished["stopped"]
@@ -345,7 +345,7 @@ def test_state_is_published_at_about_50_hz(motion, zenoh_pair) -> None:
     last = in_second[-1]
     assert last["mode"] == "PLAYING" and last["motion"] == "arc" and last["run_id"] == "r1"
     assert set(last) >= {"s", "x", "v", "goal", "tau", "limited", "pose", "stats", "cmd"}
-    assert last["goal"] == pytest.approx(motion.g.tolist()) and last["tau"] == pytest.approx(TAU)
+    assert last["goal"] == pytest.approx(motion.g.tolist()) and last["tau"] == pytest.approx(motion.tau)
     assert set(last["stats"]) >= {"late_p50_us", "late_p99_us", "late_max_us", "misses", "compute_p99_us"}
     sub.undeclare()
     h.loop.close()
