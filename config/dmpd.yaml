@@ -41,9 +41,9 @@ limits:
   jerk: [20.0, 20.0, 20.0]
 workspace:
   # lower corner of the workspace box, m (robot base frame)
-  min: [0.15, -0.35, 0.05]
+  min: [0.28, -0.28, 0.12]
   # upper corner of the workspace box, m (robot base frame)
-  max: [0.55, 0.35, 0.6]
+  max: [0.5, 0.28, 0.52]
 generator:
   # SCHED_FIFO priority of the generator process; 0: do not ask
   priority: 50

@@ -179,4 +179,4 @@ def test_teach_request() -> None:
 def test_error_message_is_readable() -> None:
     with pytest.raises(PayloadError) as e:
         parse_goal(K, json.loads("[0.4, 0.1, 0.9]"), WS)
-    assert str(e.value) == "dmp/goal: goal: z = 0.9000 m is outside the workspace [0.05, 0.6]"
+    assert str(e.value) == "dmp/goal: goal: z = 0.9000 m is outside the workspace [0.12, 0.52]"

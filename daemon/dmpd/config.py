@@ -95,8 +95,8 @@ class LimitsConfig:
 
 @dataclass(frozen=True)
 class WorkspaceConfig:
-    min: Vec3 = _opt((0.15, -0.35, 0.05), "lower corner of the workspace box, m (robot base frame)")
-    max: Vec3 = _opt((0.55, 0.35, 0.60), "upper corner of the workspace box, m (robot base frame)")
+    min: Vec3 = _opt((0.28, -0.28, 0.12), "lower corner of the workspace box, m (robot base frame)")
+    max: Vec3 = _opt((0.50, 0.28, 0.52), "upper corner of the workspace box, m (robot base frame)")
 
     def contains(self, p: typing.Sequence[float]) -> bool:
         """True when the point lies inside the box (boundary included)."""
