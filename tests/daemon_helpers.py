@@ -1,0 +1,133 @@
+"""Helpers shared by the daemon's tests: a learned motion from a synthetic demonstration, and a running
+dmpd subprocess with its own config, store and Zenoh port."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+import zenoh
+
+from dmpd.bus.session import client_config
+from dmpd.learn import Demonstration, learn
+from dmpd.motion import Motion
+
+
+def demonstration(
+    start: tuple[float, float, float] = (0.30, -0.10, 0.30),
+    duration: float = 2.0,
+    n: int = 60,
+    bend: float = 0.05,
+) -> Demonstration:
+    """A rest-to-rest minimum-jerk movement inside the default workspace, with a sideways bend."""
+    t = np.linspace(0.0, duration, n)
+    u = t / duration
+    s = 10 * u**3 - 15 * u**4 + 6 * u**5
+    arc = np.sin(np.pi * u)
+    x = np.stack([start[0] + 0.15 * s, start[1] + 0.2 * s + bend * arc, start[2] + bend * arc], axis=1)
+    return Demonstration(t, x)
+
+
+def motion(name: str = "wave", **kw: Any) -> tuple[Motion, Demonstration]:
+    demo = demonstration(**kw)
+    return learn(demo, name, n_bases=10), demo
+
+
+def write_config(tmp: Path, port: int, **sections: dict[str, Any]) -> Path:
+    """A daemon config in ``tmp`` listening on ``port`` with its library in ``tmp/motions``."""
+    data: dict[str, Any] = {
+        "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"]},
+        "store": {"path": str(tmp / "motions")},
+        "generator": {"priority": 0},
+    }
+    for k, v in sections.items():
+        data.setdefault(k, {}).update(v)
+    path = tmp / "dmpd.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+class DaemonProcess:
+    """``python -m dmpd.service --config FILE`` as a subprocess, and a client session to it."""
+
+    def __init__(self, config: Path, port: int, env: dict[str, str] | None = None) -> None:
+        self.config = config
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "dmpd.service", "--config", str(config)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, **(env or {})},
+            text=True,
+        )
+        self.session: zenoh.Session | None = None
+
+    def connect(self, timeout: float = 20.0) -> zenoh.Session:
+        """Open a client session once the daemon's liveliness token is visible."""
+        deadline = time.monotonic() + timeout
+        while True:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"dmpd exited with {self.proc.returncode}:\n{self.proc.stdout.read()}")
+            try:
+                s = zenoh.open(client_config((self.endpoint,)))
+            except zenoh.ZError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)  # polling for a port to open: there is no event to wait on
+                continue
+            if list(s.liveliness().get("dmp/alive", timeout=2.0)):
+                self.session = s
+                return s
+            s.close()
+            if time.monotonic() > deadline:
+                raise RuntimeError("dmpd did not declare dmp/alive")
+
+    def get(self, key: str, payload: Any = None, timeout: float = 10.0) -> tuple[bool, Any]:
+        """One get: (True, reply JSON) or (False, error JSON)."""
+        assert self.session is not None
+        body = (
+            None
+            if payload is None
+            else (payload if isinstance(payload, bytes | str) else json.dumps(payload))
+        )
+        replies = list(self.session.get(key, payload=body, timeout=timeout))
+        assert len(replies) == 1, f"{key}: expected one reply, got {len(replies)}"
+        r = replies[0]
+        if r.ok is not None:
+            return True, json.loads(r.ok.payload.to_bytes())
+        return False, json.loads(r.err.payload.to_bytes())
+
+    def stop(self, timeout: float = 5.0) -> int:
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+    def output(self) -> str:
+        return self.proc.stdout.read() if self.proc.stdout else ""
+
+
+@contextmanager
+def running_daemon(tmp: Path, port: int, **sections: dict[str, Any]) -> Iterator[DaemonProcess]:
+    d = DaemonProcess(write_config(tmp, port, **sections), port)
+    try:
+        d.connect()
+        yield d
+    finally:
+        d.stop()
