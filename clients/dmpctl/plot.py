@@ -1,0 +1,87 @@
+"""Figures of a motion as the thesis draws them: the demonstration and the DMP's reproduction, in 3-D and per
+axis against time; optionally a reproduction towards another goal and a trajectory played on the robot.
+
+Offline, with the same online integrator the generator runs (``dmpd.learn.reproduce``); PNG through
+matplotlib's Agg backend, so no display is needed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from dmpd.learn import Demonstration, reproduce
+from dmpd.motion import Motion
+
+AXES = ("x", "y", "z")
+
+
+def plot_motion(
+    motion: Motion,
+    demonstrations: Sequence[Demonstration],
+    path: str | Path,
+    *,
+    goal: Sequence[float] | None = None,
+    tau: float | None = None,
+    played: tuple[np.ndarray, np.ndarray] | None = None,
+    title: str | None = None,
+) -> Path:
+    """Write the figure to ``path`` (PNG) and return it.
+
+    ``goal``/``tau``: also draw the reproduction towards that goal or with that duration. ``played``:
+    ``(t, x)`` of a trajectory the robot followed (t in s from its start, x (n, 3) in m)."""
+    fig = plt.figure(figsize=(12, 7), constrained_layout=True)
+    grid = fig.add_gridspec(3, 2, width_ratios=(1.3, 1))
+    ax3d = fig.add_subplot(grid[:, 0], projection="3d")
+    axes = [fig.add_subplot(grid[i, 1]) for i in range(3)]
+    curves: list[tuple[str, np.ndarray, np.ndarray, dict[str, Any]]] = []
+    for i, d in enumerate(demonstrations):
+        t = np.asarray(d.t) - float(d.t[0])
+        label = "demonstration" if i == 0 else None
+        curves.append(
+            (label or "", t, np.asarray(d.x), {"ls": "none", "marker": ".", "ms": 3, "color": "0.45"})
+        )
+    rollout = reproduce(motion)
+    curves.append(("reproduction", rollout.t, rollout.x, {"lw": 2, "color": "tab:blue"}))
+    if goal is not None or tau is not None:
+        other = reproduce(motion, goal=goal, tau=tau)
+        what = ", ".join(
+            s for s in (goal is not None and "new goal", tau is not None and f"tau {tau:g} s") if s
+        )
+        curves.append(
+            (f"reproduction ({what})", other.t, other.x, {"lw": 2, "ls": "--", "color": "tab:orange"})
+        )
+    if played is not None:
+        curves.append(("played on the robot", played[0], played[1], {"lw": 1.2, "color": "tab:green"}))
+    for label, t, x, style in curves:
+        ax3d.plot(x[:, 0], x[:, 1], x[:, 2], label=label or None, **style)
+        for i, ax in enumerate(axes):
+            ax.plot(t, x[:, i], label=label or None, **style)
+    ax3d.scatter(*motion.x0, color="k", marker="o", s=30, label="start x0")
+    ax3d.scatter(*motion.g, color="tab:red", marker="*", s=90, label="goal g")
+    if goal is not None:
+        ax3d.scatter(*goal, color="tab:orange", marker="*", s=90, label="new goal")
+    ax3d.set_xlabel("x [m]")
+    ax3d.set_ylabel("y [m]")
+    ax3d.set_zlabel("z [m]")
+    ax3d.legend(loc="upper left", fontsize=8)
+    for i, ax in enumerate(axes):
+        ax.set_ylabel(f"{AXES[i]} [m]")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("t [s]")
+    fit = motion.fit
+    rmse = f", fit RMSE {1000 * fit['rmse']:.2f} mm" if isinstance(fit.get("rmse"), float) else ""
+    fig.suptitle(title or f"{motion.name}: {motion.n_bases} bases, tau {motion.tau:.2f} s{rmse}")
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
