@@ -18,7 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from dmpd.learn import Demonstration, reproduce
+from dmpd.learn import Demonstration, clean, reproduce
 from dmpd.motion import Motion
 
 AXES = ("x", "y", "z")
@@ -44,7 +44,7 @@ def plot_motion(
     axes = [fig.add_subplot(grid[i, 1]) for i in range(3)]
     curves: list[tuple[str, np.ndarray, np.ndarray, dict[str, Any]]] = []
     for i, d in enumerate(demonstrations):
-        t = np.asarray(d.t) - float(d.t[0])
+        t = np.asarray(d.t) - clean(d).t_start  # the motion starts where the movement does (rest trimmed)
         label = "demonstration" if i == 0 else None
         curves.append(
             (label or "", t, np.asarray(d.x), {"ls": "none", "marker": ".", "ms": 3, "color": "0.45"})

@@ -92,9 +92,16 @@ def recognize_key(keys: Keys) -> str:
     return f"{keys.prefix}/recognize"
 
 
+DEFAULT_RED = ((170, 100, 60), (10, 255, 255))
+"""HSV bounds (OpenCV units, hue wrapping through 0) for a red ball when the config gives neither thresholds
+nor a sample region (``camera.hsv_lower: null``)."""
+
+
 def shipped_recording() -> Path:
     """The demonstration recording shipped with the package (``camera.source: demo``)."""
-    return Path(dmpd.__file__).parent / "data" / "demo_recording"
+    from dmpd.vision import demo_recording
+
+    return demo_recording()
 
 
 def _in_thread(fn: Callable[[], T]) -> asyncio.Future[T]:
@@ -549,18 +556,47 @@ class Daemon:
             teaching.update(stage=stage, progress=round(frac, 4))
         self._event("info", "teach", message, name=name, stage=stage, progress=round(frac, 4))
 
-    def _track(self, name: str, source: Path | str) -> Any:
-        """Source -> tracker -> stereo: one Demonstration in the robot frame."""
+    def _tracker(self, source: Path) -> Any:
+        """The tracker (or the sample region it is built from) for a recording, from ``camera.*``."""
         from dmpd import vision
 
+        cam = self.config.camera
+        if cam.hsv_lower is not None and cam.hsv_upper is not None:
+            lo, hi = (tuple(int(v) for v in b) for b in (cam.hsv_lower, cam.hsv_upper))
+            return vision.BallTracker(vision.HsvThresholds(lo, hi))
+        if cam.sample_region is not None:
+            return cam.sample_region
+        if source.resolve() == vision.demo_recording().resolve():
+            return vision.DEMO_SAMPLE_REGION
+        return vision.BallTracker(vision.HsvThresholds(*DEFAULT_RED))
+
+    def _track(self, name: str, source: Path | str) -> Any:
+        """Source -> tracker -> stereo: one Demonstration in the robot frame."""
+        from dmpd import learn, vision
+
         if source == "live":
-            raise RequestError("live teaching needs cameras: not wired in this build")
-        return vision.track_recording(
-            source,
-            progress=lambda done, total: self._progress(
-                name, "track", done / max(total, 1), f"tracking frame {done}/{total}"
-            ),
+            raise RequestError(
+                "live cameras: record first (python -m dmpd.vision record ...), then teach --source DIR"
+            )
+        assert isinstance(source, Path)
+        calibration = self.config.camera.calibration
+        try:
+            with vision.open_source(source) as src:
+                t, x, info = vision.track_recording(
+                    src,
+                    calibration,
+                    self._tracker(source),
+                    lambda f: self._progress(name, "track", 0.85 * f, f"tracking {100 * f:.0f}%"),
+                )
+        except vision.VisionError as e:
+            raise RequestError(f"{source}: {e}") from None
+        self._progress(
+            name, "track", 0.85, f"tracked {info.summary()['points']} points of {info.frames} pairs"
         )
+        try:
+            return learn.Demonstration(t, x, source=str(source))
+        except ValueError as e:
+            raise RequestError(f"{source}: the tracked path is not a usable demonstration ({e})") from None
 
     def _teach_blocking(self, req: TeachRequest, source: Path | str) -> dict[str, Any]:
         from dmpd import learn
@@ -569,9 +605,12 @@ class Daemon:
         demo = self._track(req.name, source)
         self._progress(req.name, "learn", 0.9, f"learning {req.name} from {len(demo.t)} samples")
         t = self.config.teach
-        motion = learn.learn(
-            [demo], req.name, n_bases=t.n_bases, K=t.K, D=t.D, spacing=t.spacing, source=str(source)
-        )
+        try:
+            motion = learn.learn(
+                [demo], req.name, n_bases=t.n_bases, K=t.K, D=t.D, spacing=t.spacing, source=str(source)
+            )
+        except ValueError as e:
+            raise RequestError(f"{source}: learning failed, nothing stored ({e})") from None
         self._progress(req.name, "store", 0.97, f"storing {req.name}")
         self.store.save(motion, [demo], overwrite=req.overwrite)
         return _fit_summary(motion, demo)
