@@ -124,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--wait", action="store_true", help="show progress until the motion ends")
     c = cmd("goal", "retarget the running motion (and the next play)")
-    c.add_argument("xyz", nargs=3, type=float, metavar=("X", "Y", "Z"))
+    for axis in "xyz":
+        c.add_argument(axis, type=float, help=f"{axis} in metres (robot base frame)")
     c = cmd("tau", "change the duration of the running motion")
     c.add_argument("seconds", type=_positive)
     cmd("stop", "smooth stop within the limits, then hold")
@@ -265,8 +266,9 @@ def run(args: argparse.Namespace) -> int:
         elif cmd == "play":
             return _play(c, args)
         elif cmd == "goal":
-            c.goal(args.xyz)
-            _print(args, {"goal": args.xyz}, f"goal {_fmt_vec(args.xyz)}")
+            xyz = [args.x, args.y, args.z]
+            c.goal(xyz)
+            _print(args, {"goal": xyz}, f"goal {_fmt_vec(xyz)}")
         elif cmd == "tau":
             c.tau(args.seconds)
             _print(args, {"tau": args.seconds}, f"tau {args.seconds:g} s")

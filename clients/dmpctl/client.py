@@ -26,7 +26,8 @@ from typing import Any
 
 import zenoh
 
-from dmpd.bus import Keys
+from dmpd.bus import Keys, PayloadError
+from dmpd.bus.payloads import check_motion_name
 from dmpd.bus.session import DEFAULT_ENDPOINT, client_config
 
 PUT_CHECK_SECONDS = 0.3
@@ -154,10 +155,10 @@ class Client:
 
     def export(self, name: str) -> dict[str, Any]:
         """The export document of a motion (the motion and its demonstrations)."""
-        return self.get(self.keys.motion(name))
+        return self.get(self.keys.motion(_name(name)))
 
     def import_(self, doc: dict[str, Any], name: str) -> dict[str, Any]:
-        return self.put_checked(self.keys.motion(name), doc, confirm=True) or {}
+        return self.put_checked(self.keys.motion(_name(name)), doc, confirm=True) or {}
 
     def remove(self, name: str) -> dict[str, Any]:
         self.export(name)  # an unknown name fails here with the daemon's message
@@ -248,6 +249,14 @@ class Client:
 
     def obstacles(self, points: Sequence[Sequence[float]]) -> None:
         self.put_checked(self.keys.obstacles, [[float(v) for v in p] for p in points])
+
+
+def _name(name: str) -> str:
+    """A motion name checked here already: a path trick never becomes a key."""
+    try:
+        return check_motion_name("motion", name, "name")
+    except PayloadError as e:
+        raise DmpdError(str(e)) from None
 
 
 def _error_text(raw: bytes) -> str:

@@ -220,10 +220,11 @@ class Daemon:
 
     def _declare(self, s: zenoh.Session) -> list[Any]:
         k = self.keys
+        motions_any = f"{k.prefix}/motions/**"  # deeper keys too, so that path tricks get an answer
         out: list[Any] = [s.declare_publisher(k.events)]
         reads: dict[str, Callable[[zenoh.Query], Awaitable[Any]]] = {
             k.status: self._on_status,
-            k.motions: self._on_motions_get,
+            motions_any: self._on_motions_get,
         }
         actions: dict[str, Callable[[zenoh.Query], Awaitable[Any]]] = {
             k.play: self._on_play,
@@ -236,7 +237,7 @@ class Daemon:
             out.append(s.declare_queryable(key, self._query_callback(handler)))
         for key, handler in actions.items():
             out.append(s.declare_queryable(key, self._query_callback(self._by_name_only(key, handler))))
-        out.append(s.declare_subscriber(k.motions, self._threadsafe(self._on_motions_sample)))
+        out.append(s.declare_subscriber(motions_any, self._threadsafe(self._on_motions_sample)))
         get_only = [k.play, k.teach, k.status, k.ack, recognize_key(k)]
         for key in get_only:
             out.append(s.declare_subscriber(key, self._threadsafe(self._on_put_to_get_key)))
