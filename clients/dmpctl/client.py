@@ -226,7 +226,9 @@ class Client:
                         break
                     if e.get("source") != "generator":
                         continue
-                    if e.get("level") == "error" and ("fault" in e or "died" in str(e.get("message"))):
+                    if e.get("level") == "error" and (
+                        "fault" in e or "died" in str(e.get("message")) or e.get("run_id") == run_id
+                    ):
                         raise DmpdError(f"run {run_id}: {e.get('message')}")
                     if e.get("run_id") == run_id and (e.get("finished") or e.get("mode") in END_MODES):
                         return reply, e

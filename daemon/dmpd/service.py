@@ -73,6 +73,8 @@ GENERATOR_SILENCE = 2.0
 """A generator that sent nothing for this long is not healthy (it reports status a few times a second)."""
 RESTART_BACKOFF = (0.2, 0.5, 1.0, 2.0, 5.0)
 """Delays before successive restarts of a generator that keeps dying."""
+PLAY_ACCEPT_WAIT = 1.0
+"""Seconds a play waits for the generator to confirm the run (status) or refuse it before replying."""
 GENERATOR_STABLE = 30.0
 """A generator that ran this long resets the restart backoff."""
 
@@ -162,6 +164,8 @@ class Daemon:
         self._gp_restarts = 0
         self._gp_dead = asyncio.Event()
         self._run_id: str | None = None
+        self._gp_fd: int | None = None
+        self._pending_plays: dict[str, asyncio.Future[dict[str, Any]]] = {}
 
     # -- lifecycle -----------------------------------------------------------------------------------------
     def request_stop(self) -> None:
@@ -394,10 +398,20 @@ class Daemon:
             "start": start,
             "queue": False,
         }
+        accepted: asyncio.Future[dict[str, Any]] = self._loop.create_future()
+        self._pending_plays[run_id] = accepted
         try:
             gp.play(plan)
+            # the generator answers a refusal at once and reports the new run in its next status
+            await asyncio.wait_for(asyncio.shield(accepted), PLAY_ACCEPT_WAIT)
+        except RequestError:
+            raise
+        except asyncio.TimeoutError:
+            pass  # no word yet: it is playing (a refusal would have come first)
         except (ValueError, RuntimeError, OSError) as e:
             raise RequestError(f"{key}: the generator refused the plan ({e})") from None
+        finally:
+            del self._pending_plays[run_id]
         self._run_id = run_id
         tau = req.tau if req.tau is not None else motion.tau
         self._event("info", "play", f"playing {req.motion}", run_id=run_id, motion=req.motion, tau=tau)
@@ -671,15 +685,17 @@ class Daemon:
                 self._gp_dead.clear()
                 self._gp = gp
                 self._gp_started_at = self._gp_last_message = time.monotonic()
-                self._loop.add_reader(gp.connection.fileno(), self._on_generator_readable)
+                self._gp_fd = gp.connection.fileno()
+                self._loop.add_reader(self._gp_fd, self._on_generator_readable)
                 self._set_status(self._idle_status())
                 self._event("info", "generator", "generator running", restarts=self._gp_restarts)
                 await self._watch_generator(gp)
-                with contextlib.suppress(Exception):
-                    self._loop.remove_reader(gp.connection.fileno())
+                self._drop_reader()
                 if self._stop.is_set():
                     return
-                code = getattr(getattr(gp, "_process", None), "exitcode", None)
+                with contextlib.suppress(Exception):
+                    gp.shutdown(timeout=0.5)
+                code = gp.exitcode
                 self._gp = None
                 self._gp_status = {}
                 lost = f" during run {self._run_id}" if self._run_id else ""
@@ -692,8 +708,9 @@ class Daemon:
                     restarts=self._gp_restarts,
                 )
                 self._set_status("generator died; restarting")
-                with contextlib.suppress(Exception):
-                    gp.shutdown(timeout=0.5)
+                for fut in self._pending_plays.values():
+                    if not fut.done():
+                        fut.set_exception(RequestError(f"the generator died (exit code {code})"))
                 if time.monotonic() - self._gp_started_at > GENERATOR_STABLE:
                     failures = 0
             delay = RESTART_BACKOFF[min(failures, len(RESTART_BACKOFF) - 1)]
@@ -711,53 +728,54 @@ class Daemon:
             with contextlib.suppress(asyncio.TimeoutError):
                 await asyncio.wait_for(self._gp_dead.wait(), 0.25)
 
+    def _drop_reader(self) -> None:
+        if self._gp_fd is not None:
+            with contextlib.suppress(Exception):
+                self._loop.remove_reader(self._gp_fd)
+            self._gp_fd = None
+
     def _on_generator_readable(self) -> None:
         gp = self._gp
         if gp is None:
+            self._drop_reader()
             return
-        try:
-            messages = gp.poll()
-        except (EOFError, OSError):
+        messages = gp.poll()
+        if gp.connection is None:  # the pipe closed: the generator is gone (poll closed our end)
+            self._drop_reader()
             self._gp_dead.set()
-            with contextlib.suppress(Exception):
-                self._loop.remove_reader(gp.connection.fileno())
-            return
         if messages:
             self._gp_last_message = time.monotonic()
         for m in messages:
             self._on_generator_message(m)
 
     def _on_generator_message(self, m: dict[str, Any]) -> None:
+        """Track the generator's status; report ends of runs. (The generator publishes its own events for
+        mode changes, faults and refused plans.)"""
         op = m.get("op")
+        run_id = m.get("run_id")
         if op == "status":
-            old = self._gp_status.get("mode")
             self._gp_status = m
-            if m.get("mode") != old:
-                self._event(
-                    "info",
-                    "generator",
-                    f"mode {m.get('mode')}",
-                    mode=m.get("mode"),
-                    motion=m.get("motion"),
-                    run_id=m.get("run_id"),
-                )
+            fut = self._pending_plays.get(run_id) if run_id else None
+            if fut is not None and not fut.done():
+                fut.set_result(m)
             self._set_status(self._idle_status())
         elif op == "finished":
             self._event(
                 "info",
                 "generator",
-                f"finished run {m.get('run_id')}",
-                run_id=m.get("run_id"),
+                f"run {run_id} {'stopped' if m.get('stopped') else 'finished'}",
+                run_id=run_id,
                 final_error=m.get("final_error"),
+                stopped=bool(m.get("stopped")),
                 finished=True,
             )
+        elif op == "rejected":
+            fut = self._pending_plays.get(run_id) if run_id else None
+            if fut is not None and not fut.done():
+                fut.set_exception(RequestError(f"{self.keys.play}: the generator refused: {m.get('reason')}"))
         elif op == "fault":
-            self._event(
-                "error",
-                "generator",
-                f"FAULT: {m.get('reason')}; acknowledge with `dmpctl ack`",
-                fault=m.get("reason"),
-            )
+            self._gp_status = {**self._gp_status, "mode": "FAULT", "fault": m.get("reason")}
+            self._set_status(self._idle_status())
         elif op == "ready":
             self._gp_status.setdefault("mode", "IDLE")
 
@@ -776,10 +794,9 @@ class Daemon:
 
     async def _shutdown_generator(self) -> None:
         gp, self._gp = self._gp, None
+        self._drop_reader()
         if gp is None:
             return
-        with contextlib.suppress(Exception):
-            self._loop.remove_reader(gp.connection.fileno())
         try:
             await asyncio.wait_for(
                 asyncio.shield(_in_thread(lambda: gp.shutdown(timeout=GENERATOR_SHUTDOWN))),
