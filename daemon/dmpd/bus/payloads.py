@@ -69,7 +69,10 @@ def decode_json(key: str, payload: bytes | bytearray | memoryview | str) -> Any:
 def _number(key: str, field: str, v: Any) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise PayloadError(key, field, f"expected a number, got {_show(v)}")
-    f = float(v)
+    try:
+        f = float(v)
+    except OverflowError:  # an integer literal beyond the float range (JSON allows any length)
+        raise PayloadError(key, field, "must be finite (the number is beyond the float range)") from None
     if not math.isfinite(f):
         raise PayloadError(key, field, "must be finite")
     return f
