@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import subprocess
 import sys
 import time
@@ -90,6 +91,22 @@ class DaemonProcess:
             s.close()
             if time.monotonic() > deadline:
                 raise RuntimeError("dmpd did not declare dmp/alive")
+
+    def wait_generator(self, timeout: float = 30.0) -> None:
+        """Return once the generator runs: its "generator running" event, or a status saying so."""
+        assert self.session is not None
+        q: queue.Queue[dict[str, Any]] = queue.Queue()
+        sub = self.session.declare_subscriber("dmp/events", lambda s: q.put(json.loads(s.payload.to_bytes())))
+        try:
+            ok, st = self.get("dmp/status")
+            if ok and st["generator"]["healthy"]:
+                return
+            while True:
+                e = q.get(timeout=timeout)
+                if e.get("message") == "generator running":
+                    return
+        finally:
+            sub.undeclare()
 
     def get(self, key: str, payload: Any = None, timeout: float = 10.0) -> tuple[bool, Any]:
         """One get: (True, reply JSON) or (False, error JSON)."""
