@@ -809,14 +809,19 @@ class Daemon:
         interval = self.notifier.watchdog_interval
         if interval is None:
             return
+        withheld = False
         while True:
             await asyncio.sleep(interval)
             bus_ok = self._session is not None and not self._session.is_closed()
             if bus_ok and self._generator_healthy():
                 self.notifier.notify(WATCHDOG=1)
-            else:
+                if withheld:
+                    log.info("watchdog pings again")
+                withheld = False
+            elif not withheld:  # said once per outage; systemd restarts dmpd if it lasts WatchdogSec
                 why = "bus closed" if not bus_ok else f"generator unhealthy ({self._gp_error or 'silent'})"
                 log.warning("watchdog withheld: %s", why)
+                withheld = True
 
 
 def _loads(store: MotionStore, name: str) -> bool:
