@@ -24,7 +24,7 @@ RUN: dict[str, Any] = {}
 CASES = {"n": 0}
 SETTINGS = settings(deadline=None, suppress_health_check=[HealthCheck.too_slow], database=None)
 
-# -- payload strategies (every one invalid by construction) ----------------------------------------------------
+# -- payload strategies (every one invalid by construction) --------------------------------------------
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 non_number = st.one_of(
     st.none(),
