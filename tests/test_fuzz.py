@@ -142,7 +142,7 @@ bad_teach = encoded(
         ),
         st.builds(
             lambda s: {"name": "t1", "seconds": s},
-            st.one_of(st.floats(-9, 0.49), st.floats(600.1, 1e9), non_number, bad_number),
+            st.one_of(st.floats(-9, 0.49), st.floats(600.1, 1e9), non_null, bad_number),
         ),
         st.builds(lambda o: {"name": "t1", "overwrite": o}, st.one_of(st.integers(), st.text(max_size=3))),
         st.just({"name": "wave"}),  # exists, overwrite not asked
