@@ -165,6 +165,8 @@ class Daemon:
         self._gp_dead = asyncio.Event()
         self._run_id: str | None = None
         self._gp_fd: int | None = None
+        self._state_sub: Any = None
+        self._state: dict[str, Any] = {}
         self._pending_plays: dict[str, asyncio.Future[dict[str, Any]]] = {}
 
     # -- lifecycle -----------------------------------------------------------------------------------------
@@ -247,6 +249,9 @@ class Daemon:
             out.append(s.declare_subscriber(key, self._threadsafe(self._on_put_to_get_key)))
         for key in (k.goal, k.tau, k.stop, k.obstacles):
             out.append(s.declare_subscriber(key, self._threadsafe(self._on_control_put)))
+        # the newest telemetry sample, kept as bytes (parsed only when a status is asked for)
+        out.append(s.declare_subscriber(k.state, zenoh.handlers.RingChannel(1)))
+        self._state_sub = out[-1]
         out.append(s.liveliness().declare_token(k.alive))
         return out
 
@@ -337,8 +342,19 @@ class Daemon:
         return self._status_text
 
     # -- gets ----------------------------------------------------------------------------------------------
+    def _latest_state(self) -> dict[str, Any]:
+        sub = self._state_sub
+        sample = None
+        while sub is not None and (newer := sub.try_recv()) is not None:
+            sample = newer
+        if sample is not None:
+            with contextlib.suppress(ValueError):
+                self._state = json.loads(sample.payload.to_bytes())
+        return self._state
+
     async def _on_status(self, query: zenoh.Query) -> dict[str, Any]:
         st = self._gp_status
+        telemetry = self._latest_state() if self._generator_alive() else {}
         cfg = self.config
         return {
             "version": dmpd.__version__,
@@ -347,7 +363,9 @@ class Daemon:
             "motion": st.get("motion"),
             "run_id": st.get("run_id"),
             "progress": st.get("progress"),
-            "phase": st.get("s", st.get("phase")),
+            "phase": telemetry.get("s"),
+            "limited": telemetry.get("limited"),
+            "pose": telemetry.get("pose"),
             "x": st.get("x"),
             "goal": st.get("goal"),
             "tau": st.get("tau"),
