@@ -167,6 +167,7 @@ class Daemon:
         self._gp_fd: int | None = None
         self._state_sub: Any = None
         self._state: dict[str, Any] = {}
+        self._live_seconds = config.teach.seconds  # of the teach running (one at a time)
         self._pending_plays: dict[str, asyncio.Future[dict[str, Any]]] = {}
 
     # -- lifecycle -----------------------------------------------------------------------------------------
@@ -607,11 +608,9 @@ class Daemon:
         """Source -> tracker -> stereo: one Demonstration in the robot frame."""
         from dmpd import learn, vision
 
+        base = 0.0
         if source == "live":
-            raise RequestError(
-                "live cameras: record first (python -m dmpd.vision record ...), then teach --source DIR"
-            )
-        assert isinstance(source, Path)
+            source, base = self._record_live(name, self._live_seconds), 0.3
         calibration = self.config.camera.calibration
         try:
             with vision.open_source(source) as src:
@@ -619,7 +618,9 @@ class Daemon:
                     src,
                     calibration,
                     self._tracker(source),
-                    lambda f: self._progress(name, "track", 0.85 * f, f"tracking {100 * f:.0f}%"),
+                    lambda f: self._progress(
+                        name, "track", base + (0.85 - base) * f, f"tracking {100 * f:.0f}%"
+                    ),
                 )
         except vision.VisionError as e:
             raise RequestError(f"{source}: {e}") from None
@@ -631,9 +632,32 @@ class Daemon:
         except ValueError as e:
             raise RequestError(f"{source}: the tracked path is not a usable demonstration ({e})") from None
 
+    def _record_live(self, name: str, seconds: float) -> Path:
+        """Record ``seconds`` of the live cameras into ``<library>/../recordings/<name>-<time>`` (kept, so a
+        motion can be taught again from the same demonstration)."""
+        from dmpd import vision
+
+        cam = self.config.camera
+        devices: list[int | str] = [int(d) if d.isdigit() else d for d in (cam.left, cam.right) if d]
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        out = self.store.path.parent / "recordings" / f"{name}-{stamp}"
+        self._progress(name, "record", 0.0, f"recording {seconds:g} s from cameras {devices} into {out}")
+        try:
+            with vision.CameraSource(
+                devices[:1] if cam.side_by_side else devices,
+                side_by_side=cam.side_by_side,
+                size=(cam.width, cam.height),
+            ) as src:
+                pairs = vision.write_recording(src, out, calibration=cam.calibration, seconds=seconds)
+        except vision.VisionError as e:
+            raise RequestError(f"live cameras: {e}") from None
+        self._progress(name, "record", 0.3, f"recorded {pairs} pairs")
+        return out
+
     def _teach_blocking(self, req: TeachRequest, source: Path | str) -> dict[str, Any]:
         from dmpd import learn
 
+        self._live_seconds = req.seconds if req.seconds is not None else self.config.teach.seconds
         self._progress(req.name, "record", 0.0, f"teaching {req.name} from {source}")
         demo = self._track(req.name, source)
         self._progress(req.name, "learn", 0.9, f"learning {req.name} from {len(demo.t)} samples")
@@ -651,6 +675,7 @@ class Daemon:
     def _recognize_blocking(self, key: str, source: Path | str) -> list[dict[str, Any]]:
         from dmpd import learn
 
+        self._live_seconds = self.config.teach.seconds
         demo = self._track("(recognize)", source)
         motions = [self.store.load(n) for n in self.store.names() if _loads(self.store, n)]
         if not motions:
