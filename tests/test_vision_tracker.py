@@ -73,6 +73,27 @@ def test_darker_ball_after_dimming_stays_inside_the_value_range() -> None:
     assert det.found and abs(det.centre[0] - 100.0) < 0.2 and abs(det.centre[1] - 100.0) < 0.2
 
 
+@settings(max_examples=60, deadline=None)
+@given(
+    lower=st.tuples(st.integers(0, 179), st.integers(0, 255), st.integers(0, 255)),
+    upper=st.tuples(st.integers(0, 179), st.integers(0, 255), st.integers(0, 255)),
+    seed=st.integers(0, 2**16),
+)
+def test_mask_matches_the_definition_including_the_wrap(lower, upper, seed) -> None:
+    lower = (lower[0], min(lower[1], upper[1]), min(lower[2], upper[2]))
+    upper = (upper[0], max(lower[1], upper[1]), max(lower[2], upper[2]))
+    th = HsvThresholds(lower, upper)
+    rng = np.random.default_rng(seed)
+    hsv = np.stack(
+        [rng.integers(0, 180, (20, 30)), rng.integers(0, 256, (20, 30)), rng.integers(0, 256, (20, 30))], -1
+    )
+    h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
+    above, below = h >= lower[0], h <= upper[0]
+    hue_ok = (above & below) if lower[0] <= upper[0] else (above | below)
+    expected = hue_ok & (s >= lower[1]) & (s <= upper[1]) & (v >= lower[2]) & (v <= upper[2])
+    assert np.array_equal(th.mask(hsv.astype(np.uint8)) > 0, expected)
+
+
 @settings(max_examples=25, deadline=None)
 @given(
     cx=st.floats(40.0, 280.0),
@@ -103,6 +124,20 @@ def test_a_larger_red_shoe_does_not_capture_the_track_through_an_occlusion() -> 
         else:
             assert d.found and np.hypot(d.centre[0] - c[0], d.centre[1] - c[1]) < 0.1, k
     assert tracker.lost_frames == 0
+
+
+def test_a_round_red_object_elsewhere_does_not_capture_the_track_while_the_ball_is_hidden() -> None:
+    bg = _disc(_canvas(), (270.0, 200.0), 14)  # a second red ball, larger, far from the path
+    th = HsvThresholds((170, 100, 60), (8, 255, 255))
+    path = [(50.0 + 6.0 * k, 60.0 + 3.0 * k) for k in range(10)]
+    hidden = {4, 5, 6}
+    tracker = BallTracker(th, initial_centre=path[0])
+    for k, c in enumerate(path):
+        det = tracker.track(bg if k in hidden else _disc(bg, c, 10))
+        if k in hidden:
+            assert not det.found, f"frame {k}: the other red ball was taken"
+        else:
+            assert det.found and np.hypot(det.centre[0] - c[0], det.centre[1] - c[1]) < 0.1, k
 
 
 def test_without_a_prior_the_round_ball_wins_over_a_larger_shoe() -> None:
@@ -148,5 +183,9 @@ def test_bad_parameters_and_regions_are_rejected() -> None:
         HsvThresholds((0, 200, 0), (10, 100, 255))
     with pytest.raises(VisionError, match="lower"):
         HsvThresholds.from_dict({"upper": [1, 2, 3]})
+    with pytest.raises(VisionError, match="3 integers"):
+        HsvThresholds.from_dict({"lower": ["a", 0, 0], "upper": [1, 2, 3]})
+    with pytest.raises(VisionError, match="need 3 values"):
+        HsvThresholds.from_dict({"lower": [1, 2], "upper": [1, 2, 3]})
     with pytest.raises(VisionError, match="outside the 320x240 frame"):
         HsvThresholds.from_sample(_canvas(), (310, 10, 20, 20))

@@ -12,18 +12,27 @@ from numpy.typing import ArrayLike, NDArray
 
 from dmpd.dmp.basis import Basis
 
+# Activations are floored at exp(-200): far tails would otherwise be subnormal numbers, which make the
+# least-squares products several times slower; the floor changes f by less than 1e-80 relative.
+EXPONENT_CUT = -200.0
+
 
 def activations(s: ArrayLike, basis: Basis) -> NDArray[np.float64]:
     """``psi_i(s)`` for phases ``s`` (any shape); result has shape ``s.shape + (M,)``."""
     s_eval = np.maximum(np.asarray(s, dtype=float), basis.centres.min())
-    return np.exp(-basis.widths * (s_eval[..., None] - basis.centres) ** 2)
+    exponent = s_eval[..., None] - basis.centres
+    np.square(exponent, out=exponent)
+    exponent *= -basis.widths
+    np.maximum(exponent, EXPONENT_CUT, out=exponent)
+    return np.exp(exponent, out=exponent)
 
 
 def normalised_activations(s: ArrayLike, basis: Basis) -> NDArray[np.float64]:
     """``s psi_i(s) / sum_j psi_j(s)``: the regressors of f (thesis eq. 30)."""
     s_arr = np.asarray(s, dtype=float)
     psi = activations(s_arr, basis)
-    return psi * (s_arr[..., None] / psi.sum(axis=-1, keepdims=True))
+    psi *= s_arr[..., None] / psi.sum(axis=-1, keepdims=True)
+    return psi
 
 
 def forcing(s: ArrayLike, weights: ArrayLike, basis: Basis) -> NDArray[np.float64]:

@@ -20,8 +20,8 @@ limiter one cycle (the controller saw a missing packet, not a faster arm).
 Modes: IDLE (at rest, ready) -> [APPROACH, a ruckig trajectory to the start] -> PLAYING (phase running)
 -> SETTLING (phase done, until the command is at the goal and at rest) -> IDLE. A stop goes to STOPPING (a
 jerk-limited stop) then HOLD. A lost link or a controller alarm goes to FAULT: no MOVE is sent, play is
-refused until an ``ack`` reopens the robot. A queued plan starts when the running motion's phase is done,
-from the commanded position and velocity, so the arm does not stop between motions.
+refused until an ``ack`` reopens the robot. A queued plan starts when the running motion's phase is 90 %
+done, from the commanded position and velocity, so the arm does not stop between motions.
 """
 
 from __future__ import annotations
@@ -59,9 +59,14 @@ from dmpd.robot import Backend, RobotError, RobotState
 log = logging.getLogger("dmpd.generator")
 
 STATUS_PERIOD = 0.25
-"""Seconds between status messages to the daemon (and cycle-statistics summaries)."""
+"""Seconds between status messages to the daemon."""
+STATS_PERIOD = 1.0
+"""Seconds between cycle-statistics summaries (percentiles of the last cycles: ~50 us, kept rare)."""
 REST_VELOCITY = 1e-3
 """Command speed (m/s) below which SETTLING counts the arm at rest."""
+HANDOVER_PROGRESS = 0.9
+"""Phase progress of the running motion at which a queued one takes over (thesis 2.7: before it ends, so the
+arm blends into the next motion instead of stopping at the first goal)."""
 
 
 class Mode(str, Enum):
@@ -162,6 +167,7 @@ class GeneratorLoop:
         self.put_count = {"goal": 0, "tau": 0, "stop": 0, "obstacles": 0}
         self._state_every = max(1, round(1.0 / (config.generator.state_rate * self.dt)))
         self._status_every = max(1, round(STATUS_PERIOD / self.dt))
+        self._stats_every = max(1, round(STATS_PERIOD / self.dt))
         self._summary: dict[str, float | int] = {}
         self._next_deadline = 0
         self._put_t_ns = 0
@@ -262,8 +268,9 @@ class GeneratorLoop:
         self.cycle_index += 1
         if self.cycle_index % self._state_every == 0:
             self._publish_state()
-        if self.cycle_index % self._status_every == 0:
+        if self.cycle_index % self._stats_every == 0:
             self._summary = self.stats.summary()
+        if self.cycle_index % self._status_every == 0:
             self._emit_status()
         self.stats.record(late, time.perf_counter_ns() - t0 - io_ns)
 
@@ -282,13 +289,12 @@ class GeneratorLoop:
             if lim.error is not None:
                 self.publish_event("error", f"limiter: {lim.error}; stopping")
                 self._set_mode(Mode.STOPPING)
+            elif self.queued is not None and integ.progress >= HANDOVER_PROGRESS:
+                queued, self.queued = self.queued, None
+                self._finished(stopped=False)  # handed over, not stopped
+                self._begin(queued)
             elif mode == Mode.PLAYING and integ.progress >= 1.0:
-                if self.queued is not None:
-                    queued, self.queued = self.queued, None
-                    self._finished(stopped=False)  # handed over: the phase ran its course
-                    self._begin(queued)
-                else:
-                    self._set_mode(Mode.SETTLING)
+                self._set_mode(Mode.SETTLING)
             elif mode == Mode.SETTLING and self._settled(integ):
                 self._finished(stopped=False)
                 lim.stop()

@@ -9,17 +9,20 @@ The model, per control cycle of length dt (the controller's clock):
 * servo lag, first order with time constant T_s: ``qfb_k = qfb_{k-1} + k_s (q_k - qfb_{k-1})`` and the
   encoder pose is ``FK(qfb_k)``.
 
-Alarms latch until :meth:`SimController.reset` and the arm refuses to move meanwhile (it holds the joints it
-had): ``speed_exceed`` when ``|q_k - q_{k-1}| / dt`` exceeds a joint's speed limit (a command jump the filter
-cannot smooth), ``out_of_reach`` when IK finds no solution, ``joint_range`` when the solution leaves a joint
-range, ``comm_timeout`` when more than ``timeout_cycles`` consecutive cycles pass without a packet (TCount
-counts every such cycle; the Mxt line then ends and the controller answers nothing until reset).
+Alarms latch until :meth:`SimController.reset`; the arm stops where its encoders are and refuses to move
+meanwhile. ``speed_exceed``: ``|q_k - q_{k-1}| / dt`` exceeds a joint's speed limit (a command jump the
+filter cannot smooth). ``out_of_reach``: the commanded pose puts the wrist beyond the arm's reach, or IK finds
+no solution for the filtered pose. ``joint_range``: the solution leaves a joint range. ``comm_timeout``: more
+than ``timeout_cycles`` consecutive cycles pass without a packet (TCount counts every such cycle); the Mxt
+line then ends and the controller answers nothing until reset.
 
 The controller serves the first client address that sends a packet; packets from other addresses, and
 datagrams that are not MXT packets, are counted, logged and dropped. END releases the client (the simulated
 program loops back to ``Mxt``, so a new session may start). Alarms are reported on the controller's output
 signals: a client that asks for output signals (RecvIOType = 1) from bit ``alarm_bit_top`` gets the alarm
-number (:data:`dmpd.robot.state.ALARM_NUMBERS`) in IoData.
+number (:data:`dmpd.robot.state.ALARM_NUMBERS`) in IoData. As on the real controller, TCount wraps at 16 bits
+and restarts at 0 with Mxt, and the reply's CCount is the controller's own count of communications (the
+PC's CCount is not echoed).
 """
 
 from __future__ import annotations
@@ -102,14 +105,13 @@ class SimController:
         self.dropped_foreign = 0
         self.dropped_malformed = 0
         self.cycles = 0
+        self.q = np.array(cfg.initial_joints, dtype=float)
+        self.q_feedback = self.q.copy()
         self._restart()
 
     # ----------------------------------------------------------------------------------------- state
     def _restart(self) -> None:
         cfg = self.config
-        if not hasattr(self, "q"):
-            self.q = np.array(cfg.initial_joints, dtype=float)
-            self.q_feedback = self.q.copy()
         self.filtered = forward(cfg.arm, self.q)
         self.command = self.filtered.copy()
         self.extra = (0.0, 0.0)
@@ -118,6 +120,7 @@ class SimController:
         self.moving = False
         self.active = True
         self.tcount = 0
+        self.ccount = 0
         self.missed_in_row = 0
         self.alarm: Alarm | None = None
 
@@ -151,7 +154,10 @@ class SimController:
 
     # ----------------------------------------------------------------------------------------- cycle
     def _raise(self, code: str, message: str) -> None:
+        """Latch an alarm; the arm stops where its encoders are (servo command = feedback)."""
         self.alarm = Alarm(code, message)
+        self.q[:] = self.q_feedback
+        self.filtered = forward(self.config.arm, self.q)
         log.error("ALARM %s: %s", code, message)
 
     def step(self) -> None:
@@ -246,6 +252,7 @@ class SimController:
             log.warning("dropped a packet from %s: the session belongs to %s", sender, self.client)
             return None
         self.missed_in_row = 0
+        self.ccount = (self.ccount + 1) & 0xFFFFFFFF
         if packet.command == Command.MOVE:
             self._take_move(packet)
         elif packet.command == Command.END:
@@ -313,7 +320,7 @@ class SimController:
             recv_type=cmd.recv_type,
             dat=self._monitor(cmd.recv_type),
             tcount=self.tcount,
-            ccount=cmd.ccount,
+            ccount=self.ccount,
             recv_type1=cmd.recv_type1,
             dat1=self._monitor(cmd.recv_type1),
             recv_type2=cmd.recv_type2,

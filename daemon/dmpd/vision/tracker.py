@@ -4,13 +4,16 @@ Per camera and per frame (the thesis' seven steps):
 
 1. the search window: a square around the centre predicted from the last two detections (constant
    velocity), of half-size ``window_scale * r + window_margin`` with ``r = sqrt(area / pi)`` the ball's
-   radius in pixels; the whole frame when the ball is lost or not yet found;
+   radius in pixels, grown around the blob if the blob touches its edge. When the window holds no ball
+   (or there is no track yet) the whole frame is searched at half resolution and the candidate is then
+   measured at full resolution in a window around it;
 2-3. the binary image of the pixels inside the HSV thresholds (red wraps around hue 0: the range
    ``lower.h > upper.h`` means ``h >= lower.h or h <= upper.h``);
 4. morphological closing with a disk (fills specular holes, keeps the round outline);
 5. blob detection (``cv2.connectedComponentsWithStats``);
 6. the largest blob that looks like the ball (below);
-7. its centre of mass from the image moments (sub-pixel): ``(m10 / m00, m01 / m00)``.
+7. its centre of mass from the image moments (sub-pixel), ``(m10 / m00, m01 / m00)``, with the blob's
+   outline weighted by how much of each edge pixel the ball covers (``_edge_weighted_centre``).
 
 What "looks like the ball" means, so that a second red object (the thesis' shoe) cannot capture the track:
 from the central second moments, ``lambda_1 >= lambda_2`` the eigenvalues of the blob's covariance,
@@ -19,9 +22,11 @@ from the central second moments, ``lambda_1 >= lambda_2`` the eigenvalues of the
     fill      = m00 / (4 pi sqrt(lambda_1 lambda_2))   (1 for a filled ellipse, < 1 for ragged shapes)
     quality   = roundness * min(fill, 1)
 
-and a blob is a candidate when ``quality >= min_quality`` and, while the last area is remembered, its area
-is within a factor ``max_area_ratio`` of it. After ``max_lost`` consecutive lost frames that memory expires
-(the ball may come back at another distance) and any round blob of at least ``min_area`` is accepted.
+and a blob is a candidate when ``quality >= min_quality`` and, while the track is remembered, its area is
+within a factor ``max_area_ratio`` of the last one and its centre within ``(2 + lost) * half`` pixels of
+where the ball vanished (``lost`` the number of frames lost so far, ``half`` the window's half-size). After
+``max_lost`` consecutive lost frames that memory expires (the ball may come back elsewhere, at another
+distance) and any round blob of at least ``min_area`` is accepted.
 A half-occluded ball has roundness ~0.53 and is rejected: its centroid would be biased.
 
 Colour thresholds come from a sample region inside the ball in the first left frame (robust percentiles of
@@ -31,7 +36,7 @@ its hue, saturation and value, widened by margins) or from the config (``HsvThre
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -62,6 +67,13 @@ class HsvThresholds:
             raise VisionError(f"HSV thresholds: lower {lo} above upper {hi} in saturation or value")
         object.__setattr__(self, "lower", lo)
         object.__setattr__(self, "upper", hi)
+        # Rotate the hue so that the (possibly wrapping) range starts at 0: one inRange instead of two.
+        lut = np.empty((1, 256, 3), np.uint8)
+        lut[0, :, 1] = lut[0, :, 2] = np.arange(256)
+        lut[0, :180, 0] = (np.arange(180) - lo[0]) % 180
+        lut[0, 180:, 0] = 255  # not a hue
+        object.__setattr__(self, "_lut", lut)
+        object.__setattr__(self, "_span", ((0, lo[1], lo[2]), ((hi[0] - lo[0]) % 180, hi[1], hi[2])))
 
     @property
     def wraps(self) -> bool:
@@ -111,11 +123,13 @@ class HsvThresholds:
     def from_dict(cls, data: dict[str, list[int]]) -> HsvThresholds:
         """From the config form ``{"lower": [h, s, v], "upper": [h, s, v]}``."""
         try:
-            return cls(tuple(data["lower"]), tuple(data["upper"]))  # type: ignore[arg-type]
-        except (KeyError, TypeError) as exc:
+            lower = tuple(int(v) for v in data["lower"])
+            upper = tuple(int(v) for v in data["upper"])
+        except (KeyError, TypeError, ValueError) as exc:
             raise VisionError(
-                f"HSV thresholds: need 'lower' and 'upper' lists of 3 integers ({exc})"
+                f"HSV thresholds: need 'lower' and 'upper' lists of 3 integers ({exc!r})"
             ) from None
+        return cls(lower, upper)  # type: ignore[arg-type]
 
     def to_dict(self) -> dict[str, list[int]]:
         """The config form (see ``from_dict``)."""
@@ -123,15 +137,8 @@ class HsvThresholds:
 
     def mask(self, hsv: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """Binary image (0/255) of the pixels of ``hsv`` inside the thresholds."""
-        if not self.wraps:
-            return cv2.inRange(hsv, self.lower, self.upper)
-        high = cv2.inRange(
-            hsv, (self.lower[0], self.lower[1], self.lower[2]), (179, self.upper[1], self.upper[2])
-        )
-        low = cv2.inRange(
-            hsv, (0, self.lower[1], self.lower[2]), (self.upper[0], self.upper[1], self.upper[2])
-        )
-        return cv2.bitwise_or(high, low)
+        low, high = self._span  # type: ignore[attr-defined]
+        return cv2.inRange(cv2.LUT(hsv, self._lut), low, high)  # type: ignore[attr-defined]
 
 
 @dataclass(frozen=True)
@@ -225,29 +232,26 @@ class BallTracker:
         """Find the ball in one BGR frame and update the track."""
         H, W = frame_bgr.shape[:2]
         det = LOST
+        near, gate = None, math.inf
         if self._last is not None:
             cx, cy = self._last
             if self._prev is not None:
                 cx, cy = 2.0 * cx - self._prev[0], 2.0 * cy - self._prev[1]
             radius = math.sqrt(self._area / math.pi) if self._area else 0.0
             half = int(self.params.window_scale * radius) + self.params.window_margin
-            x0, y0 = max(0, int(cx) - half), max(0, int(cy) - half)
-            x1, y1 = min(W, int(cx) + half + 1), min(H, int(cy) + half + 1)
-            if x1 - x0 > 2 and y1 - y0 > 2:
-                det, box = self._search(frame_bgr[y0:y1, x0:x1], x0, y0, full_frame=False)
-                if det.found and _clipped(box, (x0, y0, x1, y1), (W, H)):
-                    # the blob touches the window's edge (first frame, or a fast move): grow the window
-                    # around the blob so that its centroid is not biased by the cut
-                    m = self.params.window_margin + 1
-                    bx0, by0, bx1, by1 = (
-                        max(0, box[0] - m),
-                        max(0, box[1] - m),
-                        min(W, box[2] + m),
-                        min(H, box[3] + m),
-                    )
-                    det, _ = self._search(frame_bgr[by0:by1, bx0:bx1], bx0, by0, full_frame=False)
+            window = (
+                max(0, int(cx) - half),
+                max(0, int(cy) - half),
+                min(W, int(cx) + half + 1),
+                min(H, int(cy) + half + 1),
+            )
+            if window[2] - window[0] > 2 and window[3] - window[1] > 2:
+                det = self._search_window(frame_bgr, window)
+            # while the track is remembered the ball is sought near where it vanished, within a gate
+            # growing with every lost frame, so a same-coloured object elsewhere cannot take over
+            near, gate = (cx, cy), half * (2.0 + self._lost)
         if not det.found:
-            det, _ = self._search(frame_bgr, 0, 0, full_frame=True)
+            det = self._search_full(frame_bgr, near, gate)
         if det.found:
             self._prev = self._last if self._lost == 0 and self._area is not None else None
             self._last = det.centre
@@ -261,25 +265,74 @@ class BallTracker:
                 self._last = None
         return det
 
+    def _search_window(self, frame: NDArray[np.uint8], window: tuple[int, int, int, int]) -> Detection:
+        """Search inside ``window`` (x0, y0, x1, y1); if the blob touches the window's edge (first frame, a
+        fast move), search again in a window grown around the blob so that its centroid is not cut."""
+        H, W = frame.shape[:2]
+        x0, y0, x1, y1 = window
+        det, box = self._search(frame[y0:y1, x0:x1], x0, y0)
+        if det.found and _clipped(box, window, (W, H)):
+            m = self.params.window_margin + 1
+            x0, y0, x1, y1 = max(0, box[0] - m), max(0, box[1] - m), min(W, box[2] + m), min(H, box[3] + m)
+            det, _ = self._search(frame[y0:y1, x0:x1], x0, y0)
+        return det
+
+    def _search_full(
+        self, frame: NDArray[np.uint8], near: tuple[float, float] | None, gate: float
+    ) -> Detection:
+        """Full-frame search on the half-resolution image (a quarter of the pixels), then the candidate is
+        measured at full resolution in a window around it. With ``near``, only blobs whose centre is within
+        ``gate`` pixels of it are candidates."""
+        H, W = frame.shape[:2]
+        coarse = cv2.resize(frame, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
+        near_coarse = None if near is None else (near[0] / 2.0, near[1] / 2.0)
+        det, box = self._search(coarse, 0, 0, scale=2, near=near_coarse, gate=gate / 2.0)
+        if not det.found:
+            return LOST
+        m = self.params.window_margin
+        window = (
+            max(0, 2 * box[0] - m),
+            max(0, 2 * box[1] - m),
+            min(W, 2 * box[2] + m),
+            min(H, 2 * box[3] + m),
+        )
+        det = self._search_window(frame, window)
+        return replace(det, full_frame=True) if det.found else LOST
+
     def _search(
-        self, roi: NDArray[np.uint8], x0: int, y0: int, *, full_frame: bool
+        self,
+        roi: NDArray[np.uint8],
+        x0: int,
+        y0: int,
+        *,
+        scale: int = 1,
+        near: tuple[float, float] | None = None,
+        gate: float = math.inf,
     ) -> tuple[Detection, tuple[int, int, int, int]]:
-        """Steps 2-7 in ``roi`` (offset x0, y0): the detection and the blob's box (x0, y0, x1, y1)."""
+        """Steps 2-7 in ``roi`` (offset x0, y0; ``scale`` = pixels of the full image per roi pixel, for the
+        size checks; blobs farther than ``gate`` from ``near`` are skipped): the detection and the blob's
+        box (x0, y0, x1, y1) in roi coordinates plus offset."""
         hsv = cv2.cvtColor(roi, cv2.COLOR_BGR2HSV)
         mask = self.thresholds.mask(hsv)
         if self.params.closing_radius > 0:
             mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._kernel)
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
         if n <= 1:
             return LOST, _NO_BOX
         areas = stats[1:, cv2.CC_STAT_AREA]
         p = self.params
+        area_scale = scale * scale
         for k in np.argsort(areas)[::-1] + 1:  # the thesis' "largest blob", first that passes the checks
-            area = float(stats[k, cv2.CC_STAT_AREA])
+            area = float(stats[k, cv2.CC_STAT_AREA]) * area_scale
             if area < p.min_area:
                 break
             if self._area is not None and not (
                 1.0 / p.max_area_ratio <= area / self._area <= p.max_area_ratio
+            ):
+                continue
+            if (
+                near is not None
+                and math.hypot(x0 + centroids[k, 0] - near[0], y0 + centroids[k, 1] - near[1]) > gate
             ):
                 continue
             bx, by, bw, bh = (int(v) for v in stats[k, :4])
@@ -290,7 +343,7 @@ class BallTracker:
                 continue
             cx, cy = _edge_weighted_centre(roi, labels, mask, k, (bx, by, bw, bh))
             centre = (x0 + cx, y0 + cy)
-            return Detection(centre, area, quality, full_frame), (
+            return Detection(centre, area, quality), (
                 x0 + bx,
                 y0 + by,
                 x0 + bx + bw,
