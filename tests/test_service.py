@@ -181,7 +181,8 @@ def test_recognize_ranks_the_taught_motion_first(daemon) -> None:
     assert r["ranking"][0]["name"] == "shipped"
 
 
-def test_sigterm_exits_cleanly_and_the_token_goes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_signal_exits_cleanly_and_the_token_goes(tmp_path: Path, sig: signal.Signals) -> None:
     port = free_port()
     d = DaemonProcess(write_config(tmp_path, port), port)
     try:
@@ -190,7 +191,7 @@ def test_sigterm_exits_cleanly_and_the_token_goes(tmp_path: Path) -> None:
         sub = s.liveliness().declare_subscriber(
             "dmp/alive", lambda smp: gone.put(smp.kind) if smp.kind == zenoh.SampleKind.DELETE else None
         )
-        d.proc.send_signal(signal.SIGTERM)
+        d.proc.send_signal(sig)
         assert d.proc.wait(timeout=10) == 0
         assert gone.get(timeout=10) == zenoh.SampleKind.DELETE
         sub.undeclare()

@@ -163,7 +163,6 @@ class Daemon:
         self._gp_status: dict[str, Any] = {}
         self._gp_restarts = 0
         self._gp_dead = asyncio.Event()
-        self._run_id: str | None = None
         self._gp_fd: int | None = None
         self._state_sub: Any = None
         self._state: dict[str, Any] = {}
@@ -192,7 +191,7 @@ class Daemon:
             self._set_status("starting the generator")
             supervisor = self._spawn(self._supervise())
             await self._first_generator_attempt()
-            self.notifier.notify(READY=1, STATUS=self._status_line())
+            self.notifier.notify(READY=1, STATUS=self._status_text)
             log.info(
                 "dmpd %s ready on %s, library %s",
                 dmpd.__version__,
@@ -337,10 +336,7 @@ class Daemon:
     def _set_status(self, text: str) -> None:
         if text != self._status_text:
             self._status_text = text
-            self.notifier.notify(STATUS=self._status_line())
-
-    def _status_line(self) -> str:
-        return self._status_text
+            self.notifier.notify(STATUS=text)
 
     # -- gets ----------------------------------------------------------------------------------------------
     def _latest_state(self) -> dict[str, Any]:
@@ -431,7 +427,6 @@ class Daemon:
             raise RequestError(f"{key}: the generator refused the plan ({e})") from None
         finally:
             del self._pending_plays[run_id]
-        self._run_id = run_id
         tau = req.tau if req.tau is not None else motion.tau
         self._event("info", "play", f"playing {req.motion}", run_id=run_id, motion=req.motion, tau=tau)
         return {
@@ -739,9 +734,10 @@ class Daemon:
                 with contextlib.suppress(Exception):
                     gp.shutdown(timeout=0.5)
                 code = gp.exitcode
+                running = self._gp_status.get("run_id")
                 self._gp = None
                 self._gp_status = {}
-                lost = f" during run {self._run_id}" if self._run_id else ""
+                lost = f" during run {running}" if running else ""
                 self._gp_error = f"died (exit code {code}){lost}"
                 self._event(
                     "error",
