@@ -111,6 +111,20 @@ def test_teach_from_the_shipped_recording_reports_progress_and_stores(daemon, ev
     assert not ok and "exists" in err["error"] and "overwrite" in err["error"]
 
 
+def test_one_teach_at_a_time(daemon) -> None:
+    first = daemon.session.get(
+        "dmp/teach", payload=json.dumps({"name": "first", "source": str(demo_recording())}), timeout=60
+    )
+    second = daemon.session.get("dmp/teach", payload=json.dumps({"name": "second"}), timeout=60)
+    r2 = list(second)
+    assert (
+        r2[0].err is not None
+        and "already teaching 'first'" in json.loads(r2[0].err.payload.to_bytes())["error"]
+    )
+    assert next(iter(first)).ok is not None
+    assert "first" in library(daemon) and "second" not in library(daemon)
+
+
 def test_a_failed_teach_stores_nothing_and_says_why(daemon, events, tmp_path: Path) -> None:
     rec = tmp_path / "nocal"
     shutil.copytree(demo_recording(), rec)
@@ -178,7 +192,11 @@ def test_a_wildcard_get_reads_but_never_acts(daemon) -> None:
 def test_recognize_ranks_the_taught_motion_first(daemon) -> None:
     ok, r = daemon.get("dmp/recognize", {"source": str(demo_recording())}, timeout=60)
     assert ok, r
-    assert r["ranking"][0]["name"] == "shipped"
+    best = r["ranking"][0]
+    assert best["name"] in ("shipped", "first") and best["distance"] < 0.05  # both taught from it
+    assert all(
+        m["distance"] > best["distance"] for m in r["ranking"] if m["name"] not in ("shipped", "first")
+    )
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
