@@ -46,6 +46,13 @@ def test_a_bad_config_stops_the_start_with_exit_code_2(tmp_path: Path, yaml_text
     assert named in r.stderr
 
 
+def test_an_unusable_library_directory_is_a_config_error(tmp_path: Path) -> None:
+    (tmp_path / "file").write_text("")
+    cfg = write_config(tmp_path, free_port(), store={"path": str(tmp_path / "file" / "motions")})
+    r = run_dmpd("--config", str(cfg))
+    assert r.returncode == 2 and "store.path" in r.stderr and "cannot create" in r.stderr
+
+
 def test_check_validates_without_starting(tmp_path: Path) -> None:
     cfg = write_config(tmp_path, free_port())
     r = run_dmpd("--config", str(cfg), "--check")
