@@ -41,7 +41,7 @@ def test_play_wait_reports_the_end_of_the_run(daemon, capsys) -> None:
     r = json.loads(out)
     assert r["end"]["run_id"] == r["play"]["run_id"] and r["end"]["finished"] and not r["end"]["stopped"]
     assert r["end"]["final_error"] < 0.002
-    code, out, _ = ctl(daemon, capsys, "play", "wave", "--wait", "--tau", "1.2")
+    code, out, _ = ctl(daemon, capsys, "play", "wave", "--wait", "--tau", "0.5")
     assert code == 0 and "done, final error" in out
 
 

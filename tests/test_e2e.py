@@ -130,12 +130,12 @@ def test_zenoh_cli_put_retargets_a_running_motion(daemon, bus) -> None:
 
 
 def test_tau_put_mid_motion_rescales_the_run(daemon, bus) -> None:
-    run_id = play(daemon, bus, tau=1.5)
+    run_id = play(daemon, bus, tau=1.0)
     ok, st = daemon.get("dmp/status")
     assert ok and st["run_id"] == run_id and st["motion"] == "shipped"
     assert 0 < st["phase"] <= 1 and len(st["pose"]) == 6
-    daemon.session.put("dmp/tau", b"2.5")
-    assert bus.state(run_id=run_id, tau=2.5)["mode"] in ("PLAYING", "SETTLING")
+    daemon.session.put("dmp/tau", b"1.5")
+    assert bus.state(run_id=run_id, tau=1.5)["mode"] in ("PLAYING", "SETTLING")
     assert bus.event(run_id=run_id, finished=True)["stopped"] is False
 
 

@@ -66,7 +66,7 @@ def test_a_vanished_manager_does_not_raise(tmp_path: Path) -> None:
     assert Notifier({"NOTIFY_SOCKET": str(tmp_path / "gone.sock")}).notify(READY=1) is False
 
 
-def test_the_daemon_notifies_ready_status_and_stopping(tmp_path: Path, notify_socket) -> None:
+def test_the_daemon_notifies_ready_status_watchdog_and_stopping(tmp_path: Path, notify_socket) -> None:
     s, path = notify_socket
     port = free_port()
     d = DaemonProcess(
@@ -76,35 +76,20 @@ def test_the_daemon_notifies_ready_status_and_stopping(tmp_path: Path, notify_so
         seen: list[dict[str, str]] = []
         for m in messages(s):
             seen.append(m)
-            if "READY" in m:
+            if sum(x.get("WATCHDOG") == "1" for x in seen) == 3:
                 break
-        assert any("STATUS" in m for m in seen)
+        ready = next(i for i, m in enumerate(seen) if m.get("READY") == "1")
+        assert any("STATUS" in m for m in seen[: ready + 1])
+        assert all("WATCHDOG" not in m for m in seen[:ready])  # pings only once up and healthy
         d.connect()
+        ok, st = d.get("dmp/status")
+        assert ok and st["generator"]["healthy"]
         d.proc.send_signal(signal.SIGTERM)
         for m in messages(s):
             if "STOPPING" in m:
                 assert m["STOPPING"] == "1"
                 break
         assert d.proc.wait(timeout=10) == 0
-    finally:
-        d.stop()
-
-
-def test_watchdog_pings_while_the_generator_is_healthy(tmp_path: Path, notify_socket) -> None:
-    s, path = notify_socket
-    port = free_port()
-    d = DaemonProcess(
-        write_config(tmp_path, port), port, env={"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000"}
-    )
-    try:
-        pings = 0
-        for m in messages(s):
-            pings += m.get("WATCHDOG") == "1"
-            if pings == 3:
-                break
-        d.connect()
-        ok, st = d.get("dmp/status")
-        assert ok and st["generator"]["healthy"]
     finally:
         d.stop()
 
