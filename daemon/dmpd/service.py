@@ -73,6 +73,8 @@ GENERATOR_SILENCE = 2.0
 """A generator that sent nothing for this long is not healthy (it reports status a few times a second)."""
 RESTART_BACKOFF = (0.2, 0.5, 1.0, 2.0, 5.0)
 """Delays before successive restarts of a generator that keeps dying."""
+FIRST_START_WAIT = 20.0
+"""Seconds READY=1 waits for the generator's first start (spawn, imports, robot session)."""
 PLAY_ACCEPT_WAIT = 1.0
 """Seconds a play waits for the generator to confirm the run (status) or refuse it before replying."""
 GENERATOR_STABLE = 30.0
@@ -163,6 +165,7 @@ class Daemon:
         self._gp_status: dict[str, Any] = {}
         self._gp_restarts = 0
         self._gp_dead = asyncio.Event()
+        self._gp_first_try = asyncio.Event()
         self._gp_fd: int | None = None
         self._state_sub: Any = None
         self._state: dict[str, Any] = {}
@@ -693,9 +696,8 @@ class Daemon:
 
     async def _first_generator_attempt(self) -> None:
         """Wait (a bounded time) until the supervisor's first start succeeded or failed."""
-        deadline = time.monotonic() + 10.0
-        while self._gp is None and self._gp_error is None and time.monotonic() < deadline:
-            await asyncio.sleep(0.02)
+        with contextlib.suppress(asyncio.TimeoutError):
+            await asyncio.wait_for(self._gp_first_try.wait(), FIRST_START_WAIT)
 
     async def _supervise(self) -> None:
         try:
@@ -704,6 +706,7 @@ class Daemon:
             self._gp_error = f"the generator is not part of this build ({e})"
             self._event("error", "generator", self._gp_error)
             self._set_status("no generator: teaching and the library work, playing does not")
+            self._gp_first_try.set()
             return
         failures = 0
         while not self._stop.is_set():
@@ -718,6 +721,7 @@ class Daemon:
                     "error", "generator", f"the generator did not start: {e}", restarts=self._gp_restarts
                 )
                 self._set_status(f"generator down: {e}")
+                self._gp_first_try.set()
             else:
                 self._gp_error = None
                 self._gp_dead.clear()
@@ -727,6 +731,7 @@ class Daemon:
                 self._loop.add_reader(self._gp_fd, self._on_generator_readable)
                 self._set_status(self._idle_status())
                 self._event("info", "generator", "generator running", restarts=self._gp_restarts)
+                self._gp_first_try.set()
                 await self._watch_generator(gp)
                 self._drop_reader()
                 if self._stop.is_set():
