@@ -42,6 +42,10 @@ def test_help_teaches_with_examples(capsys) -> None:
     text = capsys.readouterr().out
     assert "dmpctl play wave --goal 0.4 0.1 0.3 --wait" in text and "exit codes" in text
     assert "zenoh --mode client --connect tcp/127.0.0.1:7447 put -k dmp/goal" in text
+    with pytest.raises(SystemExit):
+        main(["play", "--help"])
+    text = capsys.readouterr().out
+    assert "examples:" in text and "approach a start point first" in text and "dmpctl teach" not in text
 
 
 @pytest.mark.parametrize(

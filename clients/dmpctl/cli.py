@@ -34,8 +34,14 @@ examples:
   dmpctl ack                                  acknowledge a fault (after fixing its cause)
   dmpctl obstacles 0.35,0.0,0.3               one point obstacle; `dmpctl obstacles` clears
   dmpctl watch --seconds 5                    live state
+  dmpctl watch --json --count 100 > state.jsonl
   dmpctl plot wave -o wave.png                demonstration vs reproduction, 3-D and per axis
-  dmpctl export wave -o wave.json && dmpctl import wave.json --name wave2
+  dmpctl export wave -o wave.json             the motion and its demonstrations as JSON
+  dmpctl import wave.json --name wave2        ... and back, under another name
+  dmpctl recognize --source ~/rec/unknown     which stored motion is this?
+  dmpctl rm wave2
+  dmpctl play wave --start 0.3 -0.1 0.3 --tau 4
+                                              approach a start point first, then play in 4 s
   dmpctl --connect tcp/192.168.0.10:7447 --json status
 
 exit codes: 0 ok, 1 error (or no daemon answering), 2 usage.
@@ -93,7 +99,23 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     def cmd(name: str, help: str, description: str | None = None) -> argparse.ArgumentParser:
-        return sub.add_parser(name, help=help, description=description or help, parents=[common])
+        examples: list[str] = []
+        for line in EPILOG.splitlines():  # an example, and the explanation wrapped below it
+            if line.startswith(f"  dmpctl {name} ") or (
+                examples and examples[-1] and line.startswith(" " * 20)
+            ):
+                examples.append(line)
+            elif examples and examples[-1]:
+                examples.append("")
+        examples = [e for e in examples if e]
+        return sub.add_parser(
+            name,
+            help=help,
+            description=description or help,
+            parents=[common],
+            epilog="examples:\n" + "\n".join(examples) if examples else None,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
 
     cmd("status", "mode, motion, progress, robot link, limits")
     cmd("list", "the motion library")
