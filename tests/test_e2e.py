@@ -159,14 +159,11 @@ def test_play_refusals_are_replies(daemon, bus) -> None:
 
 
 def generator_pid(daemon: DaemonProcess) -> int:
-    """The generator: the daemon's child started by multiprocessing's spawn (not its resource tracker)."""
-    pid = daemon.proc.pid
-    children = []
-    for task in os.listdir(f"/proc/{pid}/task"):
-        children += Path(f"/proc/{pid}/task/{task}/children").read_text().split()
-    spawned = [c for c in children if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()]
-    assert len(spawned) == 1, f"expected one generator among the children {children}"
-    return int(spawned[0])
+    """The generator's pid as the status reports it, checked to be a child of the daemon."""
+    ok, st = daemon.get("dmp/status")
+    pid = st["generator"]["pid"]
+    assert ok and Path(f"/proc/{pid}/stat").read_text().split()[3] == str(daemon.proc.pid)
+    return pid
 
 
 def test_a_killed_generator_is_reported_and_restarted_holding(daemon, bus) -> None:

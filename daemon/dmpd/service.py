@@ -373,6 +373,7 @@ class Daemon:
             "fault": st.get("fault"),
             "generator": {
                 "healthy": self._generator_healthy(),
+                "pid": self._gp.pid if self._generator_alive() else None,
                 "restarts": self._gp_restarts,
                 "error": self._gp_error,
                 "stats": st.get("stats"),
