@@ -395,12 +395,7 @@ class Daemon:
         key = self.keys.play
         req: PlayRequest = parse_play(key, decode_json(key, _payload(query)), self.config.workspace)
         gp = self._require_generator(key)
-        fault = self._gp_status.get("fault") or (self._gp_status.get("mode") == "FAULT")
-        if fault:
-            raise RequestError(
-                f"{key}: the arm is in FAULT ({self._gp_status.get('fault') or 'see events'}); fix the "
-                "cause, then acknowledge with `dmpctl ack` (get on ack) before playing"
-            )
+        # a FAULT is refused by the generator itself (the status here may be a quarter second old)
         try:
             motion = await asyncio.to_thread(self.store.load, req.motion)
         except UnknownMotion:
@@ -817,7 +812,13 @@ class Daemon:
         elif op == "rejected":
             fut = self._pending_plays.get(run_id) if run_id else None
             if fut is not None and not fut.done():
-                fut.set_exception(RequestError(f"{self.keys.play}: the generator refused: {m.get('reason')}"))
+                reason = str(m.get("reason"))
+                hint = (
+                    f" (after fixing the cause: `dmpctl ack`, a get on {self.keys.ack})"
+                    if "FAULT" in reason
+                    else ""
+                )
+                fut.set_exception(RequestError(f"{self.keys.play}: the generator refused: {reason}{hint}"))
         elif op == "fault":
             self._gp_status = {**self._gp_status, "mode": "FAULT", "fault": m.get("reason")}
             self._set_status(self._idle_status())
