@@ -200,3 +200,38 @@ def test_an_unwritable_library_is_a_clear_error(tmp_path: Path) -> None:
     blocker.write_text("")
     with pytest.raises(StoreError, match="cannot create"):
         MotionStore(blocker / "lib")
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=5),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=5),
+    max_leaves=20,
+)
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    data=st.one_of(
+        json_values,
+        st.builds(
+            lambda k, v, base: {**base, k: v},
+            st.sampled_from(
+                ["weights", "K", "D", "alpha", "basis", "x0", "g", "tau", "fit", "name", "schema_version"]
+            ),
+            json_values,
+            st.just({}),
+        ),
+    )
+)
+def test_any_file_content_is_a_broken_entry_never_a_crash(tmp_path_factory, wave, data) -> None:
+    lib = tmp_path_factory.mktemp("junk")
+    base = wave[0].to_dict()
+    doc = {**base, **data} if isinstance(data, dict) else data
+    (lib / "wave.json").write_text(json.dumps(doc))
+    store = MotionStore(lib)
+    (entry,) = store.entries()
+    assert entry["name"] == "wave" and (entry["ok"] or entry["error"].startswith("wave.json"))
+    try:
+        store.load("wave")
+    except StoreError:
+        assert not entry["ok"]
