@@ -4,6 +4,10 @@ obstacles, watch; exit codes and --json outputs."""
 from __future__ import annotations
 
 import json
+import queue
+import signal
+import subprocess
+import sys
 from collections.abc import Iterator
 
 import pytest
@@ -87,3 +91,39 @@ def test_watch_prints_state_lines(daemon, capsys) -> None:
     assert len(lines) == 3 and all("mode" in s and len(s["x"]) == 3 for s in lines)
     code, out, _ = ctl(daemon, capsys, "watch", "--count", "2", "--rate", "100")
     assert code == 0 and len(out.splitlines()) == 2
+
+
+def test_ctrl_c_during_play_wait_stops_the_arm(daemon) -> None:
+    q: queue.Queue[dict] = queue.Queue()
+    sub = daemon.session.declare_subscriber("dmp/events", lambda s: q.put(json.loads(s.payload.to_bytes())))
+    daemon.get("dmp/status")
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "dmpctl.cli",
+            "--connect",
+            daemon.endpoint,
+            "play",
+            "wave",
+            "--tau",
+            "20",
+            "--wait",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        while "PLAYING" not in (e := q.get(timeout=20)).get("message", ""):
+            pass
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 130
+        assert "stopped, the arm holds" in proc.stderr.read()
+        while not (e := q.get(timeout=20)).get("finished"):
+            pass
+        assert e["stopped"] is True
+    finally:
+        proc.kill()
+        proc.wait()
+        sub.undeclare()

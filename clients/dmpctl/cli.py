@@ -394,6 +394,11 @@ def _play(c: Client, args: argparse.Namespace) -> int:
 
     try:
         reply, end = c.play_and_follow(args.name, on_state=on_state, **play_args)
+    except KeyboardInterrupt:
+        # a foreground play is the operator's: Ctrl-C stops the arm (smoothly) rather than leaving it moving
+        c.stop()
+        print(f"\ndmpctl: interrupted; {args.name} stopped, the arm holds", file=sys.stderr)
+        return 130
     finally:
         if bar is not None:
             with lock:
