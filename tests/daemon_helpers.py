@@ -8,6 +8,7 @@ import os
 import queue
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -71,13 +72,32 @@ class DaemonProcess:
             text=True,
         )
         self.session: zenoh.Session | None = None
+        # drain the output all the time: a full pipe would block the daemon's (and generator's) logging
+        self.lines: queue.Queue[str] = queue.Queue()
+        self._log: list[str] = []
+        threading.Thread(target=self._drain, daemon=True).start()
+
+    def _drain(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self._log.append(line)
+            self.lines.put(line)
+        self.lines.put("")  # end of output
+
+    def wait_for_line(self, fragment: str, timeout: float = 30.0) -> str:
+        """The first output line containing ``fragment``; AssertionError if dmpd exits first."""
+        while True:
+            line = self.lines.get(timeout=timeout)
+            assert line, f"dmpd exited before printing {fragment!r}"
+            if fragment in line:
+                return line
 
     def connect(self, timeout: float = 20.0) -> zenoh.Session:
         """Open a client session once the daemon's liveliness token is visible."""
         deadline = time.monotonic() + timeout
         while True:
             if self.proc.poll() is not None:
-                raise RuntimeError(f"dmpd exited with {self.proc.returncode}:\n{self.proc.stdout.read()}")
+                raise RuntimeError(f"dmpd exited with {self.proc.returncode}:\n{self.output()}")
             try:
                 s = zenoh.open(client_config((self.endpoint,)))
             except zenoh.ZError:
@@ -137,7 +157,11 @@ class DaemonProcess:
         return self.proc.returncode
 
     def output(self) -> str:
-        return self.proc.stdout.read() if self.proc.stdout else ""
+        """Everything printed so far (all of it once the process has exited and the pipe is drained)."""
+        if self.proc.poll() is not None:
+            while self.lines.get(timeout=10):
+                pass
+        return "".join(self._log)
 
 
 @contextmanager

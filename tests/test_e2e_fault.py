@@ -8,6 +8,7 @@ import queue
 import signal
 import subprocess
 import sys
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -30,6 +31,7 @@ def controller(port: int = 0) -> Iterator[tuple[subprocess.Popen[str], int]]:
     try:
         line = proc.stdout.readline()
         assert "listening on" in line, line
+        threading.Thread(target=proc.stdout.read, daemon=True).start()  # keep its pipe drained
         yield proc, int(line.rsplit(":", 1)[1])
     finally:
         proc.kill()

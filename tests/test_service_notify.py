@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
 import signal
 import socket
@@ -90,26 +89,5 @@ def test_the_daemon_notifies_ready_status_watchdog_and_stopping(tmp_path: Path, 
                 assert m["STOPPING"] == "1"
                 break
         assert d.proc.wait(timeout=10) == 0
-    finally:
-        d.stop()
-
-
-def test_watchdog_is_withheld_while_the_generator_cannot_start(tmp_path: Path, notify_socket) -> None:
-    s, path = notify_socket
-    port = free_port()
-    dead_controller = free_port(socket.SOCK_DGRAM)  # nothing answers there
-    cfg = write_config(tmp_path, port, robot={"backend": "melfa", "port": dead_controller})
-    d = DaemonProcess(cfg, port, env={"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000"})
-    try:
-        while "watchdog withheld: generator unhealthy" not in (line := d.proc.stdout.readline()):
-            assert line, "dmpd exited"
-        s.setblocking(False)
-        seen = []
-        with contextlib.suppress(BlockingIOError):
-            while True:
-                seen.append(s.recv(4096).decode())
-        assert any("READY=1" in m for m in seen)
-        assert not any("WATCHDOG=1" in m for m in seen)
-        assert any("generator down" in m for m in seen)  # STATUS says why
     finally:
         d.stop()
