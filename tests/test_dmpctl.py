@@ -132,6 +132,8 @@ def test_teach_and_recognize(daemon, capsys) -> None:
     assert r["name"] == "shipped" and r["fit"]["rmse"] < 0.002
     code, _, err = ctl(daemon, capsys, "teach", "shipped", "--source", str(demo_recording()))
     assert code == 1 and "--overwrite" in err
+    code, out, _ = ctl(daemon, capsys, "teach", "shipped", "--source", str(demo_recording()), "--overwrite")
+    assert code == 0 and out.startswith("stored shipped: ") and "fit RMSE" in out
     code, out, _ = ctl(daemon, capsys, "--json", "recognize", "--source", str(demo_recording()))
     assert code == 0 and json.loads(out)["ranking"][0]["name"] == "shipped"
 
