@@ -55,7 +55,7 @@ generator:
   goal_filter: 0.1
   # a_e of phase stopping, 1/m^2: the phase halves its speed at 1 cm tracking error
   phase_stop_gain: 10000.0
-  # distance to the goal that counts as arrived, m
+  # distance to the goal from which a direct jerk-limited move lands on it, m
   settle_tolerance: 0.0005
 camera:
   # demo (the shipped recording), a recording directory, or live

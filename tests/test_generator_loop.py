@@ -25,6 +25,8 @@ START = [0.30, -0.10, 0.30]
 GOAL = [0.45, 0.15, 0.35]
 TAU = 3.0
 WAIT_CYCLES = 3000  # a bound for waiting on the bus: ~1 ms of real time per cycle, far beyond loopback
+LANDED = 2e-6
+"""The arm ends on the goal: within the controller's 0.001 mm command rounding (and float32 in mm)."""
 
 
 @pytest.fixture(scope="module")
@@ -106,8 +108,8 @@ def test_play_approaches_the_start_then_converges_to_the_goal(motion) -> None:
     h.run_until(lambda: h.loop.mode == Mode.IDLE)
     (finished,) = h.ops("finished")
     assert finished["run_id"] == "r1" and not finished["stopped"]
-    assert finished["final_error"] < CFG.generator.settle_tolerance
-    np.testing.assert_allclose(h.received[-1], GOAL, atol=CFG.generator.settle_tolerance)
+    assert finished["final_error"] < LANDED
+    np.testing.assert_allclose(h.received[-1], motion.g, atol=LANDED)  # the learned goal (cleaned demo's end)
     # idle: the hold position goes out every cycle
     n = len(h.received)
     for _ in range(10):
@@ -126,8 +128,8 @@ def test_a_goal_put_mid_motion_converges_to_the_new_goal(motion, zenoh_pair) -> 
     daemon.put("dmp/goal", json.dumps(new_goal))
     h.run_until(lambda: np.allclose(h.loop.integ.goal_target, new_goal), WAIT_CYCLES)
     h.run_until(lambda: h.loop.mode == Mode.IDLE)
-    assert h.ops("finished")[-1]["final_error"] < CFG.generator.settle_tolerance
-    np.testing.assert_allclose(h.received[-1], new_goal, atol=CFG.generator.settle_tolerance)
+    assert h.ops("finished")[-1]["final_error"] < LANDED
+    np.testing.assert_allclose(h.received[-1], new_goal, atol=LANDED)
     v, a, j = fd_max(h.received)
     assert v <= 0.25 + V_TOL and a <= 2.0 + A_TOL and j <= 20.0 + J_TOL
     h.loop.close()
@@ -145,7 +147,7 @@ def test_a_tau_put_mid_motion_changes_the_duration(motion, zenoh_pair) -> None:
     # the phase runs at 1/tau: the rest of the motion takes (1 - progress) of the new tau, not of the old
     assert remaining * DT == pytest.approx((1.0 - done_at_change) * 6.0, rel=0.02)
     h.run_until(lambda: h.loop.mode == Mode.IDLE)
-    np.testing.assert_allclose(h.received[-1], GOAL, atol=CFG.generator.settle_tolerance)
+    np.testing.assert_allclose(h.received[-1], motion.g, atol=LANDED)
     h.loop.close()
 
 
@@ -295,7 +297,7 @@ def test_a_queued_motion_takes_over_position_and_velocity(motion) -> None:
     np.testing.assert_allclose(second.start_position, h.loop.limiter.position, atol=0.01)
     h.run_until(lambda: h.loop.mode == Mode.IDLE)
     assert [m["run_id"] for m in h.ops("finished")] == ["r1", "r2"]
-    np.testing.assert_allclose(h.received[-1], second_goal, atol=CFG.generator.settle_tolerance)
+    np.testing.assert_allclose(h.received[-1], second_goal, atol=LANDED)
     # the arm did not come to rest between the two motions
     p = h.received
     speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / DT

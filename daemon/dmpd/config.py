@@ -114,7 +114,9 @@ class GeneratorConfig:
         "a_e of phase stopping, 1/m^2: the phase halves its speed at 1 cm tracking error",
         _range(0, 1e9),
     )
-    settle_tolerance: float = _opt(0.0005, "distance to the goal that counts as arrived, m", _positive)
+    settle_tolerance: float = _opt(
+        0.0005, "distance to the goal from which a direct jerk-limited move lands on it, m", _positive
+    )
 
 
 @dataclass(frozen=True)

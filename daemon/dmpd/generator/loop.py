@@ -161,6 +161,7 @@ class GeneratorLoop:
         self.queued: Plan | None = None
         self.robot: RobotState | None = None
         self.tracking_error = 0.0
+        self._landing_goal: np.ndarray | None = None
         self.bus_goal: np.ndarray | None = None
         self.obstacles = np.zeros((0, 3))
         self.shutdown_requested = False
@@ -279,6 +280,17 @@ class GeneratorLoop:
         mode = self.mode
         if mode == Mode.FAULT:
             return None
+        if mode == Mode.SETTLING and self._landing_goal is not None:
+            integ = self.integ
+            assert integ is not None
+            integ.step(0.0, elapsed)  # the DMP goes on, so that a new goal is followed from its state
+            if _norm3(integ.goal_target, self._landing_goal) == 0.0:
+                cmd = lim.step()
+                if lim.at_rest:
+                    self._finished(stopped=False)
+                    self._set_mode(Mode.IDLE)
+                return cmd
+            self._landing_goal = None  # retargeted while landing: follow the DMP again
         if mode in (Mode.PLAYING, Mode.SETTLING):
             integ = self.integ
             assert integ is not None
@@ -295,9 +307,10 @@ class GeneratorLoop:
             elif mode == Mode.PLAYING and integ.progress >= 1.0:
                 self._set_mode(Mode.SETTLING)
             elif mode == Mode.SETTLING and self._settled(integ):
-                self._finished(stopped=False)
-                lim.stop()
-                self._set_mode(Mode.IDLE)
+                # The DMP reaches g only asymptotically: the last fraction of a millimetre is a
+                # rest-to-rest ruckig move onto the goal itself, so the arm ends at g, not near it.
+                self._landing_goal = integ.goal_target
+                lim.approach(self._landing_goal)
             return cmd
         cmd = lim.step()
         if mode == Mode.APPROACH and lim.at_rest:
@@ -464,6 +477,7 @@ class GeneratorLoop:
             integ.set_obstacles(self.obstacles)
         self.integ = integ
         self.tracking_error = 0.0
+        self._landing_goal = None
         self._set_mode(Mode.PLAYING)
 
     def stop(self, why: str = "stop") -> None:
