@@ -139,6 +139,8 @@ def test_play_request() -> None:
     req = parse_play("dmp/play", {"motion": "wave", "goal": [0.4, 0.1, 0.3], "duration": 4}, WS)
     assert req.motion == "wave" and req.tau == 4.0 and req.start is None
     assert parse_play("dmp/play", "wave", WS).motion == "wave"
+    assert parse_play("dmp/play", {"motion": "w", "queue": True}, WS).queue
+    assert not parse_play("dmp/play", "w", WS).queue
     assert parse_play("dmp/play", {"motion": "w", "start": "current"}, WS).start == "current"
     start = parse_play("dmp/play", {"motion": "w", "start": [0.3, 0, 0.3]}, WS).start
     assert isinstance(start, np.ndarray)
@@ -153,6 +155,8 @@ def test_play_request() -> None:
         ({"motion": "w", "start": "home"}, "start"),
         ({"motion": "w", "start": [0, 0, 0]}, "start"),
         ({"motion": "w", "goal": [0.3, 0.1]}, "goal"),
+        ({"motion": "w", "queue": 1}, "queue"),
+        ({"motion": "w", "queue": True, "start": "current"}, "start"),
         ([1, 2], "payload"),
     ],
 )

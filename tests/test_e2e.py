@@ -149,6 +149,21 @@ def test_stop_mid_motion_stops_within_limits_and_holds(daemon, bus) -> None:
     assert_within_limits(bus.log)
 
 
+def test_a_queued_play_blends_in_before_the_running_motion_ends(daemon, bus) -> None:
+    first = play(daemon, bus, tau=2.0, goal=[0.35, 0.15, 0.30])
+    ok, r = daemon.get("dmp/play", {"motion": "shipped", "goal": [0.45, -0.10, 0.35], "queue": True})
+    assert ok, r
+    second = r["run_id"]
+    handed = bus.event(run_id=first, finished=True)
+    assert handed["stopped"] is False and handed["final_error"] > 0.001  # taken over before the goal
+    assert bus.event(run_id=second, finished=True)["final_error"] < 0.002
+    runs = [s for s in bus.log if s["run_id"] in (first, second)]
+    assert {s["run_id"] for s in runs if s["mode"] == "SETTLING"} <= {second}  # no stop at the first goal
+    assert_within_limits(runs)
+    ok, err = daemon.get("dmp/play", {"motion": "shipped", "queue": True, "start": [0.3, 0, 0.3]})
+    assert not ok and "queued motion starts where the running one is" in err["error"]
+
+
 def test_play_refusals_are_replies(daemon, bus) -> None:
     ok, err = daemon.get("dmp/play", {"motion": "nope"})
     assert not ok and "no motion named 'nope'" in err["error"]

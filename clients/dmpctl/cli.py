@@ -42,6 +42,7 @@ examples:
   dmpctl rm wave2
   dmpctl play wave --start 0.3 -0.1 0.3 --tau 4
                                               approach a start point first, then play in 4 s
+  dmpctl play place --queue                   blend into "place" before the running motion ends
   dmpctl --connect tcp/192.168.0.10:7447 --json status
 
 exit codes: 0 ok, 1 error (or no daemon answering), 2 usage.
@@ -143,6 +144,11 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         metavar="current|X Y Z",
         help="approach this point first (default: play from where the arm is)",
+    )
+    c.add_argument(
+        "--queue",
+        action="store_true",
+        help="blend in before the running motion ends, taking over its position and velocity",
     )
     c.add_argument("--wait", action="store_true", help="show progress until the motion ends")
     c = cmd("goal", "retarget the running motion (and the next play)")
@@ -377,7 +383,9 @@ def _play(c: Client, args: argparse.Namespace) -> int:
                 raise UsageError("--start: expected current or X Y Z") from None
         else:
             raise UsageError("--start: expected current or X Y Z")
-    play_args = {"goal": args.goal, "tau": args.tau, "start": start}
+    if args.queue and start is not None:
+        raise UsageError("--queue: a queued motion starts where the running one is; drop --start")
+    play_args = {"goal": args.goal, "tau": args.tau, "start": start, "queue": args.queue}
     if not args.wait:
         r = c.play(args.name, **play_args)
         _print(args, r, f"playing {r['motion']} (run {r['run_id']}, {r['expected_duration']:.2f} s)")

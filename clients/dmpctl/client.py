@@ -170,8 +170,11 @@ class Client:
         goal: Sequence[float] | None = None,
         tau: float | None = None,
         start: str | Sequence[float] | None = None,
+        queue: bool = False,
     ) -> dict[str, Any]:
         req: dict[str, Any] = {"motion": motion}
+        if queue:
+            req["queue"] = True
         if goal is not None:
             req["goal"] = list(goal)
         if tau is not None:
@@ -196,9 +199,7 @@ class Client:
         return self.get(self.keys.teach, req, timeout=timeout)
 
     def recognize(self, source: str | None = None, timeout: float = 600.0) -> dict[str, Any]:
-        return self.get(
-            f"{self.keys.prefix}/recognize", {} if source is None else {"source": source}, timeout=timeout
-        )
+        return self.get(self.keys.recognize, {} if source is None else {"source": source}, timeout=timeout)
 
     def play_and_follow(
         self,

@@ -89,13 +89,6 @@ class Cancelled(Exception):
     """A worker job noticed the daemon is stopping."""
 
 
-def recognize_key(keys: Keys) -> str:
-    """``<prefix>/recognize`` (get): rank the stored motions by similarity to a new demonstration.
-
-    An addition to DESIGN.md's table, like ``ack``."""
-    return f"{keys.prefix}/recognize"
-
-
 DEFAULT_RED = ((170, 100, 60), (10, 255, 255))
 """HSV bounds (OpenCV units, hue wrapping through 0) for a red ball when the config gives neither thresholds
 nor a sample region (``camera.hsv_lower: null``)."""
@@ -240,14 +233,14 @@ class Daemon:
             k.teach: self._on_teach,
             k.stop: self._on_stop,
             k.ack: self._on_ack,
-            recognize_key(k): self._on_recognize,
+            k.recognize: self._on_recognize,
         }
         for key, handler in reads.items():
             out.append(s.declare_queryable(key, self._query_callback(handler)))
         for key, handler in actions.items():
             out.append(s.declare_queryable(key, self._query_callback(self._by_name_only(key, handler))))
         out.append(s.declare_subscriber(motions_any, self._threadsafe(self._on_motions_sample)))
-        get_only = [k.play, k.teach, k.status, k.ack, recognize_key(k)]
+        get_only = [k.play, k.teach, k.status, k.ack, k.recognize]
         for key in get_only:
             out.append(s.declare_subscriber(key, self._threadsafe(self._on_put_to_get_key)))
         for key in (k.goal, k.tau, k.stop, k.obstacles):
@@ -410,7 +403,7 @@ class Daemon:
             "goal": None if req.goal is None else req.goal.tolist(),
             "tau": req.tau,
             "start": start,
-            "queue": False,
+            "queue": req.queue,
         }
         accepted: asyncio.Future[dict[str, Any]] = self._loop.create_future()
         self._pending_plays[run_id] = accepted
@@ -505,7 +498,7 @@ class Daemon:
         return {"name": req.name, **result}
 
     async def _on_recognize(self, query: zenoh.Query) -> dict[str, Any]:
-        key = recognize_key(self.keys)
+        key = self.keys.recognize
         raw = _payload(query)
         data = decode_json(key, raw) if raw.strip() else {}
         if not isinstance(data, dict) or set(data) - {"source"}:

@@ -66,6 +66,11 @@ class Keys:
         return self._k("ack")
 
     @property
+    def recognize(self) -> str:
+        """get: rank the stored motions by similarity to a new demonstration (an addition, like ``ack``)."""
+        return self._k("recognize")
+
+    @property
     def motions(self) -> str:
         """The wildcard over every stored motion."""
         return self._k("motions/*")

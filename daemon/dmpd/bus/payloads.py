@@ -169,19 +169,22 @@ class PlayRequest:
 
     ``tau`` (or its synonym ``duration``) is the motion's duration in seconds; ``None`` keeps the learned one.
     ``start`` is ``None`` (start where the robot is; the motion's shape is played from there),
-    ``"current"`` (the same, stated) or a point to approach first.
+    ``"current"`` (the same, stated) or a point to approach first. ``queue``: start this motion before the
+    running one ends, taking over its position and velocity (sequencing, thesis 2.7); otherwise a play
+    replaces the running motion.
     """
 
     motion: str
     goal: np.ndarray | None = None
     tau: float | None = None
     start: np.ndarray | str | None = None
+    queue: bool = False
 
 
 def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
     if isinstance(v, str):  # `dmp/play` with a bare name is what people type first
         v = {"motion": v}
-    d = _object(key, v, ("motion", "goal", "tau", "duration", "start"), ("motion",))
+    d = _object(key, v, ("motion", "goal", "tau", "duration", "start", "queue"), ("motion",))
     name = check_motion_name(key, d["motion"])
     goal = parse_goal(key, d["goal"], ws) if d.get("goal") is not None else None
     if d.get("tau") is not None and d.get("duration") is not None:
@@ -199,7 +202,12 @@ def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
         if isinstance(s, str):
             raise PayloadError(key, "start", f'expected "current" or [x, y, z], got {_show(s)}')
         start = check_in_workspace(key, "start", parse_point(key, "start", s), ws)
-    return PlayRequest(motion=name, goal=goal, tau=tau, start=start)
+    queue = d.get("queue", False)
+    if not isinstance(queue, bool):
+        raise PayloadError(key, "queue", f"expected true or false, got {_show(queue)}")
+    if queue and start is not None:
+        raise PayloadError(key, "start", "a queued motion starts where the running one is; give no start")
+    return PlayRequest(motion=name, goal=goal, tau=tau, start=start, queue=queue)
 
 
 @dataclass(frozen=True)
