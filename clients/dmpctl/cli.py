@@ -245,16 +245,27 @@ def _show_text(doc: dict[str, Any]) -> str:
         f"tau       {m['tau']:.3f} s   alpha {m['alpha']:.3f}",
         f"x0        {_fmt_vec(m['x0'])}",
         f"g         {_fmt_vec(m['g'])}",
-        f"K, D      {m['K']}  {m['D']}",
+        f"K         {_fmt_gains(m['K'])}   D {_fmt_gains(m['D'])}",
         f"bases     {len(m['basis']['centres'])} ({m['basis']['spacing']} spacing)",
         f"demos     {len(doc.get('demonstrations', []))}",
     ]
     if fit:
+        mm = {"rmse", "max_error", "tolerance"}  # stored in metres, read in millimetres
         lines.append(
             "fit       "
-            + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in fit.items())
+            + ", ".join(
+                f"{k} {1000 * v:.3f} mm"
+                if k in mm and isinstance(v, float)
+                else (f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}")
+                for k, v in fit.items()
+            )
         )
     return "\n".join(lines)
+
+
+def _fmt_gains(v: list[float]) -> str:
+    """One number when every axis has the same gain (the usual case), else one per axis."""
+    return f"{v[0]:g}" if len(set(v)) == 1 else "[" + ", ".join(f"{x:g}" for x in v) + "]"
 
 
 def _progress_bar(total: float, desc: str) -> Any:
