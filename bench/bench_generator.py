@@ -10,8 +10,8 @@ Loops compared in the same run, same code per cycle, only the wait differs:
 - ``ours``: clock_nanosleep(TIMER_ABSTIME) to 100 us before the deadline, then spin;
 - ``time.sleep``: time.sleep to the same absolute deadline;
 - ``asyncio.sleep``: an asyncio loop awaiting asyncio.sleep to the deadline, as if the loop ran in the daemon.
-Load: none, or a stand-in for the daemon tracking a recording at full rate in another process (OpenCV ops
-of the ball tracker on 640x480 frames, back to back: HSV conversion, inRange, closing, moments).
+Load: none, or the daemon's tracking of a recording at full rate in another process (the shipped
+recording through ``dmpd.vision.track_recording``: PNG decode, the ball tracker on both cameras, stereo).
 
 Lateness is wake-up minus deadline; a wake-up later than a cycle counts the skipped cycles as missed.
 Compute is the cycle's own work (inputs, DMP, limiter, publishing), without the simulated controller's
@@ -111,21 +111,12 @@ def _child(period: float, method: str, seconds: float, endpoint: str, motion: di
 
 
 def _load(stop: Any) -> None:
-    """The stand-in for the daemon's tracker: its OpenCV operations on 640x480 frames, back to back."""
-    import cv2
+    """The daemon's teaching work in another process: the shipped recording (PNG decode, ball tracker on
+    both 640x480 cameras, triangulation) through ``track_recording``, again and again, at full rate."""
+    from dmpd.vision import DEMO_SAMPLE_REGION, demo_recording, open_source, track_recording
 
-    rng = np.random.default_rng(0)
-    frames = [rng.integers(0, 255, (480, 640, 3), dtype=np.uint8) for _ in range(4)]
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
-    i = 0
     while not stop.is_set():
-        hsv = cv2.cvtColor(frames[i % 4], cv2.COLOR_BGR2HSV)
-        mask = cv2.inRange(hsv, (0, 120, 70), (10, 255, 255)) | cv2.inRange(
-            hsv, (170, 120, 70), (180, 255, 255)
-        )
-        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
-        cv2.moments(mask, binaryImage=True)
-        i += 1
+        track_recording(open_source(demo_recording()), None, DEMO_SAMPLE_REGION)
 
 
 def _run_one(period: float, method: str, loaded: bool, seconds: float, motion: dict) -> dict:
@@ -180,7 +171,7 @@ def _row(period: float, loaded: bool, method: str, r: dict) -> list:
     q = np.percentile(put, (50, 99)) if put.size else (np.nan,) * 2
     return [
         f"{period * 1e3:.1f}",
-        "tracker stand-in" if loaded else "none",
+        "tracking a recording" if loaded else "none",
         method,
         f"{p[0]:.0f}",
         f"{p[1]:.0f}",
@@ -256,10 +247,10 @@ def run(quick: bool = False, soak: float | None = None) -> list[dict]:
         f"{seconds:g} s per row, one fresh generator process each (spawn), in-process simulated controller, "
         f"a goal put every ~100 ms over Zenoh on loopback. Lateness in us (wake-up minus deadline; goal: "
         f"p99.9 <= 300 us, 0 missed), compute per cycle in us (goal: p99 <= 100 us), put -> first changed "
-        f"command in ms (goal: p99 <= one cycle + 1 ms). Load: OpenCV ops of the ball tracker (HSV, inRange, "
-        f"closing, moments on 640x480) back to back in another process, standing in for the daemon tracking "
-        f"a recording. Scheduling: {sched}. The machine ({os.cpu_count()} CPUs) is shared with other jobs "
-        f"while this ran: figures are upper bounds."
+        f"command in ms (goal: p99 <= one cycle + 1 ms). Load: the shipped recording tracked again and again "
+        f"in another process (dmpd.vision.track_recording: PNG decode, tracker on both cameras, stereo), as "
+        f"the daemon does while teaching. Scheduling: {sched}; load average "
+        f"{os.getloadavg()[0]:.2f} when the report was written."
     )
     back_to_back = _compute_back_to_back(motion, 1000 if quick else 5000)
     return [
