@@ -171,6 +171,7 @@ def test_unknown_monitor_code_names_the_field() -> None:
         (Packet(send_type=Monitor.POSE, dat=Joint(0, 0, 0, 0, 0, 0)), "dat"),
         (Packet(send_type=Monitor.POSE, dat=None), "dat"),
         (Packet(send_type=Monitor.PULSE, dat=Pulse(2**31, 0, 0, 0, 0, 0)), "dat"),
+        (Packet(send_type=Monitor.POSE, dat=Pose(1e39, 0, 0, 0, 0, 0)), "dat"),  # beyond float32
         (Packet(recv_type1=Monitor.FPOSE, dat1=Pose(0, 0, 0, 0, 0, 0)), "dat1"),
     ],
 )

@@ -298,7 +298,7 @@ def encode_into(packet: Packet, buf: bytearray, *, reply: bool) -> None:
             p.reserve3,
             *(p.dat3 or ()),
         )
-    except struct.error as exc:
+    except (struct.error, OverflowError) as exc:  # OverflowError: a float beyond float32
         _raise_field_error(p)
         raise CodecError(f"packet: {exc}") from None
 
@@ -338,7 +338,7 @@ def _raise_field_error(p: Packet) -> None:
         if value is not None:
             try:
                 _SLOT_STRUCTS[type(value)].pack_into(scratch, 0, *value)
-            except struct.error as exc:
+            except (struct.error, OverflowError) as exc:
                 raise CodecError(f"{name}: {exc}") from None
 
 
