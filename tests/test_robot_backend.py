@@ -5,8 +5,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dmpd.robot import Backend, InProcessSim, MelfaDriver, RobotError, RobotState, make_backend
-from dmpd.robot.session import position_mm
+from dmpd.robot import Backend, InProcessSim, MelfaDriver, RobotError, RobotState, codec, make_backend
+from dmpd.robot.codec import Joint, Monitor, Packet, Pose
+from dmpd.robot.session import MxtSession, position_mm
 
 CYCLE = 0.0071
 
@@ -84,9 +85,30 @@ def test_bad_position_is_rejected_and_nothing_is_sent() -> None:
         sim.send([0.1, 0.2])
     with pytest.raises(ValueError, match="position"):
         sim.send([0.1, float("nan"), 0.2])
+    with pytest.raises(ValueError, match="position"):
+        sim.send([1e37, 0.0, 0.2])  # finite, but beyond the packet's float32 in mm
     assert len(sim.controller.received) == 0
     with pytest.raises(RobotError):
         InProcessSim().send([0.3, 0.0, 0.5])
+
+
+@pytest.mark.parametrize("slot", ["dat", "dat1", "dat2", "dat3"])
+def test_reply_with_a_non_finite_value_is_malformed(slot: str) -> None:
+    """A NaN or inf pose or joint in a reply must not reach the generator as a robot state."""
+    home = Pose(365.0, 0.0, 645.0, np.pi, 0.0, 0.0)
+    slots = {"dat": home, "dat1": home, "dat2": home, "dat3": Joint(0, 0, 1.5, 0, 1.5, 0)}
+    bad = float("nan") if slot != "dat2" else float("inf")
+    slots[slot] = slots[slot]._replace(**{slots[slot]._fields[1]: bad})
+    reply = Packet(
+        command=1,
+        recv_type=Monitor.POSE,
+        recv_type1=Monitor.FPOSE,
+        recv_type2=Monitor.FB_POSE,
+        recv_type3=Monitor.JOINT,
+        **slots,
+    )
+    with pytest.raises(codec.CodecError, match=slot):
+        MxtSession().parse(codec.encode(reply, reply=True))
 
 
 def test_skipped_cycles_count_in_tcount_and_timeout_ends_mxt() -> None:

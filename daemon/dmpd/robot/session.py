@@ -2,7 +2,8 @@
 
 Shared by the UDP driver and the in-process simulator so both speak the same bytes. SI at the API (m, rad),
 mm in the packets. Commands are rounded to 0.001 mm: a real controller answers tiny float oscillations of a
-held pose with an alarm, and a fixed grid makes a held pose byte-identical from cycle to cycle.
+held pose with an alarm, and a fixed grid makes a held pose byte-identical from cycle to cycle. A reply whose
+poses or joints are not finite is malformed (CodecError): a robot state is either finite or absent.
 """
 
 from __future__ import annotations
@@ -15,6 +16,9 @@ from numpy.typing import ArrayLike
 from . import codec
 from .codec import Command, IOType, Monitor, Packet, Pose
 from .state import Alarm, RobotError, RobotState
+
+_MM_MAX = float(np.finfo(np.float32).max)
+"""Largest magnitude (mm) the packet's float32 holds."""
 
 MONITORS = (Monitor.POSE, Monitor.FPOSE, Monitor.FB_POSE, Monitor.JOINT)
 """Monitor types asked for in dat, dat1, dat2, dat3: command, filtered and encoder pose, joints."""
@@ -30,13 +34,18 @@ def position_mm(position: ArrayLike) -> tuple[float, float, float]:
         raise ValueError(f"position: needs x, y, z in metres, got shape {p.shape}")
     if not np.all(np.isfinite(p)):
         raise ValueError(f"position: not finite: {p.tolist()}")
+    if not np.all(np.abs(p) * 1000.0 <= _MM_MAX):
+        raise ValueError(f"position: {p.tolist()} m does not fit the packet's float32 in mm")
     return (round(p[0] * 1000.0, 3), round(p[1] * 1000.0, 3), round(p[2] * 1000.0, 3))
 
 
 def _pose_si(slot: codec.Slot, field: str) -> np.ndarray:
     if not isinstance(slot, Pose):
         raise codec.CodecError(f"{field}: expected a POSE slot, got {type(slot).__name__}")
-    return np.array([slot.x / 1000.0, slot.y / 1000.0, slot.z / 1000.0, slot.a, slot.b, slot.c])
+    pose = np.array([slot.x / 1000.0, slot.y / 1000.0, slot.z / 1000.0, slot.a, slot.b, slot.c])
+    if not np.all(np.isfinite(pose)):
+        raise codec.CodecError(f"{field}: the pose is not finite: {pose.tolist()}")
+    return pose
 
 
 class MxtSession:
@@ -97,6 +106,9 @@ class MxtSession:
         joints = r.dat3
         if not isinstance(joints, codec.Joint):
             raise codec.CodecError(f"dat3: expected a JOINT slot, got {type(joints).__name__}")
+        q = np.array(joints[:6], dtype=float)
+        if not np.all(np.isfinite(q)):
+            raise codec.CodecError(f"dat3: the joints are not finite: {q.tolist()}")
         alarm = None
         # the reply echoes BitTop with the signals' value; SendIOType is not relied on (firmware may leave 0).
         if self.alarm_bit_top is not None and r.bit_top == self.alarm_bit_top and r.io_data:
@@ -105,7 +117,7 @@ class MxtSession:
             pose=_pose_si(r.dat, "dat"),
             filtered_pose=_pose_si(r.dat1, "dat1"),
             feedback_pose=_pose_si(r.dat2, "dat2"),
-            joints=np.array(joints[:6], dtype=float),
+            joints=q,
             tcount=r.tcount,
             ccount=r.ccount,
             alarm=alarm,
