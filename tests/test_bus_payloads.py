@@ -69,6 +69,7 @@ def test_goal_inside_workspace_parses() -> None:
         ([0.4, True, 0.3], "goal[1]", "expected a number"),
         ([0.4, "0.1", 0.3], "goal[1]", "expected a number"),
         ([0.4, 0.1, 1e308 * 10], "goal[2]", "must be finite"),
+        ([0.4, 10**400, 0.3], "goal[1]", "must be finite"),  # a JSON integer too large for a float
         ([0.4, 0.1, 0.9], "goal", "z = 0.9000 m is outside the workspace"),
         ([-5, 0.1, 0.3], "goal", "x = -5.0000 m is outside"),
         ([0.4, 1e300, 0.3], "goal", "y = "),
@@ -103,7 +104,9 @@ def test_any_json_tau_is_positive_finite_or_refused(value: object) -> None:
         assert 0 < tau < math.inf
 
 
-@pytest.mark.parametrize("value", [0, -1, 0.0, 1e9, "2", None, [2.0], True])
+@pytest.mark.parametrize(
+    "value", [0, -1, 0.0, 1e9, pytest.param(10**400, id="huge-int"), "2", None, [2.0], True]
+)
 def test_tau_rejects(value: object) -> None:
     with pytest.raises(PayloadError, match="dmp/tau: tau"):
         parse_tau("dmp/tau", value)
