@@ -40,6 +40,17 @@ def _positive(v: Any) -> str | None:
     return None if v > 0 else "must be > 0"
 
 
+def _cycle(v: float) -> str | None:
+    return None if 0.0 < v < 1.0 else "must be a positive number of seconds below 1"
+
+
+def check_key_prefix(prefix: str) -> str | None:
+    """Why ``prefix`` cannot prefix the bus keys (wildcards, an edge '/', empty), or None if it can."""
+    if not prefix or prefix.startswith("/") or prefix.endswith("/") or any(c in prefix for c in "*$?#"):
+        return f"{prefix!r} is not a plain key prefix (no wildcards, no edge '/')"
+    return None
+
+
 def _range(lo: float, hi: float) -> Callable[[Any], str | None]:
     def check(v: Any) -> str | None:
         return None if lo <= v <= hi else f"must be in {lo}..{hi}"
@@ -49,7 +60,7 @@ def _range(lo: float, hi: float) -> Callable[[Any], str | None]:
 
 @dataclass(frozen=True)
 class ZenohConfig:
-    prefix: str = _opt("dmp", "prefix of every key (dmp/goal, dmp/play, ...)")
+    prefix: str = _opt("dmp", "prefix of every key (dmp/goal, dmp/play, ...)", check_key_prefix)
     mode: Literal["peer", "client"] = _opt("peer", "zenoh session mode of the daemon")
     listen: tuple[str, ...] = _opt(("tcp/127.0.0.1:7447",), "endpoints the daemon listens on")
     connect: tuple[str, ...] = _opt((), "endpoints (routers, peers) the daemon connects to")
@@ -75,7 +86,9 @@ class RobotConfig:
     )
     host: str = _opt("127.0.0.1", "controller address (melfa backend)")
     port: int = _opt(10000, "controller UDP port (melfa backend)", _range(1, 65535))
-    cycle: float = _opt(0.0071, "control cycle in s: 0.0071 (CRn-500, CR750/CR800-Q), 0.0035 (CR800-R/D)")
+    cycle: float = _opt(
+        0.0071, "control cycle in s: 0.0071 (CRn-500, CR750/CR800-Q), 0.0035 (CR800-R/D)", _cycle
+    )
     lost_after: int = _opt(5, "consecutive missing replies that make a lost link", _range(1, 1000))
     filter_ms: int = _opt(10, "Mxt filter time constant of the simulated controller, ms", _range(0, 1000))
     alarm_bit_top: int | None = _opt(
@@ -212,7 +225,11 @@ def _convert(path: str, tp: Any, v: Any) -> Any:
             raise ConfigError(f"{path}: expected an integer, got {_describe(v)}")
         return v
     if tp is float:
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        try:
+            finite = not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+        except OverflowError:  # an integer beyond the float range
+            finite = False
+        if not finite:
             raise ConfigError(f"{path}: expected a finite number, got {_describe(v)}")
         return float(v)
     if tp is str:
@@ -231,7 +248,7 @@ def _build(cls: type, path: str, data: Any) -> Any:
         raise ConfigError(f"{path or 'config'}: expected a mapping of keys, got {_describe(data)}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
+    unknown = sorted(set(data) - set(fields), key=str)  # YAML keys may be numbers too
     if unknown:
         where = f"{path}." if path else ""
         known = ", ".join(fields)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from dmpd.config import check_key_prefix
+
 
 @dataclass(frozen=True)
 class Keys:
@@ -29,9 +31,9 @@ class Keys:
     prefix: str = "dmp"
 
     def __post_init__(self) -> None:
-        p = self.prefix
-        if not p or p.startswith("/") or p.endswith("/") or any(c in p for c in "*$?#"):
-            raise ValueError(f"zenoh.prefix: {p!r} is not a plain key prefix (no wildcards, no edge '/')")
+        problem = check_key_prefix(self.prefix)
+        if problem:
+            raise ValueError(f"zenoh.prefix: {problem}")
 
     def _k(self, name: str) -> str:
         return f"{self.prefix}/{name}"
