@@ -10,18 +10,7 @@ ALPHA = alpha_for_final_phase(0.01)
 
 
 def _integrator() -> Integrator:
-    m = Motion(
-        "m",
-        np.zeros((3, 5)),
-        [150.0] * 3,
-        [24.5] * 3,
-        ALPHA,
-        make_basis(5, ALPHA),
-        [0.0, 0.0, 0.0],
-        [0.3, 0.0, 0.0],
-        2.0,
-    )
-    integ = Integrator(m)
+    integ = Integrator(integ_motion())
     for _ in range(20):
         integ.step()
     return integ
@@ -57,14 +46,16 @@ def test_bad_tau(tau):
         integ.start(tau=tau)
 
 
-@pytest.mark.parametrize("pts", [[0.1, 0.2, 0.3], [[0.1, 0.2]], [[np.nan, 0.0, 0.0]]])
+@pytest.mark.parametrize(
+    "pts", [[0.1, 0.2, 0.3], [[0.1, 0.2]], [[np.nan, 0.0, 0.0]], "abc", [[0.1, 0.2, 0.3], [0.1, 0.2]]]
+)
 def test_bad_obstacles(pts):
     integ = _integrator()
     with pytest.raises(ValueError, match="obstacles"):
         integ.set_obstacles(pts)
 
 
-@pytest.mark.parametrize("err", [np.nan, np.inf])
+@pytest.mark.parametrize("err", [np.nan, np.inf, "x"])
 def test_bad_tracking_error(err):
     integ = _integrator()
     before = _snapshot(integ)
@@ -83,6 +74,15 @@ def test_bad_dt_and_start():
         integ.start(x0=[0.0, 0.0])
     with pytest.raises(ValueError, match="v0"):
         integ.start(v0=[np.nan, 0.0, 0.0])
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [("gamma", np.nan), ("beta", np.inf), ("a_e", -1.0), ("a_e", "x"), ("goal_rate", 0.0)],
+)
+def test_bad_integrator_options(option, value):
+    with pytest.raises(ValueError, match=option):
+        Integrator(integ_motion(), **{option: value})
 
 
 def integ_motion() -> Motion:

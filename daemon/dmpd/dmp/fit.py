@@ -53,7 +53,7 @@ def fit_weights(design: ArrayLike, f_target: ArrayLike, ridge: float = 1e-8) -> 
         F = F[:, None]
     if A.ndim != 2 or F.shape[0] != A.shape[0]:
         raise ValueError(f"design/f_target: {A.shape} regressors for {F.shape} targets")
-    if ridge < 0.0:
+    if not ridge >= 0.0:  # also refuses NaN
         raise ValueError(f"ridge: must be >= 0, got {ridge!r}")
     G = A.T @ A
     diag = np.diag(G).copy()

@@ -82,12 +82,19 @@ def _vector(value: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
     return arr.copy()
 
 
-def _positive(value: float, name: str) -> float:
+def _finite(value: float, name: str) -> float:
     try:
         out = float(value)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: must be a number, got {value!r}") from None
-    if not (math.isfinite(out) and out > 0.0):
+    if not math.isfinite(out):
+        raise ValueError(f"{name}: must be finite, got {value!r}")
+    return out
+
+
+def _positive(value: float, name: str) -> float:
+    out = _finite(value, name)
+    if not out > 0.0:
         raise ValueError(f"{name}: must be finite and > 0, got {value!r}")
     return out
 
@@ -149,10 +156,10 @@ class Integrator:
             raise ValueError(f"motion.basis: {centres.size} centres for {m} weights per dimension")
         self._dt = _positive(dt, "dt")
         self._goal_rate = _positive(goal_rate, "goal_rate")
-        if not (math.isfinite(a_e) and a_e >= 0.0):
+        self._a_e = _finite(a_e, "a_e")
+        if self._a_e < 0.0:
             raise ValueError(f"a_e: must be finite and >= 0, got {a_e!r}")
-        self._a_e = float(a_e)
-        self._gamma, self._beta = float(gamma), float(beta)
+        self._gamma, self._beta = _finite(gamma, "gamma"), _finite(beta, "beta")
         self._obstacle_range = None if obstacle_range is None else _positive(obstacle_range, "obstacle_range")
         self._pos_tol = _positive(position_tolerance, "position_tolerance")
         self._vel_tol = _positive(velocity_tolerance, "velocity_tolerance")
@@ -286,7 +293,10 @@ class Integrator:
 
     def set_obstacles(self, pts: ArrayLike) -> None:
         """Point obstacles ``(m, 3)`` in metres; ``m = 0`` clears them."""
-        arr = np.asarray(pts, dtype=float)
+        try:
+            arr = np.asarray(pts, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"obstacles: expected (m, 3) numbers, got {pts!r}") from None
         if arr.size == 0:
             arr = np.zeros((0, 3))
         if arr.ndim != 2 or arr.shape[1] != 3:
@@ -308,8 +318,12 @@ class Integrator:
             self._dt = _positive(dt, "dt")
             self._discretise()
         if tracking_error:
-            if not math.isfinite(tracking_error):
-                raise ValueError(f"tracking_error: must be finite, got {tracking_error!r}")
+            try:
+                finite = math.isfinite(tracking_error)
+            except TypeError:
+                finite = False
+            if not finite:
+                raise ValueError(f"tracking_error: must be a finite number, got {tracking_error!r}")
             factor = 1.0 + self._a_e * tracking_error * tracking_error
             s1 = self._s * math.exp(-self._alpha * self._dt / (self._tau * factor))
         else:
