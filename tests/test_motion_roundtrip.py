@@ -102,6 +102,8 @@ def _valid() -> dict:
         ({"weights": [[float("nan")] * 4] * 3}, "weights"),
         ({"basis": {"centres": [1.0], "widths": [1.0], "spacing": "time"}}, "basis"),
         ({"name": ""}, "name"),
+        ({"fit": 5}, "fit"),
+        ({"fit": [1, 2]}, "fit"),
     ],
 )
 def test_bad_records_raise_value_error_naming_the_field(change, match):

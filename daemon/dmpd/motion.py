@@ -190,7 +190,7 @@ class Motion:
             x0=data["x0"],
             g=data["g"],
             tau=data["tau"],
-            fit=dict(data.get("fit") or {}),
+            fit=data.get("fit") or {},
             created=data.get("created", ""),
             source=data.get("source", ""),
             schema_version=version,
