@@ -68,6 +68,11 @@ def test_wrong_shapes(t, x, match):
         ({"s_end": 0.0}, "s_end"),
         ({"tolerance": -1.0}, "tolerance"),
         ({"spacing": "log"}, "spacing"),
+        ({"ridge": float("nan")}, "ridge"),
+        ({"ridge": -1.0}, "ridge"),
+        ({"grid_step": 0.0}, "grid_step"),
+        ({"min_travel": float("nan")}, "min_travel"),
+        ({"outlier_sigmas": "6"}, "outlier_sigmas"),
     ],
 )
 def test_bad_learning_options(options, match):

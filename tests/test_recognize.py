@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from dmpd.learn import SHAPES, Demonstration, learn, recognize, synthetic_demonstration
+from dmpd.motion import Motion
 
 LIBRARY = [
     learn(synthetic_demonstration(shape, seed=100 + i)[0], shape, n_bases=20)
@@ -36,4 +37,16 @@ def test_bad_inputs():
     with pytest.raises(ValueError, match="dimensions"):
         recognize(flat, LIBRARY)
     assert recognize(demo, []) == []
+    for samples in (0, 1, 2.5):
+        with pytest.raises(ValueError, match="samples"):
+            recognize(demo, LIBRARY, samples=samples)
     assert np.isfinite(recognize(demo, LIBRARY)[0].distance)
+
+
+def test_a_motion_that_does_not_move_ranks_last() -> None:
+    demo, _ = synthetic_demonstration("line", seed=302)
+    still = Motion.from_dict({**LIBRARY[0].to_dict(), "name": "still", "weights": [[0.0] * 20] * 3})
+    still = Motion.from_dict({**still.to_dict(), "g": still.x0.tolist()})
+    ranking = recognize(demo, [still, *LIBRARY])
+    assert ranking[0].name == "line"
+    assert ranking[-1].name == "still" and ranking[-1].distance == np.inf

@@ -163,8 +163,22 @@ def clean(
 ) -> CleanDemo:
     """Reject outliers, smooth, trim the rest at both ends; see the module docstring.
 
-    Raises ValueError when too few samples survive or the demonstration does not move ``min_travel`` m.
+    Raises ValueError when an option is not a finite number > 0, too few samples survive or the
+    demonstration does not move ``min_travel`` m.
     """
+    options = {
+        "outlier_sigmas": outlier_sigmas,
+        "outlier_floor": outlier_floor,
+        "rest_noise_factor": rest_noise_factor,
+        "rest_travel_fraction": rest_travel_fraction,
+        "rest_speed_fraction": rest_speed_fraction,
+        "cut_speed_fraction": cut_speed_fraction,
+        "min_travel": min_travel,
+        "grid_step": grid_step,
+    }
+    for option, value in options.items():
+        if isinstance(value, bool) or not isinstance(value, int | float) or not (0.0 < value < math.inf):
+            raise ValueError(f"{option}: must be a finite number > 0, got {value!r}")
     t, x = demo.t, demo.x
     kept = ~_far(
         np.linalg.norm(x - median_filter(x, size=(5, 1), mode="nearest"), axis=1),
@@ -416,13 +430,16 @@ def learn(
     )
 
 
-def _shape(x: NDArray[np.float64], t: NDArray[np.float64], samples: int) -> NDArray[np.float64]:
-    """Resample on normalised time, remove the mean and scale to unit RMS: position, size, duration gone."""
+def _shape(x: NDArray[np.float64], t: NDArray[np.float64], samples: int) -> NDArray[np.float64] | None:
+    """Resample on normalised time, remove the mean and scale to unit RMS: position, size, duration gone.
+
+    None for a path that does not move (RMS below 1 nm: rounding, no shape to compare)."""
     u = (t - t[0]) / (t[-1] - t[0])
     grid = np.linspace(0.0, 1.0, samples)
     res = np.stack([np.interp(grid, u, x[:, d]) for d in range(x.shape[1])], axis=1)
     res -= res.mean(axis=0)
-    return res / math.sqrt(float(np.mean(np.sum(res**2, axis=1))))
+    rms = math.sqrt(float(np.mean(np.sum(res**2, axis=1))))
+    return res / rms if rms > 1e-9 else None
 
 
 def recognize(
@@ -432,19 +449,26 @@ def recognize(
 
     Both the cleaned demo and each motion's reproduction are resampled on normalised time and brought to
     zero mean and unit RMS, so position, amplitude and duration do not count; the distance is the RMS of
-    the difference of those shapes (0 for the same shape, about 1.4 for unrelated ones).
+    the difference of those shapes (0 for the same shape, about 1.4 for unrelated ones; inf for a motion
+    that does not move).
     """
     if not isinstance(demo, Demonstration):
         raise ValueError(f"demo: expected a Demonstration, got {type(demo).__name__}")
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 2:
+        raise ValueError(f"samples: must be an integer >= 2, got {samples!r}")
     c = clean(demo, **clean_options)
     target = _shape(c.x, c.t, samples)
+    assert target is not None  # clean() refuses a demonstration that does not move
     ranking: list[Match] = []
     for m in motions:
         if m.n_dims != demo.n_dims:
             raise ValueError(f"motions: {m.name!r} has {m.n_dims} dimensions, the demo {demo.n_dims}")
         roll = reproduce(m, dt=m.tau / (2 * samples))
         shape = _shape(roll.x, roll.t, samples)
-        ranking.append(Match(m.name, float(np.sqrt(np.mean(np.sum((shape - target) ** 2, axis=1))))))
+        distance = (
+            math.inf if shape is None else float(np.sqrt(np.mean(np.sum((shape - target) ** 2, axis=1))))
+        )
+        ranking.append(Match(m.name, distance))
     return sorted(ranking, key=lambda match: match.distance)
 
 
