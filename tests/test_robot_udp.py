@@ -14,15 +14,21 @@ from dmpd.robot.codec import Command, Monitor, Packet
 from dmpd.robot.simserver import SimServer
 
 ALARM_BITS = 900
+REPLY_WAIT = 0.1
+"""The driver waits one ``cycle`` for each reply. The simulator thread shares this process (and a loaded
+machine), so a test that is not about that deadline gives the driver a generous one: a reply that comes late
+is then still this command's reply instead of a spurious None."""
 
 
 @pytest.fixture
 def server() -> Iterator[SimServer]:
-    with SimServer(alarm_bit_top=ALARM_BITS) as srv:
+    # timeout_cycles=-1: a stall of the test process must not end Mxt (the timeout has its own test)
+    with SimServer(alarm_bit_top=ALARM_BITS, timeout_cycles=-1) as srv:
         yield srv
 
 
 def _driver(port: int, **options: object) -> MelfaDriver:
+    options.setdefault("cycle", REPLY_WAIT)
     return MelfaDriver("127.0.0.1", port, alarm_bit_top=ALARM_BITS, **options)
 
 
@@ -208,7 +214,7 @@ def _reply(dat3: codec.Slot, recv_type3: int) -> bytes:
 def test_garbage_to_driver_is_dropped(caplog: pytest.LogCaptureFixture) -> None:
     fake = _ScriptedController()
     try:
-        with MelfaDriver("127.0.0.1", fake.port) as driver:
+        with MelfaDriver("127.0.0.1", fake.port, cycle=REPLY_WAIT) as driver:
             start = driver.open().position
             rogue = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             rogue.sendto(bytes(196), ("127.0.0.1", driver.local_address[1]))  # right size, wrong sender
