@@ -170,6 +170,10 @@ def test_open_source_rejects_what_it_cannot_open(tmp_path: Path) -> None:
         ("index,t_left,t_right\n", "no frames"),
         ("index,t_left,t_right\n0,0.0,0.0\n1,x,0.1\n2,0.2,0.2\n3,0.3,0.3\n", "line 3 is not"),
         (
+            "index,t_left,t_right\n0,0.0,0.0\n" + "9" * 30 + ",0.1,0.1\n2,0.2,0.2\n3,0.3,0.3\n",
+            "line 3 is not",
+        ),
+        (
             "index,t_left,t_right\n0,0.0,0.0\n1,0.1,0.1\n2,0.1,0.2\n3,0.3,0.3\n",
             "t_left not increasing at line 4",
         ),

@@ -100,7 +100,7 @@ def read_frames_csv(path: Path) -> tuple[NDArray[np.int64], NDArray[np.float64],
             raise RecordingError(f"{path}: line {k + 2} has {len(row)} fields, expected 3")
         try:
             index[k], tl[k], tr[k] = int(row[0]), float(row[1]), float(row[2])
-        except ValueError:
+        except (ValueError, OverflowError):  # OverflowError: an index beyond int64
             raise RecordingError(f"{path}: line {k + 2} is not index,t_left,t_right numbers: {row}") from None
     if not (np.all(np.isfinite(tl)) and np.all(np.isfinite(tr))):
         raise RecordingError(f"{path}: timestamps must be finite")
