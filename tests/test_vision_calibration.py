@@ -174,3 +174,6 @@ def test_robot_cli_reports_bad_input(tmp_path: Path, capsys) -> None:
     assert "columns must be" in capsys.readouterr().err
     assert main(["robot", "--calibration", str(tmp_path / "none.yaml"), "--points", str(points)]) == 2
     assert "calibration file not found" in capsys.readouterr().err
+    points.write_text("x,y,z,u_left,v_left,u_right,v_right\n0.4,0.0,0.3,320,240\n")  # a short row
+    assert main(["robot", "--calibration", str(cal), "--points", str(points)]) == 2
+    assert "bad row" in capsys.readouterr().err

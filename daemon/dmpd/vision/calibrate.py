@@ -264,7 +264,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
             raise CalibrationError(
                 f"{args.points}: columns must be x,y,z,u_left,v_left,u_right,v_right or x,y,z,left,right"
             )
-    except (KeyError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError) as exc:  # TypeError: a short row reads as None
         if isinstance(exc, VisionError):
             raise
         raise CalibrationError(f"{args.points}: bad row ({exc})") from None
