@@ -23,7 +23,7 @@ def test_time_spaced_centres_are_equally_spaced_in_time(n):
 
 @given(n=st.integers(10, 60))
 @settings(max_examples=20, deadline=None)
-def test_time_spaced_neighbours_cross_at_half_height_in_time(n):
+def test_time_spaced_gaussians_are_at_half_height_at_the_neighbours_centres(n):
     b = make_basis(n, ALPHA, "time")
     i = n // 2
     # midway in time between two centres both Gaussians are about equal; at a neighbour's centre ~0.5
@@ -67,6 +67,9 @@ def test_bad_spacing_and_width():
         make_basis(5, ALPHA, "log")
     with pytest.raises(ValueError, match="width"):
         make_basis(5, ALPHA, width=-1.0)
+    for alpha in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="alpha"):
+            make_basis(5, alpha)
     with pytest.raises(ValueError, match="s_end"):
         alpha_for_final_phase(1.5)
     with pytest.raises(ValueError, match="widths"):

@@ -8,9 +8,10 @@ Two placements (thesis section 5.4 and 7.2.3):
   the same width in time, so the whole duration is covered evenly.
 * ``"phase"``: centres equally spaced in phase over [s(tau), 1], one width ``h`` in phase units.
 
-``width=None`` chooses the width so that neighbouring Gaussians cross at half height
-(``h = ln 2 / spacing^2`` in the placement's own unit). The thesis' width ``W`` (in s^-2 over a motion of
-``T`` seconds, Gaussians in time) corresponds to ``h_u = W T^2``.
+``width=None`` chooses the width so that each Gaussian has fallen to half height at its neighbours'
+centres (``h = ln 2 / spacing^2`` in the placement's own unit; neighbours then cross at 2^(-1/4) = 0.84).
+The thesis' width ``W`` (in s^-2 over a motion of ``T`` seconds, Gaussians in time) corresponds to
+``h_u = W T^2``.
 """
 
 from __future__ import annotations
@@ -81,12 +82,22 @@ def _check_count(n: int) -> None:
         raise ValueError(f"n_bases: must be an integer >= 1, got {n!r}")
 
 
+def _check_alpha(alpha: float) -> None:
+    if (
+        isinstance(alpha, bool)
+        or not isinstance(alpha, (int, float, np.number))
+        or not 0.0 < alpha < math.inf
+    ):
+        raise ValueError(f"alpha: must be a finite number > 0, got {alpha!r}")
+
+
 def time_spaced_basis(n: int, alpha: float, width: float | None = None) -> Basis:
     """Centres equally spaced in normalised time, ``c_i = exp(-alpha u_i)``, ``h_i = h_u / (alpha c_i)^2``.
 
-    ``width`` is ``h_u`` in normalised time (u = t / tau); None gives half-height crossing of neighbours.
+    ``width`` is ``h_u`` in normalised time (u = t / tau); None gives half height at the neighbours' centres.
     """
     _check_count(n)
+    _check_alpha(alpha)
     u = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(1)
     spacing = 1.0 / (n - 1) if n > 1 else 1.0
     h_u = math.log(2.0) / spacing**2 if width is None else float(width)
@@ -99,6 +110,7 @@ def time_spaced_basis(n: int, alpha: float, width: float | None = None) -> Basis
 def phase_spaced_basis(n: int, alpha: float, width: float | None = None) -> Basis:
     """Centres equally spaced in phase over ``[exp(-alpha), 1]`` with one width ``h`` (phase units)."""
     _check_count(n)
+    _check_alpha(alpha)
     s_end = math.exp(-alpha)
     c = np.linspace(1.0, s_end, n) if n > 1 else np.ones(1)
     spacing = (1.0 - s_end) / (n - 1) if n > 1 else 1.0
