@@ -54,6 +54,23 @@ def test_goal_change_converges_to_the_new_goal_without_jumps(at, offset):
     assert dx.max() < 0.01
 
 
+def test_goal_jump_does_not_make_the_acceleration_jump():
+    """The velocity checks above would also pass with an unfiltered goal (a 0.1 m step changes v by only
+    ~0.016 m/s in one cycle); the acceleration is what a goal step makes jump (2.5 m/s^2 here, unfiltered)."""
+    m = _motion()
+    integ = Integrator(m)
+    change = int(0.5 * m.tau / integ.dt)
+    xdds = []
+    for k in range(2 * change):
+        if k == change:
+            integ.set_goal(m.g + np.array([0.1, 0.1, 0.1]))
+        integ.step()
+        xdds.append(integ.xdd.copy())
+    da = np.linalg.norm(np.diff(np.array(xdds), axis=0), axis=1)
+    undisturbed = np.delete(da, [change - 1, change]).max()
+    assert da[change - 1 : change + 1].max() <= max(undisturbed, 0.15)
+
+
 def test_without_goal_change_the_run_is_unchanged_by_setting_the_same_goal():
     m = _motion()
     a, b = Integrator(m), Integrator(m)
