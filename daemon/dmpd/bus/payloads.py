@@ -182,6 +182,7 @@ class PlayRequest:
 
 
 def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
+    """A ``play`` request: a motion name alone, or an object with motion, goal, tau or duration, start."""
     if isinstance(v, str):  # `dmp/play` with a bare name is what people type first
         v = {"motion": v}
     d = _object(key, v, ("motion", "goal", "tau", "duration", "start", "queue"), ("motion",))
@@ -221,6 +222,7 @@ class TeachRequest:
 
 
 def parse_teach(key: str, v: Any) -> TeachRequest:
+    """A ``teach`` request: an object with name and optional source, seconds (0.5..600), overwrite."""
     d = _object(key, v, ("name", "source", "seconds", "overwrite"), ("name",))
     name = check_motion_name(key, d["name"], "name")
     source = d.get("source", "camera")

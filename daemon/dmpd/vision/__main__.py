@@ -81,6 +81,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``python -m dmpd.vision``."""
     ap = argparse.ArgumentParser(prog="python -m dmpd.vision", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
     ff = sub.add_parser("first-frame", help="write the first left frame as PNG (to choose the sample region)")

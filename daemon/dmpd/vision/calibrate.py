@@ -279,6 +279,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``python -m dmpd.vision.calibrate``."""
     ap = argparse.ArgumentParser(
         prog="python -m dmpd.vision.calibrate",
         description="Calibrate the stereo camera (chessboard pairs) and its pose in the robot frame (ball "

@@ -160,7 +160,9 @@ class Renderer:
 
     TEXELS_PER_M = 150.0
 
-    def __init__(self, rig: StereoRig, scene: Scene | None = None, *, seed: int = 0, supersample: int = 4):
+    def __init__(
+        self, rig: StereoRig, scene: Scene | None = None, *, seed: int = 0, supersample: int = 4
+    ) -> None:
         self.rig = rig
         self.scene = scene or Scene()
         self.ss = supersample
@@ -307,7 +309,9 @@ class ChessboardRenderer:
     """Renders a chessboard (``board`` inner corners, squares of ``square`` m, one white square of margin)
     as both cameras of ``rig`` see it, through the lens distortion, ``ss x ss`` supersampled."""
 
-    def __init__(self, rig: StereoRig, board: tuple[int, int], square: float, *, supersample: int = 2):
+    def __init__(
+        self, rig: StereoRig, board: tuple[int, int], square: float, *, supersample: int = 2
+    ) -> None:
         self.rig, self.board, self.square, self.ss = rig, board, square, supersample
         w, h = rig.image_size
         offs = (np.arange(supersample) + 0.5) / supersample - 0.5
@@ -443,6 +447,7 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``python -m dmpd.vision.render``."""
     ap = argparse.ArgumentParser(
         prog="python -m dmpd.vision.render",
         description="Render the demo stereo recording (red ball, distractor, occlusion, dimming, irregular "

@@ -119,7 +119,7 @@ def read_frames_csv(path: Path) -> tuple[NDArray[np.int64], NDArray[np.float64],
 class RecordingSource(StereoSource):
     """A recording directory (PNG sequences or two videos, see the module docstring); re-iterable."""
 
-    def __init__(self, directory: str | Path):
+    def __init__(self, directory: str | Path) -> None:
         self.directory = Path(directory)
         self.name = str(self.directory)
         if not self.directory.is_dir():
@@ -214,7 +214,7 @@ def _video_frame_count(path: Path) -> int:
 class _VideoPair:
     """Two video files read in lockstep; a file that ends early is an error naming it."""
 
-    def __init__(self, left: Path, right: Path):
+    def __init__(self, left: Path, right: Path) -> None:
         self.paths = (left, right)
         self.caps = []
         for p in self.paths:
@@ -253,7 +253,7 @@ class _VideoPair:
 class VideoPairSource(StereoSource):
     """Two video files (left, right); timestamps from the container (``CAP_PROP_POS_MSEC``); re-iterable."""
 
-    def __init__(self, left: str | Path, right: str | Path):
+    def __init__(self, left: str | Path, right: str | Path) -> None:
         self.paths = (Path(left), Path(right))
         self.name = f"{self.paths[0]} + {self.paths[1]}"
         counts = []
@@ -293,7 +293,7 @@ class CameraSource(StereoSource):
         *,
         side_by_side: bool = False,
         size: tuple[int, int] | None = None,
-    ):
+    ) -> None:
         if side_by_side != (len(devices) == 1):
             raise RecordingError(f"cameras {list(devices)}: give one side-by-side device or two devices")
         self.devices = list(devices)
