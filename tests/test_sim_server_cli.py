@@ -11,6 +11,7 @@ from dmpd.robot import MelfaDriver
 from dmpd.robot.simserver import main
 
 PROGRAM = [sys.executable, "-m", "dmpd.robot.simserver"]
+REPLY_WAIT = 0.1  # the driver waits one `cycle` per reply: generous, the simulator is another busy process
 
 
 def test_help_lists_the_options(capsys) -> None:
@@ -40,7 +41,7 @@ def test_program_serves_a_session_and_resets_on_sigusr1() -> None:
         match = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
         assert match, line
         port = int(match.group(1))
-        with MelfaDriver("127.0.0.1", port, alarm_bit_top=900) as driver:
+        with MelfaDriver("127.0.0.1", port, alarm_bit_top=900, cycle=REPLY_WAIT) as driver:
             start = driver.open().position
             driver.send(start + np.array([0.0002, 0.0, 0.0]))
             assert driver.receive().alarm is None
@@ -48,7 +49,7 @@ def test_program_serves_a_session_and_resets_on_sigusr1() -> None:
             assert driver.receive().alarm.code == "speed_exceed"
         proc.send_signal(signal.SIGUSR1)
         for _ in range(50):  # the signal is asynchronous: the reset lands within a few attempts
-            with MelfaDriver("127.0.0.1", port, alarm_bit_top=900) as driver:
+            with MelfaDriver("127.0.0.1", port, alarm_bit_top=900, cycle=REPLY_WAIT) as driver:
                 if driver.open().alarm is None:
                     break
         else:
