@@ -182,7 +182,8 @@ class PlayRequest:
 
 
 def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
-    """A ``play`` request: a motion name alone, or an object with motion, goal, tau or duration, start."""
+    """A ``play`` request: a motion name alone, or an object with motion, goal, tau or duration, start,
+    queue."""
     if isinstance(v, str):  # `dmp/play` with a bare name is what people type first
         v = {"motion": v}
     d = _object(key, v, ("motion", "goal", "tau", "duration", "start", "queue"), ("motion",))
