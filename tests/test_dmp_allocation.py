@@ -59,6 +59,18 @@ def test_step_with_tracking_error_and_goal_change_allocates_no_array():
     assert _transient_peak(lambda: integ.step(tracking_error=0.003)) < LIMIT
 
 
+def test_steps_after_a_missed_cycle_allocate_no_array():
+    """The generator steps 2 dt after a missed cycle, then dt again: each dt's discretisation is kept."""
+    integ = _integrator()
+    dt = integ.dt
+
+    def late_then_on_time() -> None:
+        integ.step(dt=2 * dt)
+        integ.step(dt=dt)
+
+    assert _transient_peak(late_then_on_time) < LIMIT
+
+
 def test_outputs_are_updated_in_place():
     integ = _integrator()
     arrays = (integ.x, integ.xd, integ.xdd)

@@ -20,7 +20,8 @@ from elapsed time, so phase stopping and tau changes compose.
 Everything one cycle needs is packed into one vector ``V = [x, xd, xdd, u, psi', g_target, e, s(x0-g), p/K]``
 (``psi' = s psi / sum psi``, ``e = g - g_target``): the inputs at the end of the cycle are written into V,
 then one matrix product ``G V`` gives the new x, xd, xdd and u, copied back into V's head (x, xd, xdd are
-views of it). A change of tau or dt recomputes G (that call allocates).
+views of it). A change of tau or dt loads G for the new pair; the first time a pair is seen it is computed
+(that call allocates), then it is kept.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from dmpd.dmp.coupling import ObstacleField
 from dmpd.dmp.forcing import EXPONENT_CUT
 
 DEFAULT_DT = 0.0071  # MELFA CRn-500 real-time cycle, seconds
+DISCRETISATION_CACHE = 16  # (tau, dt) pairs whose discretisation is kept
 
 
 def _expm(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -179,6 +181,7 @@ class Integrator:
 
         self._kw = self._K[:, None] * w  # K_d w_di
         self._G = np.zeros((4 * n, 8 * n + m))
+        self._discretisations: dict[tuple[float, float], tuple[NDArray[np.float64], float, float]] = {}
         self._v = _Slots(n, m)
         self._out = np.zeros(4 * n)
         self.x = self._v.buf[:n]
@@ -202,7 +205,24 @@ class Integrator:
 
     # -- configuration -------------------------------------------------------------------------------------
     def _discretise(self) -> None:
-        """Recompute G, the phase decay and the goal-filter factor for the current tau and dt."""
+        """Load G, the phase decay and the goal-filter factor for the current tau and dt.
+
+        Computed once per (tau, dt) and kept (the last `DISCRETISATION_CACHE` of them): the generator steps
+        2 dt after a missed cycle and dt again after it, and each expm costs ~30 times a step."""
+        key = (self._tau, self._dt)
+        cached = self._discretisations.get(key)
+        if cached is None:
+            if len(self._discretisations) >= DISCRETISATION_CACHE:
+                del self._discretisations[next(iter(self._discretisations))]
+            cached = self._discretisations[key] = self._compute_discretisation()
+        G, decay, goal_decay = cached
+        np.copyto(self._G, G)
+        self._decay = decay
+        self._tau0.fill(self._tau)
+        self._goal_decay.fill(goal_decay)
+
+    def _compute_discretisation(self) -> tuple[NDArray[np.float64], float, float]:
+        """G, the phase decay ``exp(-alpha dt / tau)`` and the goal-filter factor for the current tau, dt."""
         n, m = self._n, self._m
         G = np.zeros_like(self._G)
         psi0, gt0, e0, sd0, pk0 = 4 * n, 4 * n + m, 5 * n + m, 6 * n + m, 7 * n + m
@@ -216,10 +236,8 @@ class Integrator:
                 G[row, psi0 : psi0 + m] = coef[3] * self._kw[d]
                 for col in (gt0, e0, sd0, pk0):
                     G[row, col + d] = coef[3] * self._K[d]
-        np.copyto(self._G, G)
-        self._decay = math.exp(-self._alpha * self._dt / self._tau)
-        self._tau0.fill(self._tau)
-        self._goal_decay.fill(math.exp(-self._goal_rate * self._dt / self._tau))
+        decay = math.exp(-self._alpha * self._dt / self._tau)
+        return G, decay, math.exp(-self._goal_rate * self._dt / self._tau)
 
     def _inputs(self, slots: _Slots, s: float) -> None:
         """Fill psi', s (x0 - g) and p/K of ``slots`` for phase ``s`` (its e must already be set).
@@ -313,7 +331,7 @@ class Integrator:
     def step(self, tracking_error: float = 0.0, dt: float | None = None) -> None:
         """Advance one cycle of ``dt`` seconds (default: the constructor's). ``tracking_error`` (m) is
         ``|x_cmd - x_dmp|`` and slows the phase (phase stopping). Updates x, xd, xdd in place.
-        A ``dt`` different from the last one recomputes the discretisation (allocates once)."""
+        A ``dt`` different from the last one loads its discretisation (computed and kept the first time)."""
         if dt is not None and dt != self._dt:
             self._dt = _positive(dt, "dt")
             self._discretise()
