@@ -239,7 +239,6 @@ class SimController:
             return None
         try:
             packet = codec.decode(data, reply=False)
-            codec.view_of(packet.recv_type)
         except codec.CodecError as exc:
             self.dropped_malformed += 1
             log.warning("dropped a datagram from %s: %s", sender, exc)
