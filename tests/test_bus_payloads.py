@@ -14,6 +14,7 @@ from dmpd.bus.payloads import (
     PayloadError,
     check_motion_name,
     decode_json,
+    event,
     parse_goal,
     parse_obstacles,
     parse_play,
@@ -187,3 +188,9 @@ def test_error_message_is_readable() -> None:
     with pytest.raises(PayloadError) as e:
         parse_goal(K, json.loads("[0.4, 0.1, 0.9]"), WS)
     assert str(e.value) == "dmp/goal: goal: z = 0.9000 m is outside the workspace [0.12, 0.52]"
+
+
+def test_events_are_valid_json_even_with_non_finite_extras() -> None:
+    raw = event("info", "teach", "tracked", summary={"median_ray_gap_mm": float("nan")}, gaps=[1.0, math.inf])
+    doc = json.loads(raw, parse_constant=lambda c: pytest.fail(f"{c} in an event"))
+    assert doc["summary"]["median_ray_gap_mm"] is None and doc["gaps"] == [1.0, None]

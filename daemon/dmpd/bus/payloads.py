@@ -241,5 +241,19 @@ def parse_teach(key: str, v: Any) -> TeachRequest:
 
 
 def event(level: str, source: str, message: str, **extra: Any) -> bytes:
-    """An event payload for ``<prefix>/events``: ``{"level", "source", "message", ...}``."""
-    return json.dumps({"level": level, "source": source, "message": message, **extra}).encode()
+    """An event payload for ``<prefix>/events``: ``{"level", "source", "message", ...}``.
+
+    A non-finite number in ``extra`` (a statistic of nothing, say) becomes ``null``: what goes on the bus is
+    always valid JSON, which has no NaN."""
+    body = {"level": level, "source": source, "message": message, **extra}
+    return json.dumps(_finite_or_null(body), allow_nan=False).encode()
+
+
+def _finite_or_null(v: Any) -> Any:
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _finite_or_null(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_finite_or_null(x) for x in v]
+    return v
