@@ -231,6 +231,38 @@ def _p(ns: np.ndarray) -> list[str]:
     return [f"{p[0]:.1f}", f"{p[1]:.1f}"]
 
 
+def _empty_loop(period: float, seconds: float, cpu: int | None, conn: Any) -> None:
+    """The machine's floor: the same wait (SCHED_FIFO, absolute deadline, spin) around no work at all."""
+    from dmpd.generator.timing import RealClock, configure_realtime
+
+    warnings = configure_realtime(50, cpu)
+    clock, step = RealClock(), int(period * 1e9)
+    late = np.empty(int(seconds / period))
+    deadline = clock.now_ns() + step
+    for i in range(late.size):
+        clock.sleep_until(deadline)
+        late[i] = clock.now_ns() - deadline
+        deadline += step
+    conn.send({"late_us": late / 1000.0, "warnings": warnings})
+
+
+def _floor_rows(seconds: float) -> list[list[Any]]:
+    ctx = multiprocessing.get_context("spawn")
+    rows = []
+    last_cpu = (os.cpu_count() or 1) - 1
+    for period in PERIODS:
+        for cpu in (None, last_cpu):
+            parent, child = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_empty_loop, args=(period, seconds, cpu, child))
+            proc.start()
+            r = parent.recv()
+            proc.join()
+            p50, p99, p999, top = np.percentile(r["late_us"], [50, 99, 99.9, 100])
+            pin = "none" if cpu is None else f"CPU {cpu}"
+            rows.append([f"{period * 1000:g}", pin, f"{p50:.0f}", f"{p99:.0f}", f"{p999:.0f}", f"{top:.0f}"])
+    return rows
+
+
 def run(quick: bool = False, soak: float | None = None) -> list[dict]:
     seconds = soak if soak is not None else (5.0 if quick else 60.0)
     motion = _motion_dict()
@@ -253,7 +285,16 @@ def run(quick: bool = False, soak: float | None = None) -> list[dict]:
         f"{os.getloadavg()[0]:.2f} when the report was written."
     )
     back_to_back = _compute_back_to_back(motion, 1000 if quick else 5000)
+    floor = _floor_rows(3.0 if quick else 20.0)
     return [
+        {
+            "title": "Machine floor: the generator's wait around an empty loop",
+            "note": "SCHED_FIFO 50, clock_nanosleep to 100 us before the deadline then spin, no work, "
+            "no load; lateness in us. What no loop on this machine can beat: the tails of the rows below are "
+            "measured against it.",
+            "columns": ["cycle ms", "pinned", "late p50", "late p99", "late p99.9", "late max"],
+            "rows": floor,
+        },
         {
             "title": "Generator compute per cycle, back to back",
             "note": "In-process, virtual clock (no sleeping, so caches stay warm), the same loop and plan as "
