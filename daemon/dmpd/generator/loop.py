@@ -257,7 +257,7 @@ class GeneratorLoop:
             try:
                 self.backend.send(command)
                 if self._put_t_ns:
-                    self.stats.put_latency.append(clock.now_ns() - self._put_t_ns)
+                    self.stats.record_put(clock.now_ns() - self._put_t_ns)
                     self._put_t_ns = 0
                 reply = self.backend.receive()
             except RobotError as e:

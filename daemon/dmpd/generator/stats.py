@@ -28,6 +28,12 @@ class CycleStats:
         self.all_compute = np.zeros(keep, dtype=np.int64)
         self.put_latency: list[int] = []
 
+    def record_put(self, latency_ns: int) -> None:
+        """A put-to-command latency; kept only when recording (``keep`` > 0, benchmarks), at most ``keep``:
+        a long-running generator must not grow a list with every put a client stamps."""
+        if len(self.put_latency) < self._keep:
+            self.put_latency.append(latency_ns)
+
     def record(self, late_ns: int, compute_ns: int) -> None:
         i = self._i
         self._late[i] = late_ns
