@@ -161,7 +161,7 @@ class GeneratorLoop:
         self.queued: Plan | None = None
         self.robot: RobotState | None = None
         self.tracking_error = 0.0
-        self._landing_goal: np.ndarray | None = None
+        self._landing = False  # SETTLING's last stretch: a ruckig move onto the goal (see _advance)
         self.bus_goal: np.ndarray | None = None
         self.obstacles = np.zeros((0, 3))
         self.shutdown_requested = False
@@ -280,17 +280,15 @@ class GeneratorLoop:
         mode = self.mode
         if mode == Mode.FAULT:
             return None
-        if mode == Mode.SETTLING and self._landing_goal is not None:
+        if mode == Mode.SETTLING and self._landing:
             integ = self.integ
             assert integ is not None
             integ.step(0.0, elapsed)  # the DMP goes on, so that a new goal is followed from its state
-            if _norm3(integ.goal_target, self._landing_goal) == 0.0:
-                cmd = lim.step()
-                if lim.at_rest:
-                    self._finished(stopped=False)
-                    self._set_mode(Mode.IDLE)
-                return cmd
-            self._landing_goal = None  # retargeted while landing: follow the DMP again
+            cmd = lim.step()
+            if lim.at_rest:
+                self._finished(stopped=False)
+                self._set_mode(Mode.IDLE)
+            return cmd
         if mode in (Mode.PLAYING, Mode.SETTLING):
             integ = self.integ
             assert integ is not None
@@ -309,8 +307,8 @@ class GeneratorLoop:
             elif mode == Mode.SETTLING and self._settled(integ):
                 # The DMP reaches g only asymptotically: the last fraction of a millimetre is a
                 # rest-to-rest ruckig move onto the goal itself, so the arm ends at g, not near it.
-                self._landing_goal = integ.goal_target
-                lim.approach(self._landing_goal)
+                self._landing = True
+                lim.approach(integ.goal_target)
             return cmd
         cmd = lim.step()
         if mode == Mode.APPROACH and lim.at_rest:
@@ -379,6 +377,7 @@ class GeneratorLoop:
                 self.bus_goal = goal
                 if self.mode in (Mode.PLAYING, Mode.SETTLING) and self.integ is not None:
                     self.integ.set_goal(goal)
+                    self._landing = False  # retargeted while landing: follow the DMP again
                 elif self.mode == Mode.APPROACH and self.plan is not None:
                     self.plan.goal = goal
             elif name == "tau":
@@ -477,7 +476,7 @@ class GeneratorLoop:
             integ.set_obstacles(self.obstacles)
         self.integ = integ
         self.tracking_error = 0.0
-        self._landing_goal = None
+        self._landing = False
         self._set_mode(Mode.PLAYING)
 
     def stop(self, why: str = "stop") -> None:
