@@ -8,16 +8,15 @@ from __future__ import annotations
 
 import argparse
 import csv
-import sys
 from pathlib import Path
 
 from tqdm import tqdm
 
-from .calibrate import parse_region
+from .calibrate import add_colour_options, hsv_option, run_command
 from .errors import VisionError
 from .pipeline import track_recording
 from .sources import StereoSource, first_frame_png, open_source, write_recording
-from .tracker import BallTracker, HsvThresholds
+from .tracker import BallTracker
 
 
 def _open(spec: str) -> StereoSource:
@@ -56,8 +55,9 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
 def _cmd_track(args: argparse.Namespace) -> int:
     tracker: BallTracker | tuple[int, int, int, int]
-    if args.hsv is not None:
-        tracker = BallTracker(HsvThresholds(tuple(args.hsv[:3]), tuple(args.hsv[3:])))
+    thresholds = hsv_option(args)
+    if thresholds is not None:
+        tracker = BallTracker(thresholds)
     elif args.sample is not None:
         tracker = args.sample
     else:
@@ -97,18 +97,12 @@ def main(argv: list[str] | None = None) -> int:
     rec.set_defaults(func=_cmd_record)
     tr = sub.add_parser("track", help="track the ball and reconstruct its path in the robot frame")
     tr.add_argument("source")
-    tr.add_argument("--sample", type=parse_region, help="X,Y,W,H inside the ball in the first left frame")
-    tr.add_argument("--hsv", type=int, nargs=6, metavar="N", help="H S V lower then H S V upper thresholds")
+    add_colour_options(tr, "the first left frame")
     tr.add_argument("--calibration", type=Path, help="calibration YAML (default: the recording's)")
     tr.add_argument("--max-ray-gap", type=float, default=0.01, help="outlier threshold in metres (0.01)")
     tr.add_argument("--csv", type=Path, help="write t,x,y,z here")
     tr.set_defaults(func=_cmd_track)
-    args = ap.parse_args(argv)
-    try:
-        return args.func(args)
-    except VisionError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    return run_command(ap, argv)
 
 
 if __name__ == "__main__":

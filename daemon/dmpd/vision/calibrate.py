@@ -196,6 +196,29 @@ def parse_region(text: str) -> tuple[int, int, int, int]:
     return x, y, w, h
 
 
+def add_colour_options(parser: argparse.ArgumentParser, where: str) -> None:
+    """``--sample X,Y,W,H`` (inside the ball in ``where``) and ``--hsv`` (6 thresholds), for both CLIs."""
+    parser.add_argument("--sample", type=parse_region, help=f"X,Y,W,H inside the ball in {where}")
+    parser.add_argument(
+        "--hsv", type=int, nargs=6, metavar="N", help="H S V lower then H S V upper thresholds"
+    )
+
+
+def hsv_option(args: argparse.Namespace) -> HsvThresholds | None:
+    """The thresholds given with ``--hsv``, or None."""
+    return None if args.hsv is None else HsvThresholds(tuple(args.hsv[:3]), tuple(args.hsv[3:]))
+
+
+def run_command(parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
+    """Parse, run the chosen subcommand; a VisionError is one line on stderr and exit code 2."""
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except VisionError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
 def _image_pairs(directory: Path) -> list[tuple[Path, Path]]:
     left_dir, right_dir = directory / "left", directory / "right"
     for d in (left_dir, right_dir):
@@ -249,10 +272,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
                 raise CalibrationError(f"{args.points}: image columns need --sample X,Y,W,H or --hsv")
             base = args.points.parent
             first = _load(base / rows[0]["left"])
-            if args.hsv is not None:
-                thresholds = HsvThresholds(tuple(args.hsv[:3]), tuple(args.hsv[3:]))
-            else:
-                thresholds = HsvThresholds.from_sample(first, args.sample)
+            thresholds = hsv_option(args) or HsvThresholds.from_sample(first, args.sample)
             pl, pr = np.empty((len(rows), 2)), np.empty((len(rows), 2))
             for k, r in enumerate(rows):
                 for out, key in ((pl, "left"), (pr, "right")):
@@ -312,16 +332,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     rb.add_argument("--calibration", type=Path, required=True, help="stereo calibration YAML")
     rb.add_argument("--points", type=Path, required=True, help="CSV of ball positions (see above)")
-    rb.add_argument("--sample", type=parse_region, help="X,Y,W,H inside the ball in the first left image")
-    rb.add_argument("--hsv", type=int, nargs=6, metavar="N", help="H S V lower then H S V upper thresholds")
+    add_colour_options(rb, "the first left image")
     rb.add_argument("--out", type=Path, help="where to write (default: update --calibration in place)")
     rb.set_defaults(func=_cmd_robot)
-    args = ap.parse_args(argv)
-    try:
-        return args.func(args)
-    except VisionError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    return run_command(ap, argv)
 
 
 if __name__ == "__main__":
