@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 from conftest import free_port
-from daemon_helpers import DaemonProcess, motion, write_config
+from daemon_helpers import DaemonProcess, motion, running_daemon
 
 from dmpctl.cli import main
 from dmpd.store import MotionStore
@@ -18,15 +18,10 @@ from dmpd.vision import demo_recording
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     tmp = tmp_path_factory.mktemp("dmpctl")
-    port = free_port()
-    d = DaemonProcess(write_config(tmp, port), port)
-    try:
-        d.connect()
-        m, demo = motion("wave")
-        MotionStore(tmp / "motions").save(m, [demo])
+    m, demo = motion("wave")
+    MotionStore(tmp / "motions").save(m, [demo])
+    with running_daemon(tmp, free_port()) as d:
         yield d
-    finally:
-        d.stop()
 
 
 def ctl(daemon: DaemonProcess, capsys, *args: str) -> tuple[int, str, str]:

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 
 import pytest
 from conftest import free_port
-from daemon_helpers import DaemonProcess, motion, write_config
+from daemon_helpers import DaemonProcess, motion, running_daemon
 
 from dmpctl.cli import main
 from dmpd.store import MotionStore
@@ -21,16 +21,11 @@ from dmpd.store import MotionStore
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     tmp = tmp_path_factory.mktemp("dmpctl_motion")
-    port = free_port()
     m, demo = motion("wave", duration=1.0)
     MotionStore(tmp / "motions").save(m, [demo])
-    d = DaemonProcess(write_config(tmp, port), port)
-    try:
-        d.connect()
+    with running_daemon(tmp, free_port()) as d:
         d.wait_generator()
         yield d
-    finally:
-        d.stop()
 
 
 def ctl(daemon: DaemonProcess, capsys, *args: str) -> tuple[int, str, str]:

@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 from conftest import free_port
-from daemon_helpers import DaemonProcess, motion, write_config
+from daemon_helpers import DaemonProcess, motion, running_daemon
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -162,16 +162,11 @@ bad_motion_doc = encoded(
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     tmp = tmp_path_factory.mktemp("fuzz")
-    port = free_port()
     m, demo = motion("wave")
     MotionStore(tmp / "motions").save(m, [demo])
-    d = DaemonProcess(write_config(tmp, port), port)
-    try:
-        d.connect()
+    with running_daemon(tmp, free_port()) as d:
         d.wait_generator()
         yield d
-    finally:
-        d.stop()
 
 
 @pytest.fixture(scope="module")
