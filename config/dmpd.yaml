@@ -26,11 +26,19 @@ robot:
   port: 10000
   # control cycle in s: 0.0071 (CRn-500, CR750/CR800-Q), 0.0035 (CR800-R/D)
   cycle: 0.0071
-  # consecutive missing replies that make a lost link
-  lost_after: 5
-  # Mxt filter time constant of the simulated controller, ms
+  # seconds without a reply that make a lost link (a blind stop follows)
+  lost_after: 0.05
+  # seconds a session start (and the reconnect of an ack) waits for the controller
+  open_timeout: 1.0
+  # Mxt filter time constant, ms: the one in the robot program's Mxt line (melfa), the simulator's (sim)
   filter_ms: 10
-  # melfa: first of 16 output bits carrying the controller's error number (docs/melfa.md); null: not read
+  # time constant of the encoders behind the filtered command, s (the simulator's too)
+  servo_lag: 0.02
+  # how far the controller's reported positions may be from what the commands make of a healthy arm, m
+  feedback_tolerance: 0.01
+  # for how long beyond feedback_tolerance before it is a FAULT, s
+  feedback_time: 0.1
+  # first of 16 output bits carrying the controller's error number (docs/melfa.md); null: not read (melfa), the simulator's bits 900.. (sim)
   alarm_bit_top: null
 limits:
   # max Cartesian velocity per axis, m/s

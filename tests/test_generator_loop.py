@@ -253,16 +253,18 @@ def test_a_controller_alarm_faults_sends_no_further_move_and_refuses_play(motion
     assert "FAULT" in h.ops("rejected")[-1]["reason"]
     assert len(h.received) == n
     h.loop.acknowledge()  # the alarm is still latched: acknowledging alone does not clear it
+    h.loop.cycle()  # answered by the controller's reply to the next NULL
     assert h.loop.mode == Mode.FAULT and "still reports" in h.loop.fault
     h.sim.controller.reset()  # the operator resets the controller
     h.loop.acknowledge()
+    h.loop.cycle()
     assert h.loop.mode == Mode.IDLE and h.loop.fault is None
     h.loop.cycle()
     assert len(h.received) == n + 1  # holding again
 
 
 def test_a_silent_controller_is_a_lost_link_fault(motion) -> None:
-    config = dataclasses.replace(CFG, robot=RobotConfig(lost_after=5))
+    config = dataclasses.replace(CFG, robot=RobotConfig(lost_after=5 * DT))  # seconds: 5 cycles
     h = Harness(config=config)
     h.play(motion)
     h.run_until(lambda: h.loop.mode == Mode.PLAYING)
@@ -270,13 +272,14 @@ def test_a_silent_controller_is_a_lost_link_fault(motion) -> None:
     cycles = h.run_until(lambda: h.loop.mode == Mode.FAULT)
     assert cycles == 5 and "link lost" in h.loop.fault
     assert h.loop.status()["link"] is False
+    h.run_until(lambda: not h.sim.is_open)  # the blind stop to rest, then END
     h.sim.controller.reset()  # the controller answers again, but the generator must not move on its own
     n = len(h.received)
     for _ in range(50):
         h.loop.cycle()
     assert len(h.received) == n
     h.loop.acknowledge()
-    assert h.loop.mode == Mode.IDLE
+    h.run_until(lambda: h.loop.mode == Mode.IDLE, limit=10)
     h.play(motion, run_id="r2")
     h.run_until(lambda: h.loop.mode == Mode.PLAYING)
     assert len(h.received) > n

@@ -112,7 +112,7 @@ def test_reply_with_a_non_finite_value_is_malformed(slot: str) -> None:
 
 
 def test_skipped_cycles_count_in_tcount_and_timeout_ends_mxt() -> None:
-    sim = InProcessSim(timeout_cycles=5, lost_after=2)
+    sim = InProcessSim(timeout_cycles=5, lost_after=2 * 0.0071)  # seconds: 2 cycles
     start = sim.open().position
     sim.send(start)
     assert sim.receive().tcount == 0
@@ -130,7 +130,7 @@ def test_skipped_cycles_count_in_tcount_and_timeout_ends_mxt() -> None:
 
 
 def test_disconnected_cable_is_a_lost_link_and_recovers() -> None:
-    sim = InProcessSim(lost_after=3, timeout_cycles=50)
+    sim = InProcessSim(lost_after=3 * 0.0071, timeout_cycles=50)  # seconds: 3 cycles
     start = sim.open().position
     sim.send(start)
     assert sim.receive().tcount == 0

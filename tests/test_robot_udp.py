@@ -105,7 +105,7 @@ def test_skipped_cycles_increment_tcount(server: SimServer) -> None:
 def test_communication_timeout_ends_mxt(caplog: pytest.LogCaptureFixture) -> None:
     with (
         SimServer(alarm_bit_top=ALARM_BITS, timeout_cycles=3) as srv,
-        _driver(srv.port, lost_after=2) as driver,
+        _driver(srv.port, lost_after=1.5 * 0.8 * REPLY_WAIT) as driver,  # seconds: 2 unanswered waits
     ):
         start = driver.open().position
         _exchange(driver, start)
@@ -117,7 +117,7 @@ def test_communication_timeout_ends_mxt(caplog: pytest.LogCaptureFixture) -> Non
 
 
 def test_stopped_simulator_is_a_lost_link_within_lost_after(server: SimServer) -> None:
-    driver = _driver(server.port, lost_after=3)
+    driver = _driver(server.port, lost_after=2.5 * 0.8 * REPLY_WAIT)  # seconds: the 3rd unanswered wait
     start = driver.open().position
     assert _exchange(driver, start) is not None
     server.stop()

@@ -72,7 +72,7 @@ def test_joint_range_alarm_when_the_base_turns_past_170_degrees() -> None:
 
 def test_alarm_latches_across_sessions_until_reset(caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.INFO, logger="dmpd.robot.sim")
-    ctl = SimController(SimConfig())
+    ctl = SimController(SimConfig(loop_after_end=True))  # a program that loops back to Mxt after END
     sim = InProcessSim(controller=ctl)
     start = sim.open().position
     sim.send(start + np.array([0.1, 0.0, 0.0]))
@@ -86,7 +86,7 @@ def test_alarm_latches_across_sessions_until_reset(caplog: pytest.LogCaptureFixt
 
 
 def test_serves_the_first_client_only_until_end(caplog: pytest.LogCaptureFixture) -> None:
-    ctl = SimController()
+    ctl = SimController(loop_after_end=True)
     first = InProcessSim(controller=ctl)
     first.open()
     other = MxtSession()

@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 
-from dmpd.robot import MelfaDriver
+from dmpd.robot import MelfaDriver, RobotError
 from dmpd.robot.simserver import main
 
 PROGRAM = [sys.executable, "-m", "dmpd.robot.simserver"]
@@ -50,7 +50,11 @@ def test_program_serves_a_session_and_resets_on_sigusr1() -> None:
         proc.send_signal(signal.SIGUSR1)
         for _ in range(50):  # the signal is asynchronous: the reset lands within a few attempts
             with MelfaDriver("127.0.0.1", port, alarm_bit_top=900, cycle=REPLY_WAIT) as driver:
-                if driver.open().alarm is None:
+                try:
+                    state = driver.open()
+                except RobotError:  # END ended the program: nothing answers until the restart lands
+                    continue
+                if state.alarm is None:
                     break
         else:
             raise AssertionError("SIGUSR1 did not reset the alarm")

@@ -89,12 +89,32 @@ class RobotConfig:
     cycle: float = _opt(
         0.0071, "control cycle in s: 0.0071 (CRn-500, CR750/CR800-Q), 0.0035 (CR800-R/D)", _cycle
     )
-    lost_after: int = _opt(5, "consecutive missing replies that make a lost link", _range(1, 1000))
-    filter_ms: int = _opt(10, "Mxt filter time constant of the simulated controller, ms", _range(0, 1000))
+    lost_after: float = _opt(
+        0.05, "seconds without a reply that make a lost link (a blind stop follows)", _range(0.001, 1.0)
+    )
+    open_timeout: float = _opt(
+        1.0, "seconds a session start (and the reconnect of an ack) waits for the controller", _range(0.01, 60.0)
+    )
+    filter_ms: int = _opt(
+        10,
+        "Mxt filter time constant, ms: the one in the robot program's Mxt line (melfa), the simulator's (sim)",
+        _range(0, 1000),
+    )
+    servo_lag: float = _opt(
+        0.02, "time constant of the encoders behind the filtered command, s (the simulator's too)", _range(0, 1)
+    )
+    feedback_tolerance: float = _opt(
+        0.01,
+        "how far the controller's reported positions may be from what the commands make of a healthy arm, m",
+        _positive,
+    )
+    feedback_time: float = _opt(
+        0.1, "for how long beyond feedback_tolerance before it is a FAULT, s", _range(0.0, 10.0)
+    )
     alarm_bit_top: int | None = _opt(
         None,
-        "melfa: first of 16 output bits carrying the controller's error number (docs/melfa.md); "
-        "null: not read",
+        "first of 16 output bits carrying the controller's error number (docs/melfa.md); null: not read "
+        "(melfa), the simulator's bits 900.. (sim)",
         _range(0, 32767),
     )
 

@@ -80,7 +80,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     from dmpd.generator.timing import RealClock, VirtualClock, configure_realtime
     from dmpd.robot import RobotError
 
-    configure_realtime(config.generator.priority, config.generator.cpu)
     session = None
     if not args.no_bus:
         import zenoh
@@ -103,6 +102,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             last_mode[0] = msg["mode"]
         print(json.dumps(msg), flush=True)
 
+    configure_realtime(config.generator.priority, config.generator.cpu)  # after Zenoh: this thread only
     clock = VirtualClock() if args.virtual else RealClock()
     loop = GeneratorLoop(config, make_backend_for(config), session, clock, on_message=show)
     signal.signal(signal.SIGTERM, lambda *_: loop.request_shutdown())

@@ -7,9 +7,13 @@ Each cycle k has the absolute deadline ``t_k = t_0 + k dt``. The loop sleeps to 
    them cheaply with :mod:`dmpd.bus.payloads` (a rejected value changes nothing and publishes an error event
    naming the key and the reason on ``events``);
 2. steps the mode's state machine: in PLAYING/SETTLING one DMP step of the elapsed time with the phase
-   stopping error ``e = |x_cmd - x_dmp|`` of the previous cycle, then the limiter;
+   stopping error of the previous cycle, then the limiter. The error is the arm's real lag: where the DMP
+   wants the arm against where the controller says it is, with what a healthy controller's filters do to
+   the commands compensated (:mod:`dmpd.generator.feedback`): ``e = |x_dmp - x_cmd + (p_healthy - p_arm)|``,
+   so a healthy arm never slows the phase and a lagging one makes it wait;
 3. sends the limiter's position to the robot (also the hold position in IDLE and HOLD: the controller expects
-   a packet every cycle; nothing in FAULT) and reads the reply;
+   a packet every cycle) and reads the reply; the reply is compared with the healthy-arm model, and a
+   divergence beyond ``robot.feedback_tolerance`` for ``robot.feedback_time`` is a FAULT naming it;
 4. publishes ``state`` every ``round(1 / (state_rate dt))`` cycles and a status to the daemon a few times a
    second and on every mode change.
 
@@ -19,8 +23,11 @@ limiter one cycle (the controller saw a missing packet, not a faster arm).
 
 Modes: IDLE (at rest, ready) -> [APPROACH, a ruckig trajectory to the start] -> PLAYING (phase running)
 -> SETTLING (phase done, until the command is at the goal and at rest) -> IDLE. A stop goes to STOPPING (a
-jerk-limited stop) then HOLD. A lost link or a controller alarm goes to FAULT: no MOVE is sent, play is
-refused until an ``ack`` reopens the robot. A queued plan starts when the running motion's phase is 90 %
+jerk-limited stop) then HOLD. A lost link (no reply for ``robot.lost_after`` s) goes to FAULT with a blind
+jerk-limited stop to rest sent all the same, then END. A controller alarm, an arm that does not follow or a
+robot error go to FAULT sending NULL only (nothing moves; the replies keep the state true). Play is refused
+until an ``ack``: answered by the next reply to a NULL (a closed session is re-opened one NULL per cycle,
+the loop keeps its deadlines), IDLE at the arm's encoder pose if it reports no alarm. A queued plan starts when the running motion's phase is 90 %
 done, from the commanded position and velocity, so the arm does not stop between motions.
 """
 
@@ -51,6 +58,7 @@ from dmpd.bus.payloads import (
 )
 from dmpd.config import Config
 from dmpd.dmp import Integrator
+from dmpd.generator.feedback import FeedbackModel
 from dmpd.generator.limiter import Limiter
 from dmpd.generator.stats import CycleStats
 from dmpd.generator.timing import Clock, RealClock
@@ -65,6 +73,10 @@ STATS_PERIOD = 1.0
 """Seconds between cycle-statistics summaries (percentiles of the last cycles: ~50 us, kept rare)."""
 REST_VELOCITY = 1e-3
 """Command speed (m/s) below which SETTLING counts the arm at rest."""
+ARRIVED_STEP = 1e-7
+"""Encoder movement per cycle (m) below which the arm has come to rest after the command landed."""
+ARRIVAL_WAIT = 1.0
+"""Seconds a landed run waits at most for the arm's encoders to come to rest before measuring its error."""
 HANDOVER_PROGRESS = 0.9
 """Phase progress of the running motion at which a queued one takes over (thesis 2.7: before it ends, so the
 arm blends into the next motion instead of stopping at the first goal)."""
@@ -160,6 +172,16 @@ class GeneratorLoop:
         self.plan: Plan | None = None  # the running (or approaching) plan
         self.queued: Plan | None = None
         self.robot: RobotState | None = None
+        rc = config.robot
+        self.feedback = FeedbackModel(
+            self.dt, backend.filter_ms, backend.servo_lag, rc.feedback_tolerance, rc.feedback_time
+        )
+        self.replies_missed = 0
+        self._blind_stop = False  # FAULT after a lost link: the stop ramp goes out unanswered, then END
+        self._ack: tuple[Any, int] | None = None  # (id, deadline ns) of an acknowledgement being answered
+        self._arrival_cycles = 0
+        self._fb_step = math.inf  # encoder movement of the last reply, m
+        self._fb_last = [0.0, 0.0, 0.0]
         self.tracking_error = 0.0
         self._landing = False  # SETTLING's last stretch: a ruckig move onto the goal (see _advance)
         self.bus_goal: np.ndarray | None = None
@@ -187,6 +209,7 @@ class GeneratorLoop:
         state = self.backend.open()
         self.robot = state
         self.limiter.reset(state.pose[:3])
+        self.feedback.reset(state.feedback_pose[:3], state.filtered_pose[:3])
         self._set_mode(Mode.IDLE)
         self._next_deadline = self.clock.now_ns() + self._dt_ns
         self._emit({"op": "ready", "pose": [float(v) for v in state.pose]})
@@ -198,8 +221,13 @@ class GeneratorLoop:
         """Cycle until a shutdown is requested (``request_shutdown``, a ``shutdown`` message, the pipe
         closing) or ``stop_after`` seconds of loop time passed; then stop smoothly (see ``finish``)."""
         end = None if stop_after is None else self.clock.now_ns() + round(stop_after * 1e9)
-        while not self.shutdown_requested and (end is None or self.clock.now_ns() < end):
-            self.cycle()
+        try:
+            while not self.shutdown_requested and (end is None or self.clock.now_ns() < end):
+                self.cycle()
+        except Exception as e:
+            log.exception("generator error")
+            self.abort(f"generator error: {type(e).__name__}: {e}")
+            raise
         self.finish()
 
     def request_shutdown(self) -> None:
@@ -211,10 +239,37 @@ class GeneratorLoop:
         if self.mode not in (Mode.FAULT, Mode.IDLE, Mode.HOLD):
             self.stop("shutdown")
         for _ in range(round(max_seconds / self.dt)):
-            if self.mode == Mode.FAULT or (self.mode in (Mode.IDLE, Mode.HOLD) and self.limiter.at_rest):
+            if (self.mode == Mode.FAULT and not self._blind_stop) or (
+                self.mode in (Mode.IDLE, Mode.HOLD) and self.limiter.at_rest
+            ):
                 break
             self.cycle()
         self.backend.close()
+
+    def abort(self, reason: str, max_seconds: float = 5.0) -> None:
+        """After an error in the loop: FAULT, a blind jerk-limited stop to rest (no reply is relied on, no
+        other part of the cycle runs), then END. Never raises; the session is closed whatever happens."""
+        try:
+            self.fault = reason
+            self._emit({"op": "fault", "reason": reason})
+            self.publish_event("error", f"FAULT: {reason}", fault=reason)
+        except Exception:
+            log.exception("abort: reporting the fault failed")
+        try:
+            lim = self.limiter
+            if self.backend.is_open and lim.error is None:
+                lim.stop()
+                for _ in range(round(max_seconds / self.dt)):
+                    if lim.at_rest or lim.error is not None:
+                        break
+                    self.clock.sleep_until(self._next_deadline)
+                    self._next_deadline += self._dt_ns
+                    self.backend.send(lim.step())
+        except Exception:
+            log.exception("abort: the stop ramp failed")
+        finally:
+            self.mode = Mode.FAULT
+            self.backend.close()
 
     def close(self) -> None:
         """Undeclare the subscribers and publishers (the session belongs to the caller)."""
@@ -252,7 +307,9 @@ class GeneratorLoop:
         self._poll_bus()
         command = self._advance((missed + 1) * self.dt)
         io_ns = 0
-        if command is not None:
+        if self.mode == Mode.FAULT:
+            io_ns = self._fault_io()
+        elif command is not None:
             t_io = time.perf_counter_ns()
             try:
                 self.backend.send(command)
@@ -264,7 +321,7 @@ class GeneratorLoop:
                 reply = None
                 self._enter_fault(f"robot: {e}")
             io_ns = time.perf_counter_ns() - t_io
-            self._feedback(reply)
+            self._feedback(reply, command, missed)
         self.cycle_index += 1
         if self.cycle_index % self._state_every == 0:
             self._publish_state()
@@ -285,7 +342,7 @@ class GeneratorLoop:
             assert integ is not None
             integ.step(0.0, elapsed)  # the DMP goes on, so that a new goal is followed from its state
             cmd = lim.step()
-            if lim.at_rest:
+            if lim.at_rest and self._arm_arrived(integ.goal_target):
                 self._finished(stopped=False)
                 self._set_mode(Mode.IDLE)
             return cmd
@@ -294,7 +351,7 @@ class GeneratorLoop:
             assert integ is not None
             integ.step(self.tracking_error, elapsed)
             cmd = lim.follow(integ.x, integ.xd, integ.xdd)
-            self.tracking_error = _norm3(cmd, integ.x)
+            self.tracking_error = self._tracking_error(cmd, integ.x)
             if lim.error is not None:
                 self.publish_event("error", f"limiter: {lim.error}; stopping")
                 self._set_mode(Mode.STOPPING)
@@ -330,13 +387,129 @@ class GeneratorLoop:
             and speed <= REST_VELOCITY
         )
 
-    def _feedback(self, reply: RobotState | None) -> None:
+    # -- the arm: feedback, faults, acknowledgement ---------------------------------------------------------
+    def _tracking_error(self, cmd: Any, x: Any) -> float:
+        """Phase stopping's error (m): where the DMP wants the arm against where the controller says it is,
+        ``|x_dmp - (x_cmd - lag)|`` with ``lag`` the arm's distance behind a healthy arm's (the healthy
+        filter delay compensated; the latest reply's). A healthy arm leaves the limiter's own lag."""
+        lag = self.feedback.lag
+        d0 = x[0] - cmd[0] + lag[0]
+        d1 = x[1] - cmd[1] + lag[1]
+        d2 = x[2] - cmd[2] + lag[2]
+        return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+    def _feedback(self, reply: RobotState | None, sent: Any, missed: int = 0) -> None:
+        """Compare the controller's reply with what was sent this cycle; FAULT on an alarm, a divergence
+        held beyond the tolerance, or a lost link (then with the blind stop)."""
+        fb = self.feedback
+        fb.command(sent, missed)
         if reply is not None:
             self.robot = reply
+            pose, fbp, last = reply.pose, reply.feedback_pose, self._fb_last
+            p0, p1, p2 = float(fbp[0]), float(fbp[1]), float(fbp[2])
+            d0, d1, d2 = p0 - last[0], p1 - last[1], p2 - last[2]
+            self._fb_step = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            last[0], last[1], last[2] = p0, p1, p2
+            diverged = fb.compare(sent, (float(pose[0]), float(pose[1]), float(pose[2])), last)
             if reply.alarm is not None and self.mode != Mode.FAULT:
                 self._enter_fault(f"controller alarm {reply.alarm}")
+            elif diverged and self.mode != Mode.FAULT:
+                self._enter_fault(fb.describe())
+        else:
+            self.replies_missed += 1
+        if not self.limiter.at_rest:
+            self._arrival_cycles = 0
         if self.backend.link_lost and self.mode != Mode.FAULT:
-            self._enter_fault(f"robot link lost: no reply for {self.backend.lost_after} cycles")
+            silent = self.backend.silent_for
+            self._enter_fault(
+                f"robot link lost: no reply for {1000 * silent:.0f} ms (lost_after "
+                f"{1000 * self.backend.lost_after:.0f} ms); stopping blind",
+                blind_stop=True,
+            )
+
+    def _arm_arrived(self, goal: Any) -> bool:
+        """Once the command has landed: True when the arm's encoders have come to rest (or ARRIVAL_WAIT has
+        passed) on the goal; a FAULT naming the distance if they came to rest elsewhere."""
+        robot = self.robot
+        if robot is None:
+            return True
+        if self._fb_step > ARRIVED_STEP and self._arrival_cycles * self.dt < ARRIVAL_WAIT:
+            self._arrival_cycles += 1
+            return False
+        error = _norm3(robot.feedback_pose, goal)
+        tolerance = self.config.generator.settle_tolerance
+        if error > tolerance:
+            p = robot.feedback_pose
+            self._enter_fault(
+                f"the arm did not reach the goal: its encoders stand at ({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) "
+                f"m, {1000 * error:.2f} mm from it (tolerance {1000 * tolerance:.2f} mm)"
+            )
+            return False
+        return True
+
+    def _fault_io(self) -> int:
+        """The robot I/O of a FAULT cycle; returns its nanoseconds. During a blind stop: the next stop
+        command, unanswered, then END. Otherwise, while the session is open or an ack waits: one NULL and
+        its reply (the state stays true; an ack is answered by it; a closed session is re-opened by it)."""
+        t_io = time.perf_counter_ns()
+        backend, lim = self.backend, self.limiter
+        if self._blind_stop:
+            try:
+                if backend.is_open:
+                    cmd = lim.step()
+                    backend.send(cmd)
+                    self.feedback.command(cmd)
+                if lim.at_rest or lim.error is not None or not backend.is_open:
+                    self._blind_stop = False
+                    backend.close()
+                    self.publish_event("info", "blind stop done: the arm is at rest, session ended (END)")
+                    self._emit_status()
+            except RobotError as e:
+                self._blind_stop = False
+                backend.close()
+                self.publish_event("error", f"blind stop interrupted: {e}")
+            return time.perf_counter_ns() - t_io
+        if self._ack is None and not backend.is_open:
+            return 0
+        reply = None
+        try:
+            backend.probe()
+            reply = backend.receive()
+        except RobotError as e:
+            log.warning("probe: %s", e)
+            backend.close()
+        if reply is not None:
+            self.robot = reply
+            fbp = reply.feedback_pose
+            self.feedback.reset(fbp[:3], reply.filtered_pose[:3])
+            self._fb_last[:] = (float(fbp[0]), float(fbp[1]), float(fbp[2]))
+        if self._ack is not None:
+            self._answer_ack(reply)
+        elif reply is None and backend.link_lost:
+            backend.close()  # nobody there: stop talking until an ack asks again
+        return time.perf_counter_ns() - t_io
+
+    def _answer_ack(self, reply: RobotState | None) -> None:
+        assert self._ack is not None
+        ack_id, deadline = self._ack
+        cleared = self.fault
+        if reply is None:
+            if self.clock.now_ns() < deadline:
+                return  # keep knocking, one NULL per cycle
+            self._ack = None
+            self.backend.close()
+            timeout = self.config.robot.open_timeout
+            self._refault(f"acknowledged, but the robot does not answer (no reply within {timeout:g} s)", ack_id)
+            return
+        self._ack = None
+        if reply.alarm is not None:
+            self._refault(f"acknowledged, but the controller still reports {reply.alarm}", ack_id)
+            return
+        self.limiter.reset(reply.feedback_pose[:3])
+        self.feedback.reset(reply.feedback_pose[:3], reply.filtered_pose[:3])
+        self.fault = None
+        self._set_mode(Mode.IDLE, "fault acknowledged")
+        self._emit({"op": "acked", "id": ack_id, "ok": True, "mode": self.mode.value, "cleared": cleared})
 
     # -- inputs --------------------------------------------------------------------------------------------
     def _poll_pipe(self) -> None:
@@ -406,7 +579,7 @@ class GeneratorLoop:
         elif op == "stop":
             self.stop("stop from the daemon")
         elif op == "ack":
-            self.acknowledge()
+            self.acknowledge(msg.get("id"))
         elif op == "shutdown":
             self.request_shutdown()
         else:
@@ -487,29 +660,34 @@ class GeneratorLoop:
             self.limiter.stop()
             self._set_mode(Mode.STOPPING, why)
 
-    def acknowledge(self) -> None:
-        """Clear a FAULT: reopen the robot session; IDLE when it answers, else still FAULT."""
+    def acknowledge(self, ack_id: Any = None) -> None:
+        """Acknowledge a FAULT. Answered (an ``acked`` message with ``id``) by the robot's next reply to a
+        NULL, one NULL per cycle (a closed session is opened again that way, without blocking the loop),
+        at most ``robot.open_timeout`` s: IDLE at the arm's encoder pose if it reports no alarm, else still
+        FAULT with the reason. After a lost link the blind stop ends first. Without a FAULT: answered at
+        once, nothing changes (a healthy session is not touched)."""
         if self.mode != Mode.FAULT:
+            self._emit({"op": "acked", "id": ack_id, "ok": True, "mode": self.mode.value, "cleared": None})
             return
-        try:
-            self.backend.close()
-            state = self.backend.open()
-        except RobotError as e:
-            self._enter_fault(f"acknowledged, but the robot does not answer: {e}")
-            return
-        if state.alarm is not None:
-            self._enter_fault(f"acknowledged, but the controller still reports {state.alarm}")
-            return
-        self.robot = state
-        self.limiter.reset(state.pose[:3])
-        self.fault = None
-        self._set_mode(Mode.IDLE, "fault acknowledged")
+        timeout_ns = round(self.config.robot.open_timeout * 1e9)
+        self._ack = (ack_id, self.clock.now_ns() + timeout_ns)
+        self.publish_event("info", "acknowledging: asking the robot (NULL)")
 
-    def _enter_fault(self, reason: str) -> None:
-        self._finished(stopped=True)
+    def _refault(self, reason: str, ack_id: Any) -> None:
+        self.fault = reason
+        self._emit({"op": "fault", "reason": reason})
+        self.publish_event("error", f"FAULT: {reason}", fault=reason)
+        self._emit({"op": "acked", "id": ack_id, "ok": False, "mode": self.mode.value, "reason": reason})
+        self._emit_status()
+
+    def _enter_fault(self, reason: str, blind_stop: bool = False) -> None:
+        self._finished(stopped=True, fault=reason)
         self.fault = reason
         self.queued = None
         self.integ = None
+        self._blind_stop = blind_stop and self.backend.is_open
+        if self._blind_stop:
+            self.limiter.stop()
         self._emit({"op": "fault", "reason": reason})
         self.publish_event("error", f"FAULT: {reason}", fault=reason)
         self._set_mode(Mode.FAULT, reason)
@@ -519,14 +697,19 @@ class GeneratorLoop:
         self.publish_event("error", f"play refused: {reason}", key="plan", run_id=run_id)
         return False
 
-    def _finished(self, stopped: bool) -> None:
-        """Report the end of the running plan (``stopped``: ended early) and forget it."""
+    def _finished(self, stopped: bool, fault: str | None = None) -> None:
+        """Report the end of the running plan (``stopped``: ended early; ``fault``: by that FAULT) and forget
+        it. The final error is the arm's: its encoder pose against the goal."""
         plan, self.plan = self.plan, None
         if plan is None:
             return
         goal = self.integ.goal_target if self.integ is not None else plan.goal
-        final_error = _norm3(self.limiter.position, goal) if goal is not None else None
-        self._emit({"op": "finished", "run_id": plan.run_id, "final_error": final_error, "stopped": stopped})
+        where = self.robot.feedback_pose if self.robot is not None else self.limiter.position
+        final_error = _norm3(where, goal) if goal is not None else None
+        msg = {"op": "finished", "run_id": plan.run_id, "final_error": final_error, "stopped": stopped}
+        if fault is not None:
+            msg["fault"] = fault
+        self._emit(msg)
 
     # -- outputs -------------------------------------------------------------------------------------------
     def _set_mode(self, mode: Mode, why: str = "") -> None:
@@ -552,7 +735,24 @@ class GeneratorLoop:
             "tau": integ.tau if integ is not None else None,
             "link": not self.backend.link_lost and self.mode != Mode.FAULT,
             "fault": self.fault,
+            "arm": self._arm_status(),
             "stats": self._summary,
+        }
+
+    def _arm_status(self) -> dict[str, Any]:
+        """What the controller last said: TCount, encoder pose, joints, alarm; and how far it diverges."""
+        r, fb = self.robot, self.feedback
+        return {
+            "tcount": r.tcount if r is not None else None,
+            "feedback_pose": r.feedback_pose.tolist() if r is not None else None,
+            "joints": r.joints.tolist() if r is not None else None,
+            "alarm": str(r.alarm) if r is not None and r.alarm is not None else None,
+            "divergence": fb.divergence,
+            "lag": math.sqrt(fb.lag[0] ** 2 + fb.lag[1] ** 2 + fb.lag[2] ** 2),
+            "replies_missed": self.replies_missed,
+            "session": self.backend.is_open,
+            "blind_stop": self._blind_stop,
+            "acknowledging": self._ack is not None,
         }
 
     def _emit_status(self) -> None:
@@ -594,6 +794,10 @@ class GeneratorLoop:
             "tau": integ.tau if integ is not None else None,
             "limited": lim.limited,
             "pose": robot.feedback_pose.tolist() if robot is not None else None,
+            "joints": robot.joints.tolist() if robot is not None else None,
+            "tcount": robot.tcount if robot is not None else None,
+            "divergence": self.feedback.divergence,
+            "fault": self.fault,
             "t": self.clock.now_ns() / 1e9,
             "stats": self._summary,
         }

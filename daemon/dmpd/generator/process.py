@@ -1,9 +1,11 @@
 """The generator process and the daemon's handle on it (docs/ARCHITECTURE.md, "Generator process").
 
 The daemon owns one :class:`GeneratorProcess`. ``start()`` spawns a fresh interpreter (multiprocessing
-"spawn": nothing of the daemon's threads, asyncio loop or Zenoh session is inherited), which asks for
-SCHED_FIFO and its CPU, opens its own Zenoh session in client mode to the daemon's first listen endpoint,
-opens the robot and runs :class:`dmpd.generator.loop.GeneratorLoop` with the real clock. Messages both ways
+"spawn": nothing of the daemon's threads, asyncio loop or Zenoh session is inherited), which opens its own
+Zenoh session in client mode to the daemon's first listen endpoint (Zenoh's threads start there, at normal
+priority), then asks for SCHED_FIFO and its CPU for the loop thread alone (with SCHED_RESET_ON_FORK, so no
+thread started later inherits it), opens the robot and runs :class:`dmpd.generator.loop.GeneratorLoop` with
+the real clock. An exception in the loop is a FAULT: a blind jerk-limited stop, END, exit status 1. Messages both ways
 are pickled dicts over a multiprocessing Pipe. SIGTERM or SIGINT to the generator, a ``shutdown`` message or
 the daemon's end of the pipe closing: a smooth stop, END to the robot, the Zenoh session closed, exit.
 """
@@ -20,7 +22,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from dmpd.config import Config
-from dmpd.robot import Backend, InProcessSim, MelfaDriver, RobotError
+from dmpd.robot import Backend, RobotError, make_backend
 
 log = logging.getLogger("dmpd.generator")
 
@@ -33,11 +35,8 @@ class GeneratorError(RuntimeError):
 
 
 def make_backend_for(config: Config) -> Backend:
-    """The robot backend ``config.robot`` describes (not yet open)."""
-    robot = config.robot
-    if robot.backend == "sim":
-        return InProcessSim(cycle=robot.cycle, filter_ms=float(robot.filter_ms), lost_after=robot.lost_after)
-    return MelfaDriver(robot.host, robot.port, cycle=robot.cycle, lost_after=robot.lost_after)
+    """The robot backend ``config.robot`` describes (not yet open): :func:`dmpd.robot.make_backend`."""
+    return make_backend(config.robot)
 
 
 def connect_endpoints(config: Config) -> list[str]:
@@ -67,9 +66,9 @@ def run_generator(config: Config, conn: Any, connect: Sequence[str] | None = Non
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    warnings = configure_realtime(config.generator.priority, config.generator.cpu)
     endpoints = list(connect) if connect is not None else connect_endpoints(config)
-    session = zenoh.open(client_config(endpoints, config.zenoh.config_file))
+    session = zenoh.open(client_config(endpoints, config.zenoh.config_file))  # its threads: normal priority
+    warnings = configure_realtime(config.generator.priority, config.generator.cpu)  # this thread only
     loop = None
     try:
         backend = make_backend_for(config)
@@ -90,7 +89,11 @@ def run_generator(config: Config, conn: Any, connect: Sequence[str] | None = Non
         gc.collect()
         gc.freeze()  # what exists now is never scanned again; a cycle allocates little and frees by refcount
         gc.disable()
-        loop.run()
+        try:
+            loop.run()
+        except Exception as e:  # already stopped blind and ENDed by the loop; the daemon restarts us
+            log.error("the generator loop failed: %s", e)
+            return 1
         return 0
     finally:
         gc.enable()

@@ -104,7 +104,14 @@ class VirtualClock:
 
 
 def configure_realtime(priority: int, cpu: int | None) -> list[str]:
-    """SCHED_FIFO at ``priority`` (0: do not ask) and pinning to ``cpu``; returns warnings, never raises."""
+    """SCHED_FIFO at ``priority`` (0: do not ask) and pinning to ``cpu`` for the calling thread only (on
+    Linux both act on the calling thread); returns warnings, never raises.
+
+    The policy carries SCHED_RESET_ON_FORK: a thread (or process) this thread starts afterwards begins at
+    normal priority instead of inheriting SCHED_FIFO. So only the loop thread runs real-time: call this
+    after the Zenoh session is open (its threads are started then, from a normal thread) and nothing that
+    the loop thread starts later competes with it.
+    """
     warnings: list[str] = []
     if cpu is not None:
         try:
@@ -113,7 +120,8 @@ def configure_realtime(priority: int, cpu: int | None) -> list[str]:
             warnings.append(f"generator.cpu: cannot pin to CPU {cpu} ({e}); running unpinned")
     if priority > 0:
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+            os.sched_setscheduler(0, policy, os.sched_param(priority))
         except (OSError, AttributeError) as e:
             warnings.append(
                 f"generator.priority: SCHED_FIFO {priority} not permitted ({e}); running with normal "

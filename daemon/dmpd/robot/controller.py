@@ -17,20 +17,29 @@ than ``timeout_cycles`` consecutive cycles pass without a packet (TCount counts 
 line then ends and the controller answers nothing until reset.
 
 The controller serves the first client address that sends a packet; packets from other addresses, and
-datagrams that are not MXT packets, are counted, logged and dropped. END releases the client (the simulated
-program loops back to ``Mxt``, so a new session may start). Alarms are reported on the controller's output
+datagrams that are not MXT packets, are counted, logged and dropped. END ends ``Mxt`` as on a real controller:
+the program runs on to its ``End`` and the controller answers nothing until it is restarted
+(:meth:`SimController.reset`, the operator starting the program again). With ``loop_after_end`` the
+simulated program loops back to ``Mxt`` instead, so the next session needs no restart (the demo uses this). Alarms are reported on the controller's output
 signals: a client that asks for output signals (RecvIOType = 1) from bit ``alarm_bit_top`` gets the alarm
 number (:data:`dmpd.robot.state.ALARM_NUMBERS`) in IoData. As on the real controller, TCount wraps at 16 bits
 and restarts at 0 with Mxt, and the reply's CCount is the controller's own count of communications (the
 PC's CCount is not echoed).
+
+Faults are injected on request (:meth:`SimController.inject`, :class:`Faults`), to show how the PC side copes
+with a controller that misbehaves: an alarm, an arm that follows ``lag`` cycles late (the command monitor and
+the encoders both lag), a frozen arm (it stops following, the replies go on and report no alarm), every k-th
+reply dropped, replies sent ``late`` seconds after the packet (over UDP; in-process a late reply is a missing
+one).
 """
 
 from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from collections.abc import Hashable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -61,6 +70,7 @@ class SimConfig:
     structural_flags: tuple[int, int] = (7, 0)
     initial_joints: tuple[float, ...] = tuple(HOME_JOINTS)
     arm: Arm = field(default=RV3SB)
+    loop_after_end: bool = False
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.cycle) and self.cycle > 0):
@@ -82,6 +92,74 @@ class SimConfig:
         q = np.asarray(self.initial_joints, dtype=float)
         if not np.all((q >= self.arm.q_min) & (q <= self.arm.q_max)):
             raise ValueError("initial_joints: outside the arm's joint ranges")
+
+
+@dataclass
+class Faults:
+    """Controller faults injected on request (all off by default).
+
+    ``lag``: the arm follows the commands this many cycles late (command monitor and encoders alike);
+    ``freeze``: the arm stops following, the replies go on without an alarm; ``drop_every``: every k-th reply
+    is not sent (0: none); ``late``: seconds each reply is held back before it is sent (UDP server only; the
+    in-process simulator treats a late reply as missing).
+    """
+
+    lag: int = 0
+    freeze: bool = False
+    drop_every: int = 0
+    late: float = 0.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.lag, bool) or not isinstance(self.lag, int) or not 0 <= self.lag <= 10000:
+            raise ValueError(f"lag: must be an integer number of cycles in 0..10000, got {self.lag!r}")
+        if not isinstance(self.freeze, bool):
+            raise ValueError(f"freeze: must be true or false, got {self.freeze!r}")
+        if isinstance(self.drop_every, bool) or not isinstance(self.drop_every, int) or self.drop_every < 0:
+            raise ValueError(f"drop_every: must be an integer >= 0 (0: none), got {self.drop_every!r}")
+        if not (isinstance(self.late, (int, float)) and math.isfinite(self.late) and 0 <= self.late <= 10):
+            raise ValueError(f"late: must be 0..10 s, got {self.late!r}")
+
+
+FAULT_NAMES = ("alarm", *(f.name for f in fields(Faults)))
+"""What :meth:`SimController.inject` and ``dmpd-melfa-sim --fault`` accept."""
+
+
+def parse_faults(spec: str) -> dict[str, object]:
+    """``"lag=10,drop_every=5,late=0.02,freeze,alarm=speed_exceed"`` -> inject() keywords; ValueError naming
+    the part that is wrong."""
+    out: dict[str, object] = {}
+    for part in filter(None, (p.strip() for p in spec.split(","))):
+        name, _, value = part.partition("=")
+        name = name.strip().replace("-", "_")
+        if name not in FAULT_NAMES:
+            raise ValueError(f"fault {name!r}: unknown (known: {', '.join(FAULT_NAMES)})")
+        try:
+            if name == "alarm":
+                out[name] = value or "speed_exceed"
+            elif name == "freeze":
+                out[name] = value.lower() not in ("0", "false", "no", "off") if value else True
+            elif name == "late":
+                out[name] = float(value)
+            else:
+                out[name] = int(value)
+        except ValueError:
+            raise ValueError(f"fault {name}: bad value {value!r}") from None
+    return out
+
+
+def check_faults(faults: dict[str, object], current: Faults | None = None) -> Faults:
+    """The :class:`Faults` that ``faults`` (inject keywords) make of ``current``; ValueError naming a bad
+    one. ``alarm`` is checked to be a code and left out."""
+    unknown = sorted(set(faults) - set(FAULT_NAMES))
+    if unknown:
+        raise ValueError(f"fault {unknown[0]!r}: unknown (known: {', '.join(FAULT_NAMES)})")
+    alarm = faults.get("alarm")
+    if alarm is not None and not (isinstance(alarm, str) and alarm):
+        raise ValueError(f"alarm: expected an alarm code, got {alarm!r}")
+    base = current if current is not None else Faults()
+    values = {f.name: getattr(base, f.name) for f in fields(Faults)}
+    values.update((k, v) for k, v in faults.items() if k != "alarm")
+    return Faults(**values)  # type: ignore[arg-type]
 
 
 def _wrap(angle: float) -> float:
@@ -107,6 +185,8 @@ class SimController:
         self.cycles = 0
         self.q = np.array(cfg.initial_joints, dtype=float)
         self.q_feedback = self.q.copy()
+        self.faults = Faults()
+        self._replies = 0
         self._restart()
 
     # ----------------------------------------------------------------------------------------- state
@@ -123,6 +203,8 @@ class SimController:
         self.ccount = 0
         self.missed_in_row = 0
         self.alarm: Alarm | None = None
+        self.executing = self.command.copy()  # the command the servos work on (lags it with faults.lag)
+        self._history: deque[np.ndarray] = deque()
 
     @property
     def received(self) -> np.ndarray:
@@ -141,10 +223,26 @@ class SimController:
         """Encoder pose (mm, rad)."""
         return forward(self.config.arm, self.q_feedback)
 
-    def reset(self) -> None:
-        """Clear a latched alarm (the operator's reset): a new NULL then starts a new session.
+    def inject(self, **faults: object) -> None:
+        """Inject faults (see :class:`Faults`; ``alarm=<code>`` latches that alarm now). Names not given keep
+        their value; ValueError naming a bad one, and then nothing changes."""
+        self.faults = check_faults(faults, self.faults)
+        alarm = faults.get("alarm")
+        log.warning("faults injected: %s%s", self.faults, f", alarm {alarm}" if alarm else "")
+        if alarm:
+            self._raise(str(alarm), "injected")
 
-        The arm stays where it stopped; the command, filter and counters restart from there.
+    def clear_faults(self) -> None:
+        """Back to a healthy controller (a latched alarm stays until reset)."""
+        self.faults = Faults()
+        self._history.clear()
+
+    def reset(self) -> None:
+        """Clear a latched alarm and start the program again (the operator's reset and start): a new NULL
+        then starts a new session.
+
+        The arm stays where it stopped; the command, filter and counters restart from there. Injected
+        faults stay (they are the controller's condition, not a state of the program).
         """
         if self.alarm is not None:
             log.info("alarm reset: %s", self.alarm)
@@ -164,8 +262,19 @@ class SimController:
         """Advance one control cycle towards the held command (filter, IK, checks, servo lag)."""
         self.cycles += 1
         arm = self.config.arm
+        if self.faults.freeze:
+            return  # the arm stands; nothing of it moves, nothing is reported
+        target = self.command
+        lag = self.faults.lag
+        if lag:
+            self._history.append(self.command.copy())
+            while len(self._history) > lag + 1:
+                self._history.popleft()
+            target = self._history[0]
+        elif self._history:
+            self._history.clear()
+        self.executing = target
         if self.alarm is None and self.moving:
-            target = self.command
             f = self.filtered.copy()
             k = self.k_filter
             for i in range(3):
@@ -257,14 +366,24 @@ class SimController:
         elif packet.command == Command.END:
             self.step()
             reply = self._reply(packet)
-            log.info("session ended by %s", sender)
             self.client = None
             self.moving = False
+            if self.config.loop_after_end:
+                log.info("session ended by %s; the program loops back to Mxt", sender)
+            else:
+                self.active = False
+                log.info("session ended by %s; Mxt returned, the program ended (restart it: reset)", sender)
             return reply
         elif packet.command != Command.NULL:
             log.warning("packet from %s has unknown command %d: treated as NULL", sender, packet.command)
         self.step()
-        return self._reply(packet)
+        reply = self._reply(packet)
+        self._replies += 1
+        k = self.faults.drop_every
+        if k and self._replies % k == 0:
+            log.debug("reply %d dropped (drop_every %d)", self._replies, k)
+            return None
+        return reply
 
     def _take_move(self, packet: Packet) -> None:
         pose = packet.dat
@@ -275,7 +394,7 @@ class SimController:
         if not self.moving:
             log.info("first MOVE: the arm follows the commands")
             self.moving = True
-        if self.alarm is not None:
+        if self.alarm is not None or self.faults.freeze:
             return
         target = np.array([pose.x, pose.y, pose.z, pose.a, pose.b, pose.c])
         if not np.all(np.isfinite(target)):
@@ -298,7 +417,7 @@ class SimController:
         if code == Monitor.NONE:
             return None
         if code in (Monitor.POSE, Monitor.FPOSE, Monitor.FB_POSE):
-            p = self.command if code == Monitor.POSE else self.filtered
+            p = self.executing if code == Monitor.POSE else self.filtered
             if code == Monitor.FB_POSE:
                 p = self.feedback_pose
             return Pose(*(float(v) for v in p), *self.extra, *self.flags)

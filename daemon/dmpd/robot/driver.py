@@ -2,8 +2,11 @@
 
 Session: NULL with the monitor types wanted (:data:`dmpd.robot.session.MONITORS`), the current pose from the
 reply, then one MOVE per cycle with an absolute pose (x, y, z from the caller; a, b, c, additional axes and
-structural flags held from the NULL reply), END on close. Each reply is awaited at most one cycle after its
-command was sent; ``lost_after`` consecutive missing replies is a lost link. A datagram that is short, long,
+structural flags held from the NULL reply), END on close. Each reply is awaited at most ``reply_wait`` of a
+cycle after its command was sent (so that a missing reply does not make the caller late for its next cycle);
+replies missing for ``lost_after`` seconds (from the first unanswered command) are a lost link. ``probe()``
+sends one NULL without waiting for anything (opening a closed session first): a session is re-established
+over as many cycles as it takes, one NULL per cycle, without blocking the caller's cycle. A datagram that is short, long,
 not a reply to our monitors or from another address is counted, logged and dropped: nothing the network
 delivers can crash the driver. Datagrams that arrive after a cycle's wait are drained before the next command
 (counted in ``dropped_stale``), so a late reply never answers the wrong command.
@@ -31,9 +34,12 @@ class MelfaDriver:
     """UDP client of a MELFA controller running ``Mxt 1,0,<filter ms>`` (or of ``dmpd-melfa-sim``).
 
     ``host``/``port``: the controller; ``cycle``: its control cycle in seconds (7.1 ms CR750-Q/CR800-Q,
-    3.5 ms CR800-R/D); ``lost_after``: consecutive missing replies = lost link; ``open_timeout``: seconds to
-    wait for the NULL reply; ``alarm_bit_top``: first output signal carrying the alarm number (None: not
-    read, see docs/melfa.md); ``local``: (address, port) to bind, port 0 = any.
+    3.5 ms CR800-R/D); ``lost_after``: seconds of missing replies that are a lost link; ``open_timeout``:
+    seconds ``open()`` waits for the NULL reply; ``alarm_bit_top``: first output signal carrying the alarm
+    number (None: not read, see docs/melfa.md); ``filter_ms``, ``servo_lag``: the controller's known delays
+    (the Mxt line's filter, the encoders' lag; see :class:`~dmpd.robot.state.Backend`), not sent anywhere:
+    the caller's model of a healthy arm; ``reply_wait``: fraction of a cycle a reply is awaited;
+    ``local``: (address, port) to bind, port 0 = any.
     """
 
     def __init__(
@@ -42,17 +48,22 @@ class MelfaDriver:
         port: int = 10000,
         *,
         cycle: float = 0.0071,
-        lost_after: int = 3,
+        lost_after: float = 0.05,
         open_timeout: float = 1.0,
         alarm_bit_top: int | None = None,
+        filter_ms: float = 10.0,
+        servo_lag: float = 0.02,
+        reply_wait: float = 0.8,
         local: tuple[str, int] = ("0.0.0.0", 0),
     ) -> None:
         if not isinstance(port, int) or not 0 < port < 65536:
             raise ValueError(f"port: must be 1..65535, got {port!r}")
         if not (isinstance(cycle, (int, float)) and 0 < cycle < 1):
             raise ValueError(f"cycle: must be a positive number of seconds below 1, got {cycle!r}")
-        if not isinstance(lost_after, int) or lost_after < 1:
-            raise ValueError(f"lost_after: must be an integer >= 1, got {lost_after!r}")
+        if isinstance(lost_after, bool) or not (isinstance(lost_after, (int, float)) and 0 < lost_after < 60):
+            raise ValueError(f"lost_after: must be a number of seconds in (0, 60), got {lost_after!r}")
+        if not (isinstance(reply_wait, (int, float)) and 0 < reply_wait <= 1):
+            raise ValueError(f"reply_wait: must be a fraction of a cycle in (0, 1], got {reply_wait!r}")
         if not open_timeout > 0:
             raise ValueError(f"open_timeout: must be > 0 s, got {open_timeout!r}")
         try:
@@ -61,7 +72,14 @@ class MelfaDriver:
             raise ValueError(f"host: cannot resolve {host!r}: {exc}") from None
         self.peer: tuple[str, int] = infos[0][4][:2]
         self.cycle = float(cycle)
-        self.lost_after = lost_after
+        self.lost_after = float(lost_after)
+        self.reply_wait = float(reply_wait)
+        if not (isinstance(filter_ms, (int, float)) and 0 <= filter_ms <= 1000):
+            raise ValueError(f"filter_ms: must be 0..1000 ms, got {filter_ms!r}")
+        if not (isinstance(servo_lag, (int, float)) and 0 <= servo_lag <= 1):
+            raise ValueError(f"servo_lag: must be 0..1 s, got {servo_lag!r}")
+        self.filter_ms = float(filter_ms)
+        self.servo_lag = float(servo_lag)
         self.open_timeout = float(open_timeout)
         self.alarm_bit_top = alarm_bit_top
         self.local = local
@@ -70,15 +88,29 @@ class MelfaDriver:
         self._buf = bytearray(_RECV_SIZE)
         self._view = memoryview(self._buf)
         self._deadline = 0.0
+        self._sent_at = 0.0
         self._awaiting = False
+        self._probing = False
         self.missed = 0
+        self._silent_since = 0.0  # send time of the first unanswered command of the current run
+        self._silent_until = 0.0  # end of the wait for the latest unanswered one
         self.dropped_foreign = 0
         self.dropped_malformed = 0
         self.dropped_stale = 0
 
     @property
+    def silent_for(self) -> float:
+        """Seconds from the first unanswered command of the current run of missing replies to the end of the
+        wait for the latest (0 while replies come)."""
+        return self._silent_until - self._silent_since if self.missed else 0.0
+
+    @property
     def link_lost(self) -> bool:
-        return self.missed >= self.lost_after
+        return self.missed > 0 and self.silent_for >= self.lost_after
+
+    @property
+    def is_open(self) -> bool:
+        return self._sock is not None
 
     @property
     def local_address(self) -> tuple[str, int] | None:
@@ -90,15 +122,7 @@ class MelfaDriver:
         """Bind, send NULL each cycle until the controller answers (``open_timeout``); hold its pose."""
         if self._sock is not None:
             raise RobotError("open: the session is already open")
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            sock.bind(self.local)
-        except OSError as exc:
-            sock.close()
-            raise RobotError(f"open: cannot bind {self.local}: {exc}") from exc
-        self._sock = sock
-        self._session = MxtSession(alarm_bit_top=self.alarm_bit_top)
-        self.missed = 0
+        self._bind()
         give_up = time.monotonic() + self.open_timeout
         try:
             while time.monotonic() < give_up:
@@ -116,21 +140,52 @@ class MelfaDriver:
             "(is the Mxt program running, the key switch on AUTOMATIC, the address right?)"
         )
 
+    def _bind(self) -> None:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.bind(self.local)
+        except OSError as exc:
+            sock.close()
+            raise RobotError(f"open: cannot bind {self.local}: {exc}") from exc
+        self._sock = sock
+        self._session = MxtSession(alarm_bit_top=self.alarm_bit_top)
+        self.missed = 0
+
+    def probe(self) -> None:
+        """One NULL, not waited for (``receive`` reads its reply, whose pose and orientation are then held);
+        binds a new socket first if the session is closed. Moves nothing."""
+        if self._sock is None:
+            self._bind()
+        self._send(self._session.null())
+        self._probing = True
+
     def send(self, position: ArrayLike) -> None:
         """One MOVE to x, y, z in metres (ValueError for a bad position, nothing sent)."""
-        if self._sock is None:
+        if self._sock is None or self._session.held is None:
             raise RobotError("send: the session is not open (call open() first)")
         self._send(self._session.move(position))
+        self._probing = False
 
     def receive(self) -> RobotState | None:
-        """The reply to the last command, awaited until one cycle after it was sent; None if missing."""
+        """The reply to the last command, awaited until ``reply_wait`` cycles after it was sent; None if
+        missing."""
         if not self._awaiting:
             return None
-        state = self._await_reply(self._session.parse)
+        sent_at = self._sent_at
+        state = self._await_reply(self._session.hold_from if self._probing else self._session.parse)
         if state is None:
+            was_lost = self.link_lost
+            if not self.missed:
+                self._silent_since = sent_at
             self.missed += 1
-            if self.missed == self.lost_after:
-                log.error("MXT link to %s:%d lost: %d replies missing", *self.peer, self.missed)
+            self._silent_until = time.monotonic()
+            if self.link_lost and not was_lost:
+                log.error(
+                    "MXT link to %s:%d lost: no reply for %.1f ms (%d commands)",
+                    *self.peer,
+                    1000 * self.silent_for,
+                    self.missed,
+                )
             return None
         self.missed = 0
         return state
@@ -168,7 +223,8 @@ class MelfaDriver:
             self._sock.sendto(data, self.peer)
         except OSError as exc:
             raise RobotError(f"send to {self.peer[0]}:{self.peer[1]} failed: {exc}") from exc
-        self._deadline = time.monotonic() + self.cycle
+        self._sent_at = time.monotonic()
+        self._deadline = self._sent_at + self.cycle * self.reply_wait
         self._awaiting = True
 
     def _is_candidate(self, size: int, sender: tuple) -> bool:

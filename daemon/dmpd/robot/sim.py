@@ -3,7 +3,8 @@
 Every packet goes through the MXT codec bytes exactly as over UDP, but the controller's clock advances one
 cycle per exchanged packet, so a test runs as fast as the model computes. ``skip(n)`` lets n cycles pass
 without a packet, as when the PC is late; ``disconnect()``/``reconnect()`` lose every packet meanwhile, as a
-pulled cable does.
+pulled cable does. Its time is the controller's: ``lost_after`` seconds are that many cycles of missing
+replies, and a reply the controller sends late (``Faults.late``) is a missing one.
 """
 
 from __future__ import annotations
@@ -25,14 +26,15 @@ _SENDER = "in-process"
 class InProcessSim:
     """Backend around a :class:`SimController`; options are :class:`SimConfig` fields or ``controller=``.
 
-    ``lost_after``: consecutive missing replies that make ``link_lost`` True.
+    ``lost_after``: seconds of consecutive missing replies that make ``link_lost`` True (counted in the
+    controller's cycles).
     """
 
     def __init__(
-        self, controller: SimController | None = None, *, lost_after: int = 3, **options: object
+        self, controller: SimController | None = None, *, lost_after: float = 0.05, **options: object
     ) -> None:
-        if not isinstance(lost_after, int) or lost_after < 1:
-            raise ValueError(f"lost_after: must be an integer >= 1, got {lost_after!r}")
+        if isinstance(lost_after, bool) or not (isinstance(lost_after, (int, float)) and 0 < lost_after < 60):
+            raise ValueError(f"lost_after: must be a number of seconds in (0, 60), got {lost_after!r}")
         if controller is not None and options:
             raise ValueError("InProcessSim: give either a controller or SimConfig options, not both")
         if controller is None:
@@ -42,24 +44,36 @@ class InProcessSim:
                 raise ValueError(f"InProcessSim options: {exc} (SimConfig fields or lost_after)") from None
         self.controller = controller
         self.cycle = self.controller.config.cycle
-        self.lost_after = lost_after
+        self.filter_ms = self.controller.config.filter_ms
+        self.servo_lag = self.controller.config.servo_lag
+        self.lost_after = float(lost_after)
         self.missed = 0
         self._session = MxtSession(alarm_bit_top=self.controller.config.alarm_bit_top)
         self._reply: bytes | None = None
         self._awaiting = False
+        self._probing = False
         self._open = False
         self.connected = True
 
     @property
+    def silent_for(self) -> float:
+        """Seconds (controller cycles) since the first of the current run of missing replies."""
+        return self.missed * self.cycle
+
+    @property
     def link_lost(self) -> bool:
-        return self.missed >= self.lost_after
+        return self.missed > 0 and self.silent_for >= self.lost_after * (1 - 1e-9)
+
+    @property
+    def is_open(self) -> bool:
+        return self._open
 
     def open(self) -> RobotState:
         """NULL through the codec; the reply's pose is held. RobotError if the controller does not answer."""
         if not self.connected:
             raise RobotError("open: no reply from the simulated controller (disconnected)")
         self._session = MxtSession(alarm_bit_top=self.controller.config.alarm_bit_top)
-        reply = self.controller.exchange(self._session.null(), _SENDER)
+        reply = self._exchange(self._session.null())
         if reply is None:
             raise RobotError("open: the simulated controller did not answer NULL (Mxt not running; reset it)")
         state = self._session.hold_from(reply)
@@ -68,13 +82,31 @@ class InProcessSim:
         self._awaiting = False
         return state
 
+    def probe(self) -> None:
+        """One NULL (opens a closed session without waiting; the reply, read by ``receive``, sets what is
+        held). Moves nothing."""
+        if not self._open:
+            self._session = MxtSession(alarm_bit_top=self.controller.config.alarm_bit_top)
+            self._open = True
+        self._transmit(self._session.null())
+        self._probing = True
+
     def send(self, position: ArrayLike) -> None:
         """One MOVE (metres) exchanged with the controller: one cycle of its clock."""
-        if not self._open:
+        if not self._open or self._session.held is None:
             raise RobotError("send: the session is not open (call open() first)")
-        data = self._session.move(position)
+        self._transmit(self._session.move(position))
+        self._probing = False
+
+    def _exchange(self, data: bytes) -> bytes | None:
+        reply = self.controller.exchange(data, _SENDER)
+        if reply is not None and self.controller.faults.late > 0:
+            return None  # sent after the PC stopped waiting for it: a missing reply
+        return reply
+
+    def _transmit(self, data: bytes) -> None:
         if self.connected:
-            self._reply = self.controller.exchange(data, _SENDER)
+            self._reply = self._exchange(data)
         else:
             self.controller.miss()  # the packet is lost on the way: the controller's cycle passes without it
             self._reply = None
@@ -90,8 +122,8 @@ class InProcessSim:
             self.missed += 1
             return None
         try:
-            state = self._session.parse(reply)
-        except codec.CodecError as exc:
+            state = self._session.hold_from(reply) if self._probing else self._session.parse(reply)
+        except (codec.CodecError, RobotError) as exc:
             self.missed += 1
             log.warning("dropped a reply: %s", exc)
             return None
@@ -119,6 +151,7 @@ class InProcessSim:
         if not self._open:
             return
         self._open = False
+        self._awaiting = False
         if self.connected:
             self.controller.exchange(self._session.end(), _SENDER)
 

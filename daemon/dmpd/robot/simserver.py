@@ -7,15 +7,23 @@ and advances the model one cycle with the command held; more than ``timeout_cycl
 line (comm_timeout alarm, no more replies until reset).
 
 Alarms latch until reset: ``SimServer.reset()`` in-process, or ``kill -USR1 <pid>`` for the program (no
-packet can reset a controller alarm, as on the real one where the operator resets it on the pendant).
+packet can reset a controller alarm, as on the real one where the operator resets it on the pendant). The
+reset also starts the program again: as on a real controller, END ends ``Mxt`` and the program, and nothing
+is answered until then (``--loop``: the program loops back to ``Mxt`` after END instead).
+
+Faults (:class:`dmpd.robot.controller.Faults`, and an alarm) are injected with ``SimServer.inject(...)``, or
+for the program with ``--fault SPEC`` (from the start) and ``--fault-on-usr2 SPEC`` (on ``kill -USR2``);
+``SPEC`` is e.g. ``lag=10``, ``freeze``, ``drop_every=5``, ``late=0.02``, ``alarm=speed_exceed``.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import heapq
 import logging
 import math
+import queue
 import select
 import signal
 import socket
@@ -24,7 +32,7 @@ import threading
 import time
 from collections.abc import Sequence
 
-from .controller import DEFAULT_ALARM_BIT_TOP, SimConfig, SimController
+from .controller import DEFAULT_ALARM_BIT_TOP, SimConfig, SimController, check_faults, parse_faults
 
 log = logging.getLogger("dmpd.robot.sim")
 
@@ -64,8 +72,9 @@ class SimServer:
         self._wake_w.setblocking(False)
         self._running = False
         self._thread: threading.Thread | None = None
-        self._reset_requested = False
-        self._reset_done = threading.Event()
+        self._requests: queue.SimpleQueue[tuple[object, threading.Event]] = queue.SimpleQueue()
+        self._late: list[tuple[float, int, bytes, tuple]] = []  # (due, seq, reply, address), a heap
+        self._late_seq = 0
 
     @property
     def address(self) -> tuple[str, int]:
@@ -100,13 +109,27 @@ class SimServer:
             thread.join()
             self._close()
 
-    def reset(self, *, wait: bool = True) -> None:
-        """Clear a latched alarm (the operator's reset). Safe from a signal handler with ``wait=False``."""
-        self._reset_done.clear()
-        self._reset_requested = True
+    def _call(self, fn: object, wait: bool) -> None:
+        """Run ``fn()`` in the serving thread (the controller is not shared between threads)."""
+        done = threading.Event()
+        self._requests.put((fn, done))
         self._wake()
         if wait and self._running and threading.current_thread() is not self._thread:
-            self._reset_done.wait()
+            done.wait()
+
+    def reset(self, *, wait: bool = True) -> None:
+        """Clear a latched alarm and start the program again (the operator's reset and start). Safe from a
+        signal handler with ``wait=False``."""
+        self._call(self.controller.reset, wait)
+
+    def inject(self, *, wait: bool = True, **faults: object) -> None:
+        """Inject faults (:meth:`SimController.inject`; ValueError naming a bad one, checked here first)."""
+        check_faults(faults)  # in the caller's thread, where an error belongs
+        self._call(lambda: self.controller.inject(**faults), wait)
+
+    def clear_faults(self, *, wait: bool = True) -> None:
+        """Back to a healthy controller (a latched alarm stays until reset)."""
+        self._call(self.controller.clear_faults, wait)
 
     def __enter__(self) -> SimServer:
         return self.start()
@@ -144,25 +167,33 @@ class SimServer:
         deadline: float | None = None  # end of the cycle in which the moving client's packet is due
         sock, wake = self._sock, self._wake_r
         buf = bytearray(_RECV_SIZE)
+        late = self._late
         while self._running:
             timeout = None if deadline is None else max(0.0, deadline + slack - time.monotonic())
+            if late:
+                due = max(0.0, late[0][0] - time.monotonic())
+                timeout = due if timeout is None else min(timeout, due)
             readable, _, _ = select.select((sock, wake), (), (), timeout)
+            while late and late[0][0] <= time.monotonic():
+                _, _, reply, sender = heapq.heappop(late)
+                self._send(reply, sender)
             if wake in readable:
                 wake.recv(64)
-                if self._reset_requested:
-                    self._reset_requested = False
-                    ctl.reset()
-                    deadline = None
-                    self._reset_done.set()
+                while not self._requests.empty():
+                    fn, done = self._requests.get()
+                    fn()  # type: ignore[operator]
+                    if not ctl.moving:
+                        deadline = None
+                    done.set()
                 continue
             if sock in readable:
                 size, sender = sock.recvfrom_into(buf, _RECV_SIZE)
                 reply = ctl.exchange(memoryview(buf)[:size], sender)
-                if reply is not None:
-                    try:
-                        sock.sendto(reply, sender)
-                    except OSError as exc:
-                        log.warning("reply to %s not sent: %s", sender, exc)
+                if reply is not None and ctl.faults.late > 0:
+                    self._late_seq += 1
+                    heapq.heappush(late, (time.monotonic() + ctl.faults.late, self._late_seq, reply, sender))
+                elif reply is not None:
+                    self._send(reply, sender)
                 if ctl.moving and sender == ctl.client:
                     deadline = time.monotonic() + cycle
                 elif not ctl.moving:
@@ -171,6 +202,22 @@ class SimServer:
             if deadline is not None and time.monotonic() >= deadline + slack:
                 ctl.miss()
                 deadline = deadline + cycle if (ctl.moving and ctl.active) else None
+
+
+    def _send(self, reply: bytes, sender: tuple) -> None:
+        try:
+            self._sock.sendto(reply, sender)
+        except OSError as exc:
+            log.warning("reply to %s not sent: %s", sender, exc)
+
+
+def _faults(text: str) -> dict[str, object]:
+    try:
+        faults = parse_faults(text)
+        check_faults(faults)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return faults
 
 
 def _joints(text: str) -> tuple[float, ...]:
@@ -188,8 +235,11 @@ def _parser() -> argparse.ArgumentParser:
         prog="dmpd-melfa-sim",
         description=(
             "Simulated MELFA controller (RV-3SB running 'Mxt 1,0,<filter ms>') over MXT real-time UDP. "
-            "Serves the first client; END releases it. Alarms (speed exceed, out of reach, joint range, "
-            "communication timeout) latch until reset: send SIGUSR1 (kill -USR1 <pid>)."
+            "Serves the first client. As a real Mxt program, it ends on END and answers nothing until "
+            "restarted: send SIGUSR1 (kill -USR1 <pid>), which also resets a latched alarm (speed exceed, "
+            "out of reach, joint range, communication timeout); --loop loops back to Mxt after END instead. "
+            "Faults for testing: --fault SPEC, --fault-on-usr2 SPEC with SPEC e.g. lag=10 (cycles the arm "
+            "follows late), freeze, drop_every=5, late=0.02 (s), alarm=speed_exceed; comma-separated."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -226,6 +276,13 @@ def _parser() -> argparse.ArgumentParser:
         metavar="J1,...,J6",
         help="start joints in degrees (default 0,0,90,0,90,0)",
     )
+    ap.add_argument(
+        "--loop", action="store_true", help="after END the program loops back to Mxt (no restart needed)"
+    )
+    ap.add_argument("--fault", type=_faults, default=None, metavar="SPEC", help="faults injected at start")
+    ap.add_argument(
+        "--fault-on-usr2", type=_faults, default=None, metavar="SPEC", help="faults injected on SIGUSR2"
+    )
     ap.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return ap
 
@@ -243,6 +300,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "timeout_cycles": args.timeout_cycles,
         "speed_margin": args.speed_margin,
         "alarm_bit_top": args.alarm_bit_top,
+        "loop_after_end": args.loop,
     }
     if args.initial_joints is not None:
         options["initial_joints"] = args.initial_joints
@@ -251,6 +309,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         print(f"dmpd-melfa-sim: {exc}", file=sys.stderr)
         return 2
+    if args.fault:
+        server.controller.inject(**args.fault)
     print(f"dmpd-melfa-sim listening on {server.host}:{server.port}", flush=True)
 
     def _stop(signum: int, frame: object) -> None:
@@ -262,6 +322,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGUSR1, _reset)
+    if args.fault_on_usr2:
+        usr2 = args.fault_on_usr2
+
+        def _inject(signum: int, frame: object) -> None:
+            server._call(lambda: server.controller.inject(**usr2), wait=False)
+
+        signal.signal(signal.SIGUSR2, _inject)
     server.run()
     server.stop()
     return 0

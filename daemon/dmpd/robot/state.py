@@ -73,18 +73,34 @@ class Backend(Protocol):
     """What the generator drives: the MELFA UDP driver or the simulated controller, interchangeably.
 
     ``open()`` starts the session (MXT NULL) and returns the current state; ``send(position)`` sends one MOVE
-    with an absolute x, y, z in metres (orientation held from ``open()``); ``receive()`` returns the reply to
-    the last send, awaited at most one cycle, or None; ``link_lost`` is True after ``lost_after``
-    consecutive missing replies; ``close()`` ends the session (END) and is idempotent.
+    with an absolute x, y, z in metres (orientation held from ``open()``); ``probe()`` sends one NULL without
+    waiting (opening a closed session first; its reply sets what is held), so a session is re-established
+    one NULL per cycle; ``receive()`` returns the reply to the last send or probe, awaited at most one cycle,
+    or None; ``link_lost`` is True once replies have been missing for ``lost_after`` seconds
+    (``silent_for``); ``close()`` ends the session (END) and is idempotent.
+
+    ``filter_ms`` and ``servo_lag`` are what the controller is known to do to the commands (the Mxt filter's
+    time constant, the encoders' first-order lag behind the filtered command): the generator's model of a
+    healthy arm, against which the replies are compared.
     """
 
     cycle: float
-    lost_after: int
+    lost_after: float
+    filter_ms: float
+    servo_lag: float
 
     @property
     def link_lost(self) -> bool: ...
 
+    @property
+    def silent_for(self) -> float: ...
+
+    @property
+    def is_open(self) -> bool: ...
+
     def open(self) -> RobotState: ...
+
+    def probe(self) -> None: ...
 
     def send(self, position: ArrayLike) -> None: ...
 

@@ -1,0 +1,116 @@
+"""What a healthy arm does with the commands, and how far the controller's replies are from it (pure, no I/O).
+
+The controller does not execute a command at once: its Mxt filter (first order, time constant T_f) smooths
+the commands and the servos follow the filtered command with a lag (first order, time constant T_s). The
+model runs the same two filters on the positions sent, per control cycle dt:
+
+    f_k = f_{k-1} + k_f (c_k - f_{k-1}),   k_f = 1 - exp(-dt / T_f)   (1 for T_f = 0)
+    p_k = p_{k-1} + k_s (f_k - p_{k-1}),   k_s = 1 - exp(-dt / T_s)   (1 for T_s = 0)
+
+p_k is where the encoders of a healthy arm are after the cycle of c_k. Each reply is compared with it:
+
+* the command monitor (the command the controller works on) with c_k: ``|pose - c_k|``;
+* the encoder pose with p_k: ``|feedback - p_k|``; ``lag = p_k - feedback`` is how far the arm is behind a
+  healthy one (the healthy filter delay is compensated: a healthy arm has lag ~0 however fast it moves).
+
+The divergence is the larger of the two. Beyond ``tolerance`` for longer than ``hold_time`` it is a fault
+(:attr:`FeedbackModel.diverged`); :meth:`FeedbackModel.describe` names what diverged and by how much.
+Everything is plain floats in preallocated lists: the comparison runs in the generator's hot cycle.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+
+def _gain(dt: float, time_constant: float) -> float:
+    return 1.0 if time_constant <= 0.0 else 1.0 - math.exp(-dt / time_constant)
+
+
+class FeedbackModel:
+    """The healthy-arm model and the divergence check (see the module docstring).
+
+    ``dt``: control cycle, s; ``filter_ms``: the Mxt filter time constant, ms; ``servo_lag``: the encoders'
+    time constant, s; ``tolerance``: m; ``hold_time``: s beyond the tolerance before :attr:`diverged`.
+    """
+
+    def __init__(self, dt: float, filter_ms: float, servo_lag: float, tolerance: float, hold_time: float):
+        self.dt = dt
+        self.k_filter = _gain(dt, filter_ms / 1000.0)
+        self.k_servo = _gain(dt, servo_lag)
+        self.tolerance = tolerance
+        self.hold_cycles = max(1, math.ceil(hold_time / dt - 1e-9))
+        self.filtered = [0.0, 0.0, 0.0]
+        self.expected = [0.0, 0.0, 0.0]
+        self.lag = [0.0, 0.0, 0.0]
+        self.command_error = 0.0  # |command monitor - command sent|, m
+        self.feedback_error = 0.0  # |encoders - healthy encoders|, m
+        self.divergence = 0.0
+        self.peak = 0.0  # largest divergence of the current excursion beyond the tolerance
+        self.over = 0  # consecutive compared cycles beyond the tolerance
+        self.held = [0.0, 0.0, 0.0]  # the command of the last cycle (held by the controller while we are late)
+
+    def reset(self, position: Sequence[float], filtered: Sequence[float] | None = None) -> None:
+        """The arm at rest at ``position`` (or with its filter at ``filtered``): no lag, no divergence."""
+        f = position if filtered is None else filtered
+        for i in range(3):
+            self.filtered[i] = float(f[i])
+            self.expected[i] = float(position[i])
+            self.held[i] = float(f[i])
+            self.lag[i] = 0.0
+        self.command_error = self.feedback_error = self.divergence = self.peak = 0.0
+        self.over = 0
+
+    def command(self, c: Sequence[float], late_cycles: int = 0) -> None:
+        """Advance the model by the cycle of command ``c`` (after ``late_cycles`` cycles the controller spent
+        on the previous command because the PC was late)."""
+        f, p, held = self.filtered, self.expected, self.held
+        kf, ks = self.k_filter, self.k_servo
+        for _ in range(late_cycles):
+            for i in range(3):
+                f[i] += kf * (held[i] - f[i])
+                p[i] += ks * (f[i] - p[i])
+        for i in range(3):
+            ci = c[i]
+            f[i] += kf * (ci - f[i])
+            p[i] += ks * (f[i] - p[i])
+            held[i] = ci
+
+    def compare(self, sent: Sequence[float], pose: Sequence[float], feedback: Sequence[float]) -> bool:
+        """Compare one reply (command monitor ``pose``, encoder ``feedback``, m) with the model after the
+        cycle of ``sent``; True when the divergence has been beyond the tolerance for ``hold_time``."""
+        p, lag = self.expected, self.lag
+        dc = df = 0.0
+        for i in range(3):
+            d = pose[i] - sent[i]
+            dc += d * d
+            e = p[i] - feedback[i]
+            lag[i] = e
+            df += e * e
+        self.command_error = dc = math.sqrt(dc)
+        self.feedback_error = df = math.sqrt(df)
+        self.divergence = d = dc if dc > df else df
+        if d > self.tolerance:
+            self.over += 1
+            if d > self.peak:
+                self.peak = d
+        else:
+            self.over = 0
+            self.peak = 0.0
+        return self.over >= self.hold_cycles
+
+    @property
+    def diverged(self) -> bool:
+        return self.over >= self.hold_cycles
+
+    def describe(self) -> str:
+        """Why it diverged, in millimetres and seconds."""
+        which = "command monitor" if self.command_error >= self.feedback_error else "encoders"
+        return (
+            f"the arm does not follow the commands: its {which} are {1000 * self.divergence:.1f} mm from "
+            f"where a healthy arm would be (command monitor {1000 * self.command_error:.1f} mm off the command, "
+            f"encoders {1000 * self.feedback_error:.1f} mm off the model; at most "
+            f"{1000 * self.peak:.1f} mm) for {self.over * self.dt:.3f} s, tolerance "
+            f"{1000 * self.tolerance:.1f} mm"
+        )
