@@ -61,9 +61,13 @@ def test_a_lost_controller_is_a_fault_until_acknowledged(tmp_path: Path) -> None
             assert ok and st["mode"] == "FAULT" and st["link"] is False
             ok, err = d.get("dmp/play", {"motion": "wave"})
             assert not ok and "FAULT" in err["error"] and "dmpctl ack" in err["error"]
+            # the generator stops blind and ENDs the session; a controller started before that END would
+            # take the END as its own (a real Mxt program ends on it), so the operator restarts it after
+            while "blind stop done" not in (e := events.get(timeout=20)).get("message", ""):
+                pass
             with controller(udp_port):
                 ok, r = d.get("dmp/ack")
-                assert ok and r["acknowledged"] and "link" in r["fault"]
+                assert ok and r["acknowledged"] and "link" in r["fault"], r
                 while "IDLE" not in (e := events.get(timeout=20)).get("message", ""):
                     pass
                 ok, r = d.get("dmp/play", {"motion": "wave", "tau": 1.0})

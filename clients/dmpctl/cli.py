@@ -211,6 +211,7 @@ def _status_text(st: dict[str, Any]) -> str:
         f"position  {_fmt_vec(st.get('x'))}  goal {_fmt_vec(st.get('goal'))}",
         f"robot     {st['robot']['backend']} {st['robot']['host']}:{st['robot']['port']}"
         f"  link {st.get('link')}  cycle {1000 * st['robot']['cycle']:.1f} ms",
+        _arm_text(st["robot"]),
         f"generator {'healthy' if gen.get('healthy') else 'NOT healthy'}  restarts {gen.get('restarts')}"
         + (f"  ({gen['error']})" if gen.get("error") else ""),
         f"library   {st['store']['motions']} motions in {st['store']['path']}",
@@ -218,6 +219,23 @@ def _status_text(st: dict[str, Any]) -> str:
     if st.get("fault"):
         lines.append(f"FAULT     {st['fault']}  (fix it, then `dmpctl ack`)")
     return "\n".join(lines)
+
+
+def _arm_text(robot: dict[str, Any]) -> str:
+    """What the controller last reported: encoder pose, joints, TCount, and how far it is from a healthy arm."""
+    if robot.get("feedback_pose") is None:
+        return "arm       no reply from the controller yet"
+    joints = robot.get("joints") or []
+    deg = "[" + ", ".join(f"{math.degrees(q):.1f}" for q in joints) + "]"
+    text = (
+        f"arm       encoders {_fmt_vec(robot['feedback_pose'][:3])} m  joints {deg} deg  "
+        f"TCount {robot.get('tcount')}\n"
+        f"          divergence {1000 * (robot.get('divergence') or 0.0):.2f} mm  "
+        f"lag {1000 * (robot.get('lag') or 0.0):.2f} mm  replies missed {robot.get('replies_missed')}"
+    )
+    if robot.get("alarm"):
+        text += f"\n          ALARM {robot['alarm']}"
+    return text
 
 
 def _list_text(entries: list[dict[str, Any]]) -> str:
@@ -315,12 +333,9 @@ def run(args: argparse.Namespace) -> int:
             r = c.stop()
             _print(args, r, "stopping; the arm holds when at rest")
         elif cmd == "ack":
-            r = c.ack()
-            _print(
-                args,
-                r,
-                f"acknowledged{': ' + str(r['fault']) if r.get('fault') else ' (there was no fault)'}",
-            )
+            r = c.ack()  # an error reply (still FAULT, with the reason) raises: exit 1
+            cleared = f": {r['fault']}" if r.get("fault") else " (there was no fault)"
+            _print(args, r, f"acknowledged{cleared}; mode {r.get('mode')}")
         elif cmd == "obstacles":
             c.obstacles(args.points)
             _print(

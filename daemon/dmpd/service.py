@@ -76,6 +76,8 @@ RESTART_BACKOFF = (0.2, 0.5, 1.0, 2.0, 5.0)
 FIRST_START_WAIT = 20.0
 """Seconds READY=1 waits for the generator's first start (spawn, imports, robot session)."""
 PLAY_ACCEPT_WAIT = 1.0
+ACK_MARGIN = 2.0
+"""Seconds an ack waits for the generator's answer beyond the robot's ``open_timeout``."""
 """Seconds a play waits for the generator to confirm the run (status) or refuse it before replying."""
 GENERATOR_STABLE = 30.0
 """A generator that ran this long resets the restart backoff."""
@@ -164,6 +166,7 @@ class Daemon:
         self._state: dict[str, Any] = {}
         self._live_seconds = config.teach.seconds  # of the teach running (one at a time)
         self._pending_plays: dict[str, asyncio.Future[dict[str, Any]]] = {}
+        self._pending_acks: dict[str, asyncio.Future[dict[str, Any]]] = {}
 
     # -- lifecycle -----------------------------------------------------------------------------------------
     def request_stop(self) -> None:
@@ -376,6 +379,7 @@ class Daemon:
                 "host": cfg.robot.host,
                 "port": cfg.robot.port,
                 "cycle": cfg.robot.cycle,
+                **(st.get("arm") or {}),
             },
             "limits": dataclasses.asdict(cfg.limits),
             "workspace": dataclasses.asdict(cfg.workspace),
@@ -436,11 +440,35 @@ class Daemon:
         return {"stopping": True, "mode": self._gp_status.get("mode")}
 
     async def _on_ack(self, query: zenoh.Query) -> dict[str, Any]:
-        gp = self._require_generator(self.keys.ack)
+        """Acknowledge a fault; the reply is the outcome: the mode after it, or an error with the reason the
+        fault remains (the generator asks the robot first, see docs/generator.md)."""
+        key = self.keys.ack
+        gp = self._require_generator(key)
         had = self._gp_status.get("fault")
-        gp.acknowledge()
-        self._event("info", "daemon", "fault acknowledged" if had else "acknowledge: there was no fault")
-        return {"acknowledged": True, "fault": had}
+        ack_id = uuid.uuid4().hex[:12]
+        answer: asyncio.Future[dict[str, Any]] = self._loop.create_future()
+        self._pending_acks[ack_id] = answer
+        try:
+            gp.acknowledge(ack_id)
+            outcome = await asyncio.wait_for(
+                asyncio.shield(answer), self.config.robot.open_timeout + ACK_MARGIN
+            )
+        except asyncio.TimeoutError:
+            raise RequestError(f"{key}: the generator did not answer the acknowledgement") from None
+        finally:
+            del self._pending_acks[ack_id]
+        if not outcome.get("ok"):
+            reason = outcome.get("reason")
+            self._event("error", "daemon", f"acknowledge: still FAULT ({reason})", fault=reason)
+            raise RequestError(f"{key}: still FAULT: {reason}")
+        cleared = outcome.get("cleared")
+        mode = outcome.get("mode")
+        self._event(
+            "info",
+            "daemon",
+            f"fault acknowledged, now {mode}" if cleared else f"acknowledge: there was no fault ({mode})",
+        )
+        return {"acknowledged": True, "fault": cleared, "mode": mode}
 
     async def _on_motions_get(self, query: zenoh.Query) -> None:
         selector = str(query.key_expr)
@@ -741,7 +769,7 @@ class Daemon:
                     restarts=self._gp_restarts,
                 )
                 self._set_status("generator died; restarting")
-                for fut in self._pending_plays.values():
+                for fut in [*self._pending_plays.values(), *self._pending_acks.values()]:
                     if not fut.done():
                         fut.set_exception(RequestError(f"the generator died (exit code {code})"))
                 if time.monotonic() - self._gp_started_at > GENERATOR_STABLE:
@@ -793,15 +821,23 @@ class Daemon:
                 fut.set_result(m)
             self._set_status(self._idle_status())
         elif op == "finished":
+            fault = m.get("fault")
+            how = f"ended by FAULT: {fault}" if fault else ("stopped" if m.get("stopped") else "finished")
+            extra = {"fault": fault} if fault else {}
             self._event(
-                "info",
+                "error" if fault else "info",
                 "generator",
-                f"run {run_id} {'stopped' if m.get('stopped') else 'finished'}",
+                f"run {run_id} {how}",
                 run_id=run_id,
                 final_error=m.get("final_error"),
                 stopped=bool(m.get("stopped")),
                 finished=True,
+                **extra,
             )
+        elif op == "acked":
+            fut = self._pending_acks.get(str(m.get("id")))
+            if fut is not None and not fut.done():
+                fut.set_result(m)
         elif op == "rejected":
             fut = self._pending_plays.get(run_id) if run_id else None
             if fut is not None and not fut.done():
@@ -813,7 +849,7 @@ class Daemon:
                 )
                 fut.set_exception(RequestError(f"{self.keys.play}: the generator refused: {reason}{hint}"))
         elif op == "fault":
-            self._gp_status = {**self._gp_status, "mode": "FAULT", "fault": m.get("reason")}
+            self._gp_status = {**self._gp_status, "mode": "FAULT", "fault": m.get("reason"), "link": False}
             self._set_status(self._idle_status())
         elif op == "ready":
             self._gp_status.setdefault("mode", "IDLE")

@@ -170,8 +170,10 @@ class GeneratorProcess:
     def stop(self) -> None:
         self._send({"op": "stop"})
 
-    def acknowledge(self) -> None:
-        self._send({"op": "ack"})
+    def acknowledge(self, ack_id: str | None = None) -> None:
+        """Ask for a fault to be cleared; the outcome comes back as ``{"op": "acked", "id": ack_id, "ok",
+        "mode", "cleared" | "reason"}`` once the robot answered (or did not, within robot.open_timeout)."""
+        self._send({"op": "ack", "id": ack_id})
 
     def _keep(self, msg: dict[str, Any]) -> None:
         if msg.get("op") == "status":
