@@ -106,9 +106,9 @@ class FeedbackModel:
 
     def describe(self) -> str:
         """Why it diverged, in millimetres and seconds."""
-        which = "command monitor" if self.command_error >= self.feedback_error else "encoders"
+        which = "command monitor is" if self.command_error >= self.feedback_error else "encoders are"
         return (
-            f"the arm does not follow the commands: its {which} are {1000 * self.divergence:.1f} mm from "
+            f"the arm does not follow the commands: its {which} {1000 * self.divergence:.1f} mm from "
             f"where a healthy arm would be (command monitor {1000 * self.command_error:.1f} mm off the command, "
             f"encoders {1000 * self.feedback_error:.1f} mm off the model; at most "
             f"{1000 * self.peak:.1f} mm) for {self.over * self.dt:.3f} s, tolerance "
