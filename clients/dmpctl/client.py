@@ -230,7 +230,8 @@ class Client:
                     if e.get("level") == "error" and (
                         "fault" in e or "died" in str(e.get("message")) or e.get("run_id") == run_id
                     ):
-                        raise DmpdError(f"run {run_id}: {e.get('message')}")
+                        message = str(e.get("message"))
+                        raise DmpdError(message if message.startswith(f"run {run_id}") else f"run {run_id}: {message}")
                     if e.get("run_id") == run_id and (e.get("finished") or e.get("mode") in END_MODES):
                         return reply, e
                 raise DmpdError(f"run {run_id}: not finished after {timeout:g} s")

@@ -179,6 +179,7 @@ class GeneratorLoop:
         self.replies_missed = 0
         self._blind_stop = False  # FAULT after a lost link: the stop ramp goes out unanswered, then END
         self._ack: tuple[Any, int] | None = None  # (id, deadline ns) of an acknowledgement being answered
+        self._fault_cause: str | None = None  # what made the FAULT (self.fault may say an ack failed since)
         self._arrival_cycles = 0
         self._fb_step = math.inf  # encoder movement of the last reply, m
         self._fb_last = [0.0, 0.0, 0.0]
@@ -213,6 +214,7 @@ class GeneratorLoop:
         self._set_mode(Mode.IDLE)
         self._next_deadline = self.clock.now_ns() + self._dt_ns
         self._emit({"op": "ready", "pose": [float(v) for v in state.pose]})
+        self._emit_status()  # what the arm reported, at once (not a status period later)
         if state.alarm is not None:  # open, but nothing may move until the alarm is reset and acknowledged
             self._enter_fault(f"controller alarm {state.alarm}")
         return state
@@ -250,7 +252,7 @@ class GeneratorLoop:
         """After an error in the loop: FAULT, a blind jerk-limited stop to rest (no reply is relied on, no
         other part of the cycle runs), then END. Never raises; the session is closed whatever happens."""
         try:
-            self.fault = reason
+            self.fault = self._fault_cause = reason
             self._emit({"op": "fault", "reason": reason})
             self.publish_event("error", f"FAULT: {reason}", fault=reason)
         except Exception:
@@ -492,7 +494,6 @@ class GeneratorLoop:
     def _answer_ack(self, reply: RobotState | None) -> None:
         assert self._ack is not None
         ack_id, deadline = self._ack
-        cleared = self.fault
         if reply is None:
             if self.clock.now_ns() < deadline:
                 return  # keep knocking, one NULL per cycle
@@ -505,6 +506,7 @@ class GeneratorLoop:
         if reply.alarm is not None:
             self._refault(f"acknowledged, but the controller still reports {reply.alarm}", ack_id)
             return
+        cleared = self._fault_cause
         self.limiter.reset(reply.feedback_pose[:3])
         self.feedback.reset(reply.feedback_pose[:3], reply.filtered_pose[:3])
         self.fault = None
@@ -682,7 +684,7 @@ class GeneratorLoop:
 
     def _enter_fault(self, reason: str, blind_stop: bool = False) -> None:
         self._finished(stopped=True, fault=reason)
-        self.fault = reason
+        self.fault = self._fault_cause = reason
         self.queued = None
         self.integ = None
         self._blind_stop = blind_stop and self.backend.is_open
