@@ -80,6 +80,11 @@ class SimServer:
     def address(self) -> tuple[str, int]:
         return (self.host, self.port)
 
+    @property
+    def pending_late(self) -> int:
+        """Replies held back by the ``late`` fault, not sent yet."""
+        return len(self._late)
+
     def start(self) -> SimServer:
         """Serve in a background thread; returns once the socket is listening."""
         if self._thread is not None:
