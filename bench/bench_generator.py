@@ -202,9 +202,9 @@ def _compute_back_to_back(motion: dict, cycles: int) -> list[list]:
     while loop.mode.value != "PLAYING":
         loop.cycle()
     loop.stats = CycleStats(keep=cycles)
-    parts: dict[str, list[int]] = {"DMP step": [], "limiter (follow)": []}
+    parts: dict[str, list[int]] = {"DMP step": [], "limiter (follow)": [], "feedback (reply vs model)": []}
     integ, lim = loop.integ, loop.limiter
-    step, follow = integ.step, lim.follow
+    step, follow, feedback = integ.step, lim.follow, loop._feedback
 
     def timed(name: str, fn: Any) -> Any:
         def call(*args: Any) -> Any:
@@ -217,6 +217,7 @@ def _compute_back_to_back(motion: dict, cycles: int) -> list[list]:
 
     integ.step = timed("DMP step", step)
     lim.follow = timed("limiter (follow)", follow)
+    loop._feedback = timed("feedback (reply vs model)", feedback)  # type: ignore[method-assign]
     for k in range(cycles):
         if k % 15 == 0:
             loop.apply_put("goal", str(GOALS[(k // 15) % 2]).encode())
