@@ -59,7 +59,9 @@ class UdpRig:
         self.backend = make_backend(self.config.robot)
         self.messages: list[dict[str, Any]] = []
         self.clock = clock if clock is not None else VirtualClock()
-        self.loop = GeneratorLoop(self.config, self.backend, session, self.clock, on_message=self.messages.append)
+        self.loop = GeneratorLoop(
+            self.config, self.backend, session, self.clock, on_message=self.messages.append
+        )
         self.loop.open()
 
     @property

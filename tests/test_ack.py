@@ -51,7 +51,9 @@ def test_ack_while_the_controller_still_alarms_answers_with_the_reason(motion) -
         rig.loop.acknowledge("a1")
         rig.run_until(lambda: _acked(rig), limit=5)
         (acked,) = _acked(rig)
-        assert not acked["ok"] and acked["mode"] == "FAULT" and "still reports speed_exceed" in acked["reason"]
+        assert (
+            not acked["ok"] and acked["mode"] == "FAULT" and "still reports speed_exceed" in acked["reason"]
+        )
         assert rig.loop.mode == Mode.FAULT and rig.loop.fault == acked["reason"]
         rig.server.reset()  # the operator resets the alarm and starts the program again
         rig.loop.acknowledge("a2")
@@ -80,9 +82,9 @@ def test_ack_reopens_a_closed_session_one_null_per_cycle_publishing_state(motion
         for _ in range(60):  # nobody answers yet: the loop cycles on, one NULL each cycle
             rig.loop.cycle()
         assert not _acked(rig) and rig.loop.cycle_index == before + 60
-        while not (s := states.get(timeout=10))["mode"] == "FAULT":
+        while (s := states.get(timeout=10))["mode"] != "FAULT":
             pass
-        while not (s := states.get(timeout=10))["mode"] == "FAULT" or s["t"] * 1e9 < rig.clock.now_ns() - 3e8:
+        while (s := states.get(timeout=10))["mode"] != "FAULT" or s["t"] * 1e9 < rig.clock.now_ns() - 3e8:
             pass  # a state published during the reconnect (virtual time within its last 0.3 s)
         rig.server.reset()  # the operator starts the program again
         cycles = rig.run_until(lambda: _acked(rig), limit=20)

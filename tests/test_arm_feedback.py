@@ -132,7 +132,8 @@ def test_a_lagging_arm_keeps_the_path_of_the_reproduction(motion) -> None:
 
 def test_a_run_is_finished_only_when_the_arm_is_on_the_goal(motion) -> None:
     """With the divergence check and phase stopping out of the way (a tolerance of 1 m, a_e = 0), an arm
-    that froze halfway lets the command land on the goal: that is not "done, final error 0.00 mm" but a FAULT saying where the arm is."""
+    that froze halfway lets the command land on the goal: that is not "done, final error 0.00 mm" but a
+    FAULT saying where the arm is."""
     with UdpRig(robot={"feedback_tolerance": 1.0}, generator={"phase_stop_gain": 0.0}) as rig:
         rig.play(motion)
         rig.playing_past(0.5)

@@ -22,16 +22,22 @@ DMPCTL = [sys.executable, "-c", "import sys; from dmpctl.cli import main; sys.ex
 
 
 def _dmpctl(endpoint: str, *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [*DMPCTL, "--connect", endpoint, *args], capture_output=True, text=True, timeout=60
-    )
+    return subprocess.run([*DMPCTL, "--connect", endpoint, *args], capture_output=True, text=True, timeout=60)
 
 
 def test_an_alarm_mid_motion_is_reported_and_acknowledged_by_the_outcome(tmp_path: Path) -> None:
     m, demo = motion("wave", duration=1.0)
     MotionStore(tmp_path / "motions").save(m, [demo])
     sim = subprocess.Popen(
-        [sys.executable, "-m", "dmpd.robot.simserver", "--port", "0", "--fault-on-usr2", "alarm=speed_exceed"],
+        [
+            sys.executable,
+            "-m",
+            "dmpd.robot.simserver",
+            "--port",
+            "0",
+            "--fault-on-usr2",
+            "alarm=speed_exceed",
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -44,7 +50,9 @@ def test_an_alarm_mid_motion_is_reported_and_acknowledged_by_the_outcome(tmp_pat
         with running_daemon(tmp_path, free_port(), robot=robot) as d:
             d.wait_generator()
             states: queue.Queue[dict[str, Any]] = queue.Queue()
-            sub = d.session.declare_subscriber("dmp/state", lambda s: states.put(json.loads(s.payload.to_bytes())))
+            sub = d.session.declare_subscriber(
+                "dmp/state", lambda s: states.put(json.loads(s.payload.to_bytes()))
+            )
             for _ in range(20):  # the generator's first status may be a status period (0.25 s) away
                 status = _dmpctl(d.endpoint, "status")
                 if "mode      IDLE" in status.stdout:
@@ -73,7 +81,11 @@ def test_an_alarm_mid_motion_is_reported_and_acknowledged_by_the_outcome(tmp_pat
             assert "link False" in status.stdout
             ack = _dmpctl(d.endpoint, "ack")
             print(ack.stdout, ack.stderr)
-            assert ack.returncode == 1 and "still FAULT" in ack.stderr and "still reports speed_exceed" in ack.stderr
+            assert (
+                ack.returncode == 1
+                and "still FAULT" in ack.stderr
+                and "still reports speed_exceed" in ack.stderr
+            )
             sim.send_signal(signal.SIGUSR1)  # the operator resets the alarm and restarts the program
             for _ in range(20):  # the signal lands asynchronously; each ack asks the robot again
                 ack = _dmpctl(d.endpoint, "ack")

@@ -3,6 +3,7 @@ other thread of the generator process run at normal priority. Read from the runn
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 
@@ -29,10 +30,8 @@ def _policies(pid: int) -> dict[int, int]:
     flag = getattr(os, "SCHED_RESET_ON_FORK", 0)
     out = {}
     for tid in os.listdir(f"/proc/{pid}/task"):
-        try:
+        with contextlib.suppress(ProcessLookupError):  # a thread that just ended
             out[int(tid)] = os.sched_getscheduler(int(tid)) & ~flag
-        except ProcessLookupError:  # a thread that just ended
-            pass
     return out
 
 

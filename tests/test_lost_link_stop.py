@@ -50,7 +50,10 @@ def test_a_lost_link_is_a_blind_stop_to_rest_within_the_limits_then_end(motion) 
     assert _speed(p[-2:]).max() < 1e-3  # at rest (the ramp's last step is micrometres) before END
     assert_within_limits(p)  # the whole stream, the stop ramp included
     v, a, j = peaks(tail, stride=4)
-    print(f"lost link: FAULT after {cycles} cycles; stop ramp peak v {v:.3f} m/s, a {a:.3f} m/s^2, j {j:.2f} m/s^3")
+    print(
+        f"lost link: FAULT after {cycles} cycles; "
+        f"stop ramp peak v {v:.3f} m/s, a {a:.3f} m/s^2, j {j:.2f} m/s^3"
+    )
 
 
 def test_an_error_in_the_loop_stops_blind_ends_and_the_next_generator_opens_without_reset(motion) -> None:

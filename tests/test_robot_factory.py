@@ -72,7 +72,7 @@ def test_lost_after_is_seconds_in_both_backends(server: SimServer) -> None:
 
 
 def test_open_timeout_reaches_the_driver() -> None:
-    with pytest.raises(RobotError, match="within 0.2 s"):
+    with pytest.raises(RobotError, match=r"within 0\.2 s"):
         make_backend(RobotConfig(backend="melfa", port=free_port(), open_timeout=0.2)).open()
 
 
@@ -91,7 +91,9 @@ def test_filter_ms_and_servo_lag_reach_the_backend_and_the_feedback_model(kind: 
 
 def test_feedback_tolerance_and_time_reach_the_feedback_check() -> None:
     robot = RobotConfig(backend="sim", feedback_tolerance=0.003, feedback_time=0.2)
-    loop = GeneratorLoop(dataclasses.replace(Config(), robot=robot), make_backend(robot), None, VirtualClock())
+    loop = GeneratorLoop(
+        dataclasses.replace(Config(), robot=robot), make_backend(robot), None, VirtualClock()
+    )
     assert loop.feedback.tolerance == 0.003 and loop.feedback.hold_cycles == 29  # ceil(0.2 / 0.0071)
 
 

@@ -222,7 +222,7 @@ def _status_text(st: dict[str, Any]) -> str:
 
 
 def _arm_text(robot: dict[str, Any]) -> str:
-    """What the controller last reported: encoder pose, joints, TCount, and how far it is from a healthy arm."""
+    """What the controller last reported: encoders, joints, TCount; how far it is from a healthy arm."""
     if robot.get("feedback_pose") is None:
         return "arm       no reply from the controller yet"
     joints = robot.get("joints") or []

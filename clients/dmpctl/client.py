@@ -231,7 +231,9 @@ class Client:
                         "fault" in e or "died" in str(e.get("message")) or e.get("run_id") == run_id
                     ):
                         message = str(e.get("message"))
-                        raise DmpdError(message if message.startswith(f"run {run_id}") else f"run {run_id}: {message}")
+                        raise DmpdError(
+                            message if message.startswith(f"run {run_id}") else f"run {run_id}: {message}"
+                        )
                     if e.get("run_id") == run_id and (e.get("finished") or e.get("mode") in END_MODES):
                         return reply, e
                 raise DmpdError(f"run {run_id}: not finished after {timeout:g} s")

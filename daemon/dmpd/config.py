@@ -93,15 +93,19 @@ class RobotConfig:
         0.05, "seconds without a reply that make a lost link (a blind stop follows)", _range(0.001, 1.0)
     )
     open_timeout: float = _opt(
-        1.0, "seconds a session start (and the reconnect of an ack) waits for the controller", _range(0.01, 60.0)
+        1.0,
+        "seconds a session start (and the reconnect of an ack) waits for the controller",
+        _range(0.01, 60.0),
     )
     filter_ms: int = _opt(
         10,
-        "Mxt filter time constant, ms: the one in the robot program's Mxt line (melfa), the simulator's (sim)",
+        "Mxt filter time constant, ms: the one of the robot program's Mxt line (melfa), the simulator's",
         _range(0, 1000),
     )
     servo_lag: float = _opt(
-        0.02, "time constant of the encoders behind the filtered command, s (the simulator's too)", _range(0, 1)
+        0.02,
+        "time constant of the encoders behind the filtered command, s (the simulator's too)",
+        _range(0, 1),
     )
     feedback_tolerance: float = _opt(
         0.01,

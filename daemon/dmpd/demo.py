@@ -75,7 +75,9 @@ def _process(name: str, argv: list[str], log: Path | None) -> Iterator[subproces
 
 def _start_sim(stack: ExitStack) -> int:
     sim = stack.enter_context(
-        _process("dmpd-melfa-sim", [sys.executable, "-m", "dmpd.robot.simserver", "--port", "0", "--loop"], None)
+        _process(
+            "dmpd-melfa-sim", [sys.executable, "-m", "dmpd.robot.simserver", "--port", "0", "--loop"], None
+        )
     )
     assert sim.stdout is not None
     line = sim.stdout.readline()

@@ -444,7 +444,6 @@ class Daemon:
         fault remains (the generator asks the robot first, see docs/generator.md)."""
         key = self.keys.ack
         gp = self._require_generator(key)
-        had = self._gp_status.get("fault")
         ack_id = uuid.uuid4().hex[:12]
         answer: asyncio.Future[dict[str, Any]] = self._loop.create_future()
         self._pending_acks[ack_id] = answer

@@ -49,7 +49,11 @@ class FeedbackModel:
         self.divergence = 0.0
         self.peak = 0.0  # largest divergence of the current excursion beyond the tolerance
         self.over = 0  # consecutive compared cycles beyond the tolerance
-        self.held = [0.0, 0.0, 0.0]  # the command of the last cycle (held by the controller while we are late)
+        self.held = [
+            0.0,
+            0.0,
+            0.0,
+        ]  # the command of the last cycle (held by the controller while we are late)
 
     def reset(self, position: Sequence[float], filtered: Sequence[float] | None = None) -> None:
         """The arm at rest at ``position`` (or with its filter at ``filtered``): no lag, no divergence."""
@@ -109,7 +113,8 @@ class FeedbackModel:
         which = "command monitor is" if self.command_error >= self.feedback_error else "encoders are"
         return (
             f"the arm does not follow the commands: its {which} {1000 * self.divergence:.1f} mm from "
-            f"where a healthy arm would be (command monitor {1000 * self.command_error:.1f} mm off the command, "
+            f"where a healthy arm would be (command monitor {1000 * self.command_error:.1f} mm off the "
+            f"command, "
             f"encoders {1000 * self.feedback_error:.1f} mm off the model; at most "
             f"{1000 * self.peak:.1f} mm) for {self.over * self.dt:.3f} s, tolerance "
             f"{1000 * self.tolerance:.1f} mm"

@@ -27,7 +27,8 @@ jerk-limited stop) then HOLD. A lost link (no reply for ``robot.lost_after`` s) 
 jerk-limited stop to rest sent all the same, then END. A controller alarm, an arm that does not follow or a
 robot error go to FAULT sending NULL only (nothing moves; the replies keep the state true). Play is refused
 until an ``ack``: answered by the next reply to a NULL (a closed session is re-opened one NULL per cycle,
-the loop keeps its deadlines), IDLE at the arm's encoder pose if it reports no alarm. A queued plan starts when the running motion's phase is 90 %
+the loop keeps its deadlines), IDLE at the arm's encoder pose if it reports no alarm. A queued plan starts
+when the running motion's phase is 90 %
 done, from the commanded position and velocity, so the arm does not stop between motions.
 """
 
@@ -500,7 +501,9 @@ class GeneratorLoop:
             self._ack = None
             self.backend.close()
             timeout = self.config.robot.open_timeout
-            self._refault(f"acknowledged, but the robot does not answer (no reply within {timeout:g} s)", ack_id)
+            self._refault(
+                f"acknowledged, but the robot does not answer (no reply within {timeout:g} s)", ack_id
+            )
             return
         self._ack = None
         if reply.alarm is not None:

@@ -5,7 +5,8 @@ The daemon owns one :class:`GeneratorProcess`. ``start()`` spawns a fresh interp
 Zenoh session in client mode to the daemon's first listen endpoint (Zenoh's threads start there, at normal
 priority), then asks for SCHED_FIFO and its CPU for the loop thread alone (with SCHED_RESET_ON_FORK, so no
 thread started later inherits it), opens the robot and runs :class:`dmpd.generator.loop.GeneratorLoop` with
-the real clock. An exception in the loop is a FAULT: a blind jerk-limited stop, END, exit status 1. Messages both ways
+the real clock. An exception in the loop is a FAULT: a blind jerk-limited stop, END, exit status 1. Messages
+both ways
 are pickled dicts over a multiprocessing Pipe. SIGTERM or SIGINT to the generator, a ``shutdown`` message or
 the daemon's end of the pipe closing: a smooth stop, END to the robot, the Zenoh session closed, exit.
 """

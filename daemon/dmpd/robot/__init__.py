@@ -32,7 +32,10 @@ def backend_options(robot: RobotConfig) -> dict[str, object]:
     }
     if robot.backend == "melfa":
         options.update(
-            host=robot.host, port=robot.port, open_timeout=robot.open_timeout, alarm_bit_top=robot.alarm_bit_top
+            host=robot.host,
+            port=robot.port,
+            open_timeout=robot.open_timeout,
+            alarm_bit_top=robot.alarm_bit_top,
         )
     elif robot.alarm_bit_top is not None:  # the simulator reports on, and the session reads, these bits
         options["alarm_bit_top"] = robot.alarm_bit_top

@@ -20,7 +20,8 @@ The controller serves the first client address that sends a packet; packets from
 datagrams that are not MXT packets, are counted, logged and dropped. END ends ``Mxt`` as on a real controller:
 the program runs on to its ``End`` and the controller answers nothing until it is restarted
 (:meth:`SimController.reset`, the operator starting the program again). With ``loop_after_end`` the
-simulated program loops back to ``Mxt`` instead, so the next session needs no restart (the demo uses this). Alarms are reported on the controller's output
+simulated program loops back to ``Mxt`` instead, so the next session needs no restart (the demo uses this).
+Alarms are reported on the controller's output
 signals: a client that asks for output signals (RecvIOType = 1) from bit ``alarm_bit_top`` gets the alarm
 number (:data:`dmpd.robot.state.ALARM_NUMBERS`) in IoData. As on the real controller, TCount wraps at 16 bits
 and restarts at 0 with Mxt, and the reply's CCount is the controller's own count of communications (the

@@ -6,7 +6,8 @@ structural flags held from the NULL reply), END on close. Each reply is awaited 
 cycle after its command was sent (so that a missing reply does not make the caller late for its next cycle);
 replies missing for ``lost_after`` seconds (from the first unanswered command) are a lost link. ``probe()``
 sends one NULL without waiting for anything (opening a closed session first): a session is re-established
-over as many cycles as it takes, one NULL per cycle, without blocking the caller's cycle. A datagram that is short, long,
+over as many cycles as it takes, one NULL per cycle, without blocking the caller's cycle. A datagram that is
+short, long,
 not a reply to our monitors or from another address is counted, logged and dropped: nothing the network
 delivers can crash the driver. Datagrams that arrive after a cycle's wait are drained before the next command
 (counted in ``dropped_stale``), so a late reply never answers the wrong command.

@@ -208,7 +208,6 @@ class SimServer:
                 ctl.miss()
                 deadline = deadline + cycle if (ctl.moving and ctl.active) else None
 
-
     def _send(self, reply: bytes, sender: tuple) -> None:
         try:
             self._sock.sendto(reply, sender)
