@@ -30,7 +30,7 @@ robot:
   lost_after: 0.05
   # seconds a session start (and the reconnect of an ack) waits for the controller
   open_timeout: 1.0
-  # Mxt filter time constant, ms: the one in the robot program's Mxt line (melfa), the simulator's (sim)
+  # Mxt filter time constant, ms: the one of the robot program's Mxt line (melfa), the simulator's
   filter_ms: 10
   # time constant of the encoders behind the filtered command, s (the simulator's too)
   servo_lag: 0.02

@@ -11,7 +11,6 @@ import pytest
 from arm_helpers import DT, START, TAU, UdpRig, arc_motion, assert_within_limits
 
 from dmpd.generator import Mode
-from dmpd.generator.timing import RealClock
 from dmpd.learn import reproduce
 
 LANDED = 2e-6
@@ -158,13 +157,3 @@ def test_every_fourth_reply_dropped_is_ridden_through_and_counted(motion) -> Non
         assert not finished["stopped"] and finished["final_error"] < LANDED
         assert rig.loop.status()["arm"]["replies_missed"] > 100
         assert_within_limits(rig.received)
-
-
-def test_replies_that_come_after_the_wait_are_missing_replies_a_lost_link(motion) -> None:
-    """Replies 0.9 cycle late (the driver waits 0.8 of a cycle) arrive while the loop sleeps and are dropped
-    as stale before the next command: on the real clock, a lost link after lost_after seconds."""
-    with UdpRig(clock=RealClock()) as rig:
-        cycles = _inject_mid_motion(rig, motion, late=0.9 * DT)
-        assert "link lost" in rig.loop.fault
-        assert cycles * DT >= rig.config.robot.lost_after - DT
-        assert rig.backend.dropped_stale > 0

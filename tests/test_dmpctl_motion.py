@@ -76,7 +76,9 @@ def test_accepted_puts_exit_0(daemon, capsys) -> None:
 
 def test_ack_without_a_fault(daemon, capsys) -> None:
     code, out, _ = ctl(daemon, capsys, "--json", "ack")
-    assert code == 0 and json.loads(out) == {"acknowledged": True, "fault": None}
+    reply = json.loads(out)  # the outcome: nothing to clear, and the mode it leaves
+    assert code == 0 and reply == {"acknowledged": True, "fault": None, "mode": reply["mode"]}
+    assert reply["mode"] in ("IDLE", "HOLD")
 
 
 def test_watch_prints_state_lines(daemon, capsys) -> None:

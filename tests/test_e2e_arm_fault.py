@@ -46,7 +46,9 @@ def test_an_alarm_mid_motion_is_reported_and_acknowledged_by_the_outcome(tmp_pat
         line = sim.stdout.readline()
         assert "listening on" in line, line
         threading.Thread(target=sim.stdout.read, daemon=True).start()
-        robot = {"backend": "melfa", "port": int(line.rsplit(":", 1)[1]), "alarm_bit_top": 900}
+        port = int(line.rsplit(":", 1)[1])
+        # lost_after: the simulator is a process on a busy machine (a stall is not what this is about)
+        robot = {"backend": "melfa", "port": port, "alarm_bit_top": 900, "lost_after": 0.25}
         with running_daemon(tmp_path, free_port(), robot=robot) as d:
             d.wait_generator()
             states: queue.Queue[dict[str, Any]] = queue.Queue()

@@ -149,7 +149,9 @@ def run(out_dir: Path, keep: Path | None = None) -> dict[str, Any]:
                 {
                     "zenoh": {"listen": [endpoint]},
                     "store": {"path": str(tmp / "motions")},
-                    "robot": {"backend": "melfa", "host": "127.0.0.1", "port": sim_port},
+                    # the simulator is an ordinary process on a possibly busy PC, which can stall it for
+                    # tens of ms; a real controller answers within a millisecond (default 0.05 s)
+                    "robot": {"backend": "melfa", "host": "127.0.0.1", "port": sim_port, "lost_after": 0.25},
                 }
             )
         )
