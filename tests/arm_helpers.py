@@ -5,6 +5,7 @@ controller received, judged by finite differences."""
 from __future__ import annotations
 
 import dataclasses
+import time
 from typing import Any
 
 import numpy as np
@@ -57,6 +58,14 @@ class UdpRig:
         gen_cfg = dataclasses.replace(GeneratorConfig(), **(generator or {}))
         self.config = dataclasses.replace(CFG, robot=robot_cfg, generator=gen_cfg)
         self.backend = make_backend(self.config.robot)
+        self.sent = 0  # MOVEs sent, to know when the server thread has handled them all
+        send = self.backend.send
+
+        def counted(position: Any) -> None:
+            send(position)
+            self.sent += 1
+
+        self.backend.send = counted  # type: ignore[method-assign]
         self.messages: list[dict[str, Any]] = []
         self.clock = clock if clock is not None else VirtualClock()
         self.loop = GeneratorLoop(
@@ -71,6 +80,15 @@ class UdpRig:
     @property
     def received(self) -> np.ndarray:
         return self.server.controller.received
+
+    def handled(self, timeout: float = 5.0) -> np.ndarray:
+        """What the controller received, once its thread has handled every MOVE sent (a blind stop awaits no
+        reply, so the test can be ahead of it; the server sets no event for it: poll, bounded)."""
+        give_up = time.monotonic() + timeout
+        while len(self.server.controller.received_mm) < self.sent:
+            assert time.monotonic() < give_up, "the controller did not handle every MOVE sent"
+            time.sleep(0.001)
+        return self.received
 
     def play(self, motion, run_id: str = "r1", **plan: Any) -> None:
         plan.setdefault("start", START)

@@ -27,9 +27,11 @@ def test_ack_in_a_session_that_still_answers_does_not_end_it(motion) -> None:
         rig.playing_past(0.3)
         rig.server.inject(freeze=True)
         rig.run_until(lambda: rig.loop.mode == Mode.FAULT, limit=200)
+        rig.run_until(lambda: not rig.loop.status()["arm"]["blind_stop"], limit=500)  # stop to rest
+        rig.handled()  # (the virtual clock sent the stop faster than real time: let the controller catch up)
         client = rig.controller.client
         rig.server.clear_faults()
-        rig.loop.acknowledge("a1")
+        rig.loop.acknowledge("a1")  # answered by the next reply to a NULL
         rig.run_until(lambda: _acked(rig), limit=5)
         (acked,) = _acked(rig)
         assert acked == {"op": "acked", "id": "a1", "ok": True, "mode": "IDLE", "cleared": acked["cleared"]}
@@ -38,7 +40,8 @@ def test_ack_in_a_session_that_still_answers_does_not_end_it(motion) -> None:
         assert rig.controller.active and rig.controller.client == client  # the same session, no END
         n = len(rig.received)
         rig.play(motion, run_id="r2", start=None)
-        rig.run_until(lambda: rig.loop.mode == Mode.IDLE and len(rig.ops("finished")) == 2, limit=3000)
+        rig.run_until(lambda: rig.loop.mode != Mode.PLAYING and len(rig.ops("finished")) == 2, limit=3000)
+        assert rig.loop.fault is None, rig.loop.fault
         assert len(rig.received) > n + 300 and not rig.ops("finished")[-1]["stopped"]
 
 

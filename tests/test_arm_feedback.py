@@ -78,7 +78,12 @@ def test_an_alarm_mid_motion_is_a_fault_whether_or_not_its_bits_are_mapped(motio
         fb = rig.loop.robot.feedback_pose[:3]
         assert finished["final_error"] == pytest.approx(np.linalg.norm(fb - motion.g), abs=1e-9)
         assert finished["final_error"] > 0.05  # the arm stopped far from the goal, and it is said
-        n = len(rig.received)
+        if alarm_bit_top is None:  # the arm may still follow: the command comes to rest smoothly first
+            rig.run_until(lambda: not rig.loop.status()["arm"]["blind_stop"], limit=500)
+            p = rig.handled()
+            assert np.linalg.norm(p[-1] - p[-2]) / DT < 1e-3
+            assert_within_limits(p)
+        n = len(rig.handled())  # (an alarm: the controller has stopped the arm itself)
         for _ in range(50):
             rig.loop.cycle()
         assert len(rig.received) == n  # nothing more is commanded (NULL only)

@@ -178,7 +178,8 @@ class GeneratorLoop:
             self.dt, backend.filter_ms, backend.servo_lag, rc.feedback_tolerance, rc.feedback_time
         )
         self.replies_missed = 0
-        self._blind_stop = False  # FAULT after a lost link: the stop ramp goes out unanswered, then END
+        self._blind_stop = False  # FAULT: the stop ramp goes out, replies not relied on
+        self._end_after_stop = False  # ... then END (a lost link)
         self._ack: tuple[Any, int] | None = None  # (id, deadline ns) of an acknowledgement being answered
         self._fault_cause: str | None = None  # what made the FAULT (self.fault may say an ack failed since)
         self._arrival_cycles = 0
@@ -416,8 +417,8 @@ class GeneratorLoop:
             diverged = fb.compare(sent, (float(pose[0]), float(pose[1]), float(pose[2])), last)
             if reply.alarm is not None and self.mode != Mode.FAULT:
                 self._enter_fault(f"controller alarm {reply.alarm}")
-            elif diverged and self.mode != Mode.FAULT:
-                self._enter_fault(fb.describe())
+            elif diverged and self.mode != Mode.FAULT:  # the arm may still be following: stop smoothly
+                self._enter_fault(fb.describe(), blind_stop=True)
         else:
             self.replies_missed += 1
         if not self.limiter.at_rest:
@@ -428,6 +429,7 @@ class GeneratorLoop:
                 f"robot link lost: no reply for {1000 * silent:.0f} ms (lost_after "
                 f"{1000 * self.backend.lost_after:.0f} ms); stopping blind",
                 blind_stop=True,
+                end_session=True,
             )
 
     def _arm_arrived(self, goal: Any) -> bool:
@@ -464,8 +466,13 @@ class GeneratorLoop:
                     self.feedback.command(cmd)
                 if lim.at_rest or lim.error is not None or not backend.is_open:
                     self._blind_stop = False
-                    backend.close()
-                    self.publish_event("info", "blind stop done: the arm is at rest, session ended (END)")
+                    if self._end_after_stop:
+                        backend.close()
+                        self.publish_event("info", "blind stop done: the arm is at rest, session ended (END)")
+                    else:
+                        self.publish_event(
+                            "info", "blind stop done: the command is at rest; NULL from now on"
+                        )
                     self._emit_status()
             except RobotError as e:
                 self._blind_stop = False
@@ -685,12 +692,16 @@ class GeneratorLoop:
         self._emit({"op": "acked", "id": ack_id, "ok": False, "mode": self.mode.value, "reason": reason})
         self._emit_status()
 
-    def _enter_fault(self, reason: str, blind_stop: bool = False) -> None:
+    def _enter_fault(self, reason: str, blind_stop: bool = False, end_session: bool = False) -> None:
+        """FAULT for ``reason``. ``blind_stop``: the command comes to rest by the limiter's jerk-limited stop,
+        sent without relying on the replies (a lost link; an arm that may still follow); ``end_session``:
+        then END (a lost link). Without: nothing moves any more (an alarm: the controller stopped the arm)."""
         self._finished(stopped=True, fault=reason)
         self.fault = self._fault_cause = reason
         self.queued = None
         self.integ = None
         self._blind_stop = blind_stop and self.backend.is_open
+        self._end_after_stop = end_session
         if self._blind_stop:
             self.limiter.stop()
         self._emit({"op": "fault", "reason": reason})
