@@ -121,6 +121,17 @@ class UdpRig:
         self.close()
 
 
+def eventually(condition, timeout: float = 5.0) -> bool:
+    """A condition on the controller's state, which its thread reaches on its own time (a blind stop awaits
+    no reply) without an event to wait on: poll, bounded."""
+    give_up = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > give_up:
+            return False
+        time.sleep(0.001)
+    return True
+
+
 def peaks(p: np.ndarray, stride: int = 1) -> tuple[float, float, float]:
     """Largest |v|, |a|, |j| per axis by finite differences of positions ``p`` over ``stride`` cycles."""
     h = stride * DT

@@ -7,7 +7,7 @@ import json
 import queue
 
 import pytest
-from arm_helpers import UdpRig, arc_motion
+from arm_helpers import UdpRig, arc_motion, eventually
 
 from dmpd.generator import Mode
 
@@ -78,7 +78,7 @@ def test_ack_reopens_a_closed_session_one_null_per_cycle_publishing_state(motion
         rig.playing_past(0.3)
         rig.server.inject(drop_every=1)  # lost link: the blind stop, then END, which ends the program
         rig.run_until(lambda: rig.loop.mode == Mode.FAULT and not rig.backend.is_open, limit=1000)
-        assert not rig.controller.active
+        assert eventually(lambda: not rig.controller.active)  # the END arrived
         rig.server.clear_faults()
         rig.loop.acknowledge("a1")
         before = rig.loop.cycle_index

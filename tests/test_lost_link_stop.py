@@ -3,11 +3,9 @@ then END; judged from what the simulated controller received over UDP."""
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
-from arm_helpers import DT, UdpRig, arc_motion, assert_within_limits, peaks
+from arm_helpers import DT, UdpRig, arc_motion, assert_within_limits, eventually, peaks
 
 from dmpd.generator import Mode
 from dmpd.robot import make_backend
@@ -16,17 +14,6 @@ from dmpd.robot import make_backend
 @pytest.fixture(scope="module")
 def motion():
     return arc_motion()
-
-
-def _eventually(condition, timeout: float = 5.0) -> bool:
-    """The server thread handles the last datagrams on its own time (the blind stop awaits no reply), and
-    sets no event for it: poll, bounded."""
-    give_up = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > give_up:
-            return False
-        time.sleep(0.001)
-    return True
 
 
 def _speed(p: np.ndarray) -> np.ndarray:
@@ -43,7 +30,7 @@ def test_a_lost_link_is_a_blind_stop_to_rest_within_the_limits_then_end(motion) 
         assert "link lost" in rig.loop.fault and "stopping blind" in rig.loop.fault
         assert cycles * DT >= rig.config.robot.lost_after - DT  # time, not a count of cycles
         rig.run_until(lambda: not rig.backend.is_open, limit=2000)
-        assert _eventually(lambda: not rig.controller.active)  # END arrived: the Mxt program ended
+        assert eventually(lambda: not rig.controller.active)  # END arrived: the Mxt program ended
         p = rig.received
     assert _speed(p[injected_at - 3 : injected_at]).min() > 0.05  # it was moving fast when the link went
     tail = p[injected_at:]
@@ -70,7 +57,7 @@ def test_an_error_in_the_loop_stops_blind_ends_and_the_next_generator_opens_with
             rig.loop.run()
         assert rig.loop.mode == Mode.FAULT and "a bug" in rig.loop.fault
         assert rig.ops("fault")[-1]["reason"] == rig.loop.fault
-        assert _eventually(lambda: rig.controller.client is None)  # END
+        assert eventually(lambda: rig.controller.client is None)  # END
         p = rig.received
         assert len(p) > n + 10 and _speed(p[-2:]).max() < 1e-3  # stopped, not cut off at speed
         assert_within_limits(p)
