@@ -2,7 +2,7 @@
 # Units: metres, seconds, radians, robot base frame (except names ending in _ms).
 # An unknown key or a bad value stops the daemon at start with a message naming the key.
 zenoh:
-  # prefix of every key (dmp/goal, dmp/play, ...)
+  # prefix of every key (dmp/goal, dmp/play, ...); one per arm in a cell: cell1/arm1/dmp
   prefix: dmp
   # zenoh session mode of the daemon
   mode: peer
@@ -14,6 +14,18 @@ zenoh:
   multicast_scouting: false
   # a zenoh JSON5 config merged underneath these settings (TLS, user/password, ACL)
   config_file: null
+  # user/password authentication: the daemon's (and its generator's) user name; its password is its line in users_file (docs/cell.md)
+  user: null
+  # user/password authentication: file of user:password lines; who may connect to the daemon (its own user included: the generator connects as it)
+  users_file: null
+  # mutual TLS on tls/ endpoints: the cell's CA certificate (PEM) that signs every certificate
+  tls_root_ca: null
+  # mutual TLS: this daemon's certificate (PEM, signed by the CA)
+  tls_certificate: null
+  # mutual TLS: this daemon's private key (PEM; keep it 0600)
+  tls_private_key: null
+  # allow a listen endpoint beyond loopback without authentication (anyone on the network may then move the arm); warned at every start
+  insecure: false
 store:
   # motion library directory; empty: $STATE_DIRECTORY/motions under systemd, else ~/.local/state/dmpd/motions
   path: ''

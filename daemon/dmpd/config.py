@@ -51,6 +51,12 @@ def check_key_prefix(prefix: str) -> str | None:
     return None
 
 
+def _plain_name(v: str) -> str | None:
+    if not v or any(c in v for c in ":\n\r\t ") or not v.isprintable():
+        return "expected a user name without ':' or white space"
+    return None
+
+
 def _range(lo: float, hi: float) -> Callable[[Any], str | None]:
     def check(v: Any) -> str | None:
         return None if lo <= v <= hi else f"must be in {lo}..{hi}"
@@ -60,13 +66,38 @@ def _range(lo: float, hi: float) -> Callable[[Any], str | None]:
 
 @dataclass(frozen=True)
 class ZenohConfig:
-    prefix: str = _opt("dmp", "prefix of every key (dmp/goal, dmp/play, ...)", check_key_prefix)
+    prefix: str = _opt(
+        "dmp",
+        "prefix of every key (dmp/goal, dmp/play, ...); one per arm in a cell: cell1/arm1/dmp",
+        check_key_prefix,
+    )
     mode: Literal["peer", "client"] = _opt("peer", "zenoh session mode of the daemon")
     listen: tuple[str, ...] = _opt(("tcp/127.0.0.1:7447",), "endpoints the daemon listens on")
     connect: tuple[str, ...] = _opt((), "endpoints (routers, peers) the daemon connects to")
     multicast_scouting: bool = _opt(False, "multicast scouting; off so the robot PC does not chatter")
     config_file: str | None = _opt(
         None, "a zenoh JSON5 config merged underneath these settings (TLS, user/password, ACL)"
+    )
+    user: str | None = _opt(
+        None,
+        "user/password authentication: the daemon's (and its generator's) user name; its password is "
+        "its line in users_file (docs/cell.md)",
+        _plain_name,
+    )
+    users_file: str | None = _opt(
+        None,
+        "user/password authentication: file of user:password lines; who may connect to the daemon "
+        "(its own user included: the generator connects as it)",
+    )
+    tls_root_ca: str | None = _opt(
+        None, "mutual TLS on tls/ endpoints: the cell's CA certificate (PEM) that signs every certificate"
+    )
+    tls_certificate: str | None = _opt(None, "mutual TLS: this daemon's certificate (PEM, signed by the CA)")
+    tls_private_key: str | None = _opt(None, "mutual TLS: this daemon's private key (PEM; keep it 0600)")
+    insecure: bool = _opt(
+        False,
+        "allow a listen endpoint beyond loopback without authentication (anyone on the network may "
+        "then move the arm); warned at every start",
     )
 
 
@@ -275,6 +306,23 @@ def _build(cls: type, path: str, data: Any) -> Any:
 def config_from_dict(data: Mapping[str, Any] | None) -> Config:
     """Validate plain data (as parsed from YAML) into a :class:`Config`."""
     cfg = _build(Config, "", data)
+    z = cfg.zenoh
+    if (z.user is None) != (z.users_file is None):
+        missing = "zenoh.users_file" if z.users_file is None else "zenoh.user"
+        raise ConfigError(
+            f"{missing}: required with {'zenoh.user' if z.users_file is None else 'zenoh.users_file'} "
+            "(the users file holds the daemon's own password, which its generator presents too)"
+        )
+    tls = {
+        "tls_root_ca": z.tls_root_ca,
+        "tls_certificate": z.tls_certificate,
+        "tls_private_key": z.tls_private_key,
+    }
+    if any(v is not None for v in tls.values()) and None in tls.values():
+        missing = next(k for k, v in tls.items() if v is None)
+        raise ConfigError(
+            f"zenoh.{missing}: mutual TLS needs all of tls_root_ca, tls_certificate, tls_private_key"
+        )
     ws = cfg.workspace
     for i, axis in enumerate("xyz"):
         if not ws.min[i] < ws.max[i]:

@@ -56,7 +56,7 @@ from dmpd.bus.payloads import (
     parse_play,
     parse_teach,
 )
-from dmpd.bus.session import daemon_config
+from dmpd.bus.session import daemon_config, exposure_problem
 from dmpd.config import Config, ConfigError, load_config
 from dmpd.notify import Notifier
 from dmpd.store import MotionStore, StoreError, UnknownMotion
@@ -160,8 +160,6 @@ class Daemon:
         self._gp_dead = asyncio.Event()
         self._gp_first_try = asyncio.Event()
         self._gp_fd: int | None = None
-        self._state_sub: Any = None
-        self._state: dict[str, Any] = {}
         self._live_seconds = config.teach.seconds  # of the teach running (one at a time)
         self._pending_plays: dict[str, asyncio.Future[dict[str, Any]]] = {}
 
@@ -176,6 +174,16 @@ class Daemon:
                 self._loop.add_signal_handler(sig, self.request_stop)
         declared: list[Any] = []
         try:
+            try:
+                exposed = exposure_problem(self.config.zenoh)
+            except ValueError as e:  # a users file or certificate that is not there
+                log.error("bad config: %s", e)
+                return 2
+            if exposed and not self.config.zenoh.insecure:
+                log.error("refusing to start: %s", exposed)
+                return 2
+            if exposed:
+                log.warning("INSECURE (zenoh.insecure: true): %s", exposed.split(";")[0])
             try:
                 self._session = zenoh.open(daemon_config(self.config.zenoh))
             except zenoh.ZError as e:
@@ -245,9 +253,8 @@ class Daemon:
             out.append(s.declare_subscriber(key, self._threadsafe(self._on_put_to_get_key)))
         for key in (k.goal, k.tau, k.stop, k.obstacles):
             out.append(s.declare_subscriber(key, self._threadsafe(self._on_control_put)))
-        # the newest telemetry sample, kept as bytes (parsed only when a status is asked for)
-        out.append(s.declare_subscriber(k.state, zenoh.handlers.RingChannel(1)))
-        self._state_sub = out[-1]
+        # no subscriber on k.state: what the daemon reports comes from its generator over the pipe, so a
+        # sample forged on the bus cannot change it
         out.append(s.liveliness().declare_token(k.alive))
         return out
 
@@ -335,19 +342,8 @@ class Daemon:
             self.notifier.notify(STATUS=text)
 
     # -- gets ----------------------------------------------------------------------------------------------
-    def _latest_state(self) -> dict[str, Any]:
-        sub = self._state_sub
-        sample = None
-        while sub is not None and (newer := sub.try_recv()) is not None:
-            sample = newer
-        if sample is not None:
-            with contextlib.suppress(ValueError):
-                self._state = json.loads(sample.payload.to_bytes())
-        return self._state
-
     async def _on_status(self, query: zenoh.Query) -> dict[str, Any]:
-        st = self._gp_status
-        telemetry = self._latest_state() if self._generator_alive() else {}
+        st = self._gp_status  # the generator's newest status message (the pipe), never a bus sample
         cfg = self.config
         return {
             "version": dmpd.__version__,
@@ -356,9 +352,9 @@ class Daemon:
             "motion": st.get("motion"),
             "run_id": st.get("run_id"),
             "progress": st.get("progress"),
-            "phase": telemetry.get("s"),
-            "limited": telemetry.get("limited"),
-            "pose": telemetry.get("pose"),
+            "phase": st.get("s"),
+            "limited": st.get("limited"),
+            "pose": st.get("pose"),
             "x": st.get("x"),
             "goal": st.get("goal"),
             "tau": st.get("tau"),

@@ -553,6 +553,9 @@ class GeneratorLoop:
             "link": not self.backend.link_lost and self.mode != Mode.FAULT,
             "fault": self.fault,
             "stats": self._summary,
+            "s": integ.s if integ is not None else None,
+            "limited": self.limiter.limited,
+            "pose": self.robot.feedback_pose.tolist() if self.robot is not None else None,
         }
 
     def _emit_status(self) -> None:

@@ -53,7 +53,7 @@ def run_generator(config: Config, conn: Any, connect: Sequence[str] | None = Non
     """The generator process' main: returns the exit status (0 after a clean shutdown)."""
     import zenoh
 
-    from dmpd.bus.session import client_config
+    from dmpd.bus.session import generator_config
     from dmpd.generator.loop import GeneratorLoop
     from dmpd.generator.timing import RealClock, configure_realtime
 
@@ -69,7 +69,7 @@ def run_generator(config: Config, conn: Any, connect: Sequence[str] | None = Non
     signal.signal(signal.SIGINT, on_signal)
     warnings = configure_realtime(config.generator.priority, config.generator.cpu)
     endpoints = list(connect) if connect is not None else connect_endpoints(config)
-    session = zenoh.open(client_config(endpoints, config.zenoh.config_file))
+    session = zenoh.open(generator_config(config.zenoh, endpoints))
     loop = None
     try:
         backend = make_backend_for(config)
