@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from dmpctl.client import Client, DmpdError
-from dmpd.bus.session import DEFAULT_ENDPOINT
+from dmpd.bus.session import DEFAULT_ENDPOINT, Credentials, read_password_file
 
 EPILOG = """\
 examples:
@@ -44,6 +44,9 @@ examples:
                                               approach a start point first, then play in 4 s
   dmpctl play place --queue                   blend into "place" before the running motion ends
   dmpctl --connect tcp/192.168.0.10:7447 --json status
+  dmpctl --connect tcp/192.168.10.1:7447 --user operator --password-file ~/.dmpd-password \
+         --prefix cell1/arm1/dmp --prefix cell1/arm2/dmp stop
+                                              a cell: through its router, both arms (docs/cell.md)
 
 exit codes: 0 ok, 1 error (or no daemon answering), 2 usage.
 without dmpctl (PyPI zenoh-cli):
@@ -94,7 +97,25 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ENDPOINT",
         help=f"the daemon's Zenoh endpoint (default {DEFAULT_ENDPOINT}, or $DMPCTL_CONNECT)",
     )
-    p.add_argument("--prefix", default="dmp", help="key prefix the daemon uses (zenoh.prefix; default dmp)")
+    p.add_argument(
+        "--prefix",
+        action="append",
+        metavar="PREFIX",
+        help="key prefix of the daemon (its zenoh.prefix; default dmp, or $DMPCTL_PREFIX); "
+        "repeat it to address several arms in turn",
+    )
+    env = os.environ.get
+    p.add_argument("--user", default=env("DMPCTL_USER"), help="user name at the router (or $DMPCTL_USER)")
+    p.add_argument(
+        "--password-file",
+        default=env("DMPCTL_PASSWORD_FILE"),
+        metavar="FILE",
+        help="file whose first line is the password (or $DMPCTL_PASSWORD_FILE)",
+    )
+    p.add_argument("--tls-ca", default=env("DMPCTL_TLS_CA"), metavar="PEM", help="the cell's CA certificate")
+    p.add_argument("--tls-cert", default=env("DMPCTL_TLS_CERT"), metavar="PEM", help="your certificate")
+    p.add_argument("--tls-key", default=env("DMPCTL_TLS_KEY"), metavar="PEM", help="your private key")
+    p.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config underneath these options")
     p.add_argument("--timeout", type=_positive, default=5.0, help="seconds to wait for a reply (default 5)")
     p.add_argument("--json", action="store_true", default=False, help="print JSON instead of text")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -282,75 +303,109 @@ def _progress_bar(total: float, desc: str) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    doc: Any = None
     if args.command == "import":  # read the file before talking to anyone
         try:
             doc = json.loads(Path(args.file).read_text())
         except (OSError, ValueError) as e:
             raise DmpdError(f"{args.file}: cannot read a motion document ({e})") from None
-    with Client(args.connect, prefix=args.prefix, timeout=args.timeout) as c:
-        cmd = args.command
-        if cmd == "status":
-            st = c.status()
-            _print(args, st, _status_text(st))
-        elif cmd == "list":
-            entries = c.motions()
-            _print(args, entries, _list_text(entries))
-            if any(not e.get("ok") for e in entries):
-                return 1
-        elif cmd == "show":
-            doc = c.export(args.name)
-            _print(args, doc, _show_text(doc))
-        elif cmd == "teach":
-            return _teach(c, args)
-        elif cmd == "play":
-            return _play(c, args)
-        elif cmd == "goal":
-            xyz = [args.x, args.y, args.z]
-            c.goal(xyz)
-            _print(args, {"goal": xyz}, f"goal {_fmt_vec(xyz)}")
-        elif cmd == "tau":
-            c.tau(args.seconds)
-            _print(args, {"tau": args.seconds}, f"tau {args.seconds:g} s")
-        elif cmd == "stop":
-            r = c.stop()
-            _print(args, r, "stopping; the arm holds when at rest")
-        elif cmd == "ack":
-            r = c.ack()
-            _print(
-                args,
-                r,
-                f"acknowledged{': ' + str(r['fault']) if r.get('fault') else ' (there was no fault)'}",
-            )
-        elif cmd == "obstacles":
-            c.obstacles(args.points)
-            _print(
-                args,
-                {"obstacles": args.points},
-                f"{len(args.points)} obstacle(s)" if args.points else "obstacles cleared",
-            )
-        elif cmd == "watch":
-            return _watch(c, args)
-        elif cmd == "plot":
-            return _plot(c, args)
-        elif cmd == "rm":
-            r = c.remove(args.name)
-            _print(args, {"removed": args.name, "event": r}, f"removed {args.name}")
-        elif cmd == "export":
-            doc = c.export(args.name)
-            text = json.dumps(doc, indent=2) + "\n"
-            if args.output:
-                Path(args.output).write_text(text)
-                _print(args, {"exported": args.name, "file": args.output}, f"wrote {args.output}")
-            else:
-                sys.stdout.write(text)
-        elif cmd == "import":
-            return _import(c, args, doc)
-        elif cmd == "recognize":
-            r = c.recognize(_source(args.source))
-            text = "\n".join(
-                f"{i + 1}. {m['name']:<20} distance {m['distance']:.3f}" for i, m in enumerate(r["ranking"])
-            )
-            _print(args, r, text)
+    prefixes = args.prefix or [os.environ.get("DMPCTL_PREFIX", "dmp")]
+    with Client(
+        args.connect,
+        prefix=prefixes[0],
+        timeout=args.timeout,
+        credentials=_credentials(args),
+        config_file=args.zenoh_config,
+    ) as first:
+        status = 0
+        for prefix in prefixes:
+            c = first if prefix == prefixes[0] else first.arm(prefix)
+            if len(prefixes) > 1 and not args.json:
+                print(f"[{prefix}]")
+            status = max(status, _run_one(c, args, doc))
+        return status
+
+
+def _credentials(args: argparse.Namespace) -> Credentials | None:
+    if args.password_file and not args.user:
+        raise UsageError("--password-file: give --user too")
+    if (args.tls_cert is None) != (args.tls_key is None):
+        raise UsageError("--tls-cert and --tls-key go together")
+    if not (args.user or args.tls_ca or args.tls_cert):
+        return None
+    try:
+        password = read_password_file(args.password_file) if args.password_file else None
+    except ValueError as e:
+        raise DmpdError(str(e)) from None
+    if args.user and password is None:
+        raise UsageError("--user: give --password-file too (a password is never taken on the command line)")
+    return Credentials(args.user, password, args.tls_ca, args.tls_cert, args.tls_key)
+
+
+def _run_one(c: Client, args: argparse.Namespace, doc: Any) -> int:
+    cmd = args.command
+    if cmd == "status":
+        st = c.status()
+        _print(args, st, _status_text(st))
+    elif cmd == "list":
+        entries = c.motions()
+        _print(args, entries, _list_text(entries))
+        if any(not e.get("ok") for e in entries):
+            return 1
+    elif cmd == "show":
+        doc = c.export(args.name)
+        _print(args, doc, _show_text(doc))
+    elif cmd == "teach":
+        return _teach(c, args)
+    elif cmd == "play":
+        return _play(c, args)
+    elif cmd == "goal":
+        xyz = [args.x, args.y, args.z]
+        c.goal(xyz)
+        _print(args, {"goal": xyz}, f"goal {_fmt_vec(xyz)}")
+    elif cmd == "tau":
+        c.tau(args.seconds)
+        _print(args, {"tau": args.seconds}, f"tau {args.seconds:g} s")
+    elif cmd == "stop":
+        r = c.stop()
+        _print(args, r, "stopping; the arm holds when at rest")
+    elif cmd == "ack":
+        r = c.ack()
+        _print(
+            args,
+            r,
+            f"acknowledged{': ' + str(r['fault']) if r.get('fault') else ' (there was no fault)'}",
+        )
+    elif cmd == "obstacles":
+        c.obstacles(args.points)
+        _print(
+            args,
+            {"obstacles": args.points},
+            f"{len(args.points)} obstacle(s)" if args.points else "obstacles cleared",
+        )
+    elif cmd == "watch":
+        return _watch(c, args)
+    elif cmd == "plot":
+        return _plot(c, args)
+    elif cmd == "rm":
+        r = c.remove(args.name)
+        _print(args, {"removed": args.name, "event": r}, f"removed {args.name}")
+    elif cmd == "export":
+        doc = c.export(args.name)
+        text = json.dumps(doc, indent=2) + "\n"
+        if args.output:
+            Path(args.output).write_text(text)
+            _print(args, {"exported": args.name, "file": args.output}, f"wrote {args.output}")
+        else:
+            sys.stdout.write(text)
+    elif cmd == "import":
+        return _import(c, args, doc)
+    elif cmd == "recognize":
+        r = c.recognize(_source(args.source))
+        text = "\n".join(
+            f"{i + 1}. {m['name']:<20} distance {m['distance']:.3f}" for i, m in enumerate(r["ranking"])
+        )
+        _print(args, r, text)
     return 0
 
 

@@ -8,6 +8,12 @@ with Client("tcp/127.0.0.1:7447") as c:
     run = c.play("wave", goal=[0.4, 0.1, 0.3])
     c.goal([0.42, 0.05, 0.3])  # retarget while it plays
     reply, end = c.play_and_follow("wave")  # play again and wait for the end
+
+# a cell: one session to the router, one Client view per arm (docs/cell.md)
+cred = Credentials(user="operator", password=read_password_file("/etc/dmpd/operator.password"))
+with Client("tcp/192.168.10.1:7447", prefix="cell1/arm1/dmp", credentials=cred) as arm1:
+    arm2 = arm1.arm("cell1/arm2/dmp")
+    arm1.play("wave"); arm2.play("wave")
 ```
 
 Gets return the daemon's JSON reply or raise :class:`DmpdError` with the daemon's message. Puts have no
@@ -28,7 +34,7 @@ import zenoh
 
 from dmpd.bus import Keys, PayloadError
 from dmpd.bus.payloads import check_motion_name
-from dmpd.bus.session import DEFAULT_ENDPOINT, client_config
+from dmpd.bus.session import DEFAULT_ENDPOINT, Credentials, client_config
 
 PUT_CHECK_SECONDS = 0.3
 """How long a checked put listens for the daemon's error event (the round trip on loopback is ~1 ms)."""
@@ -48,22 +54,42 @@ class NoDaemon(DmpdError):
 class Client:
     """A client-mode Zenoh session to one daemon. Use as a context manager (the session must be closed)."""
 
-    def __init__(self, connect: str = DEFAULT_ENDPOINT, prefix: str = "dmp", timeout: float = 5.0) -> None:
+    def __init__(
+        self,
+        connect: str = DEFAULT_ENDPOINT,
+        prefix: str = "dmp",
+        timeout: float = 5.0,
+        credentials: Credentials | None = None,
+        config_file: str | None = None,
+        session: zenoh.Session | None = None,
+    ) -> None:
+        """``connect``: the daemon's endpoint, or the cell's router; ``credentials``: what the router (or a
+        daemon with a users file) asks for; ``session``: share an open session (see :meth:`arm`)."""
         self.endpoint = connect
         self.keys = Keys(prefix)
         self.timeout = timeout
+        self._owns_session = session is None
         hint = "is dmpd running (`systemctl status dmpd`) and is --connect right?"
-        try:
-            self.session = zenoh.open(client_config((connect,)))
-        except zenoh.ZError as e:
-            first = str(e).split(" at ")[0]
-            raise NoDaemon(f"no dmpd answers at {connect} ({first}); {hint}") from None
-        except ValueError as e:  # a malformed endpoint
-            raise NoDaemon(f"--connect {connect!r}: {e}") from None
+        if credentials is not None:
+            hint += " Are the credentials (user, password, certificate) right?"
+        if session is None:
+            try:
+                session = zenoh.open(client_config((connect,), config_file, credentials))
+            except zenoh.ZError as e:
+                first = str(e).split(" at ")[0]
+                raise NoDaemon(f"no dmpd answers at {connect} ({first}); {hint}") from None
+            except ValueError as e:  # a malformed endpoint
+                raise NoDaemon(f"--connect {connect!r}: {e}") from None
+        self.session = session
         alive = list(self.session.liveliness().get(self.keys.alive, timeout=min(timeout, 2.0)))
         if not any(r.ok is not None for r in alive):
-            self.session.close()
+            self.close()
             raise NoDaemon(f"no dmpd answers at {connect} (nothing declares {self.keys.alive}); {hint}")
+
+    def arm(self, prefix: str) -> Client:
+        """Another daemon (another arm's ``zenoh.prefix``) over this client's session; NoDaemon if none
+        answers. Closing this client closes the session of both."""
+        return Client(self.endpoint, prefix, self.timeout, session=self.session)
 
     def __enter__(self) -> Client:
         return self
@@ -72,7 +98,7 @@ class Client:
         self.close()
 
     def close(self) -> None:
-        if not self.session.is_closed():
+        if self._owns_session and not self.session.is_closed():
             self.session.close()
 
     # -- primitives ----------------------------------------------------------------------------------------
@@ -212,7 +238,11 @@ class Client:
 
         The end is the ``finished`` event (with final_error) or a mode event of the run in IDLE, HOLD or
         FAULT; a fault or a dying generator raises DmpdError. ``on_state`` gets each state sample meanwhile
-        (from a Zenoh thread). Subscribing before the play means no end can be missed."""
+        (from a Zenoh thread). Subscribing before the play means no end can be missed.
+
+        An event is a sample anyone allowed to publish on ``events`` can forge (in a cell the router's policy
+        lets only the daemon; on an open bus anyone): so an end is taken only once the daemon's status (a
+        get, answered by the daemon from its generator) says the run is no longer running."""
         sub = self.subscribe(self.keys.state, on_state) if on_state is not None else None
         try:
             with self.events() as q:
@@ -220,23 +250,30 @@ class Client:
                 run_id = reply["run_id"]
                 timeout = float(reply.get("expected_duration") or 0.0) * 3 + margin
                 deadline = time.monotonic() + timeout
+                claimed: dict[str, Any] | None = None  # an end an event announced, not yet confirmed
                 while (left := deadline - time.monotonic()) > 0:
                     try:
-                        e = q.get(timeout=left)
+                        e = q.get(timeout=min(left, 0.25) if claimed is not None else left)
                     except queue.Empty:
-                        break
-                    if e.get("source") != "generator":
-                        continue
-                    if e.get("level") == "error" and (
-                        "fault" in e or "died" in str(e.get("message")) or e.get("run_id") == run_id
-                    ):
-                        raise DmpdError(f"run {run_id}: {e.get('message')}")
-                    if e.get("run_id") == run_id and (e.get("finished") or e.get("mode") in END_MODES):
-                        return reply, e
+                        e = None
+                    if e is not None and e.get("source") == "generator" and _ends_run(e, run_id):
+                        claimed = e
+                    if claimed is not None and self._run_over(run_id):
+                        if claimed.get("level") == "error":
+                            raise DmpdError(f"run {run_id}: {claimed.get('message')}")
+                        return reply, claimed
                 raise DmpdError(f"run {run_id}: not finished after {timeout:g} s")
         finally:
             if sub is not None:
                 sub.undeclare()
+
+    def _run_over(self, run_id: str) -> bool:
+        """The daemon's own word: the run ``run_id`` is not (or no longer) what its generator plays."""
+        try:
+            st = self.status()
+        except DmpdError:
+            return False
+        return st.get("run_id") != run_id or st.get("mode") in END_MODES
 
     def stop(self) -> dict[str, Any]:
         return self.get(self.keys.stop)
@@ -252,6 +289,14 @@ class Client:
 
     def obstacles(self, points: Sequence[Sequence[float]]) -> None:
         self.put_checked(self.keys.obstacles, [[float(v) for v in p] for p in points])
+
+
+def _ends_run(e: dict[str, Any], run_id: str) -> bool:
+    """Whether a generator event says the run ended: a fault, a dead generator, an error of the run, or the
+    run finished (or in an end mode)."""
+    if e.get("level") == "error":
+        return "fault" in e or "died" in str(e.get("message")) or e.get("run_id") == run_id
+    return e.get("run_id") == run_id and bool(e.get("finished") or e.get("mode") in END_MODES)
 
 
 def _name(name: str) -> str:

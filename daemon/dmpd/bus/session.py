@@ -113,8 +113,8 @@ def daemon_credentials(cfg: ZenohConfig) -> Credentials:
 
 def daemon_config(cfg: ZenohConfig) -> zenoh.Config:
     """The daemon's session: ``cfg.mode`` listening on ``cfg.listen``, connected to ``cfg.connect`` (a
-    router), with the configured authentication. Gossip is off as well as multicast scouting: the daemon talks to the
-    endpoints it is given, not to whatever addresses other peers announce."""
+    router), with the configured authentication. Gossip is off as well as multicast scouting: the daemon
+    talks to the endpoints it is given, not to whatever addresses other peers announce."""
     zc = _base(cfg.config_file)
     zc.insert_json5("mode", json.dumps(cfg.mode))
     if cfg.listen:
