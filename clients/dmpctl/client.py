@@ -250,30 +250,45 @@ class Client:
                 run_id = reply["run_id"]
                 timeout = float(reply.get("expected_duration") or 0.0) * 3 + margin
                 deadline = time.monotonic() + timeout
-                claimed: dict[str, Any] | None = None  # an end an event announced, not yet confirmed
+                restarts = self.status()["generator"]["restarts"]
+                ended: dict[str, Any] | None = None  # the run's end, as an event announced it
+                failed: dict[str, Any] | None = None  # an error event that would end it
+                next_check = 0.0
                 while (left := deadline - time.monotonic()) > 0:
+                    claimed = ended or failed
                     try:
                         e = q.get(timeout=min(left, 0.25) if claimed is not None else left)
                     except queue.Empty:
                         e = None
                     if e is not None and e.get("source") == "generator" and _ends_run(e, run_id):
-                        claimed = e
-                    if claimed is not None and self._run_over(run_id):
-                        if claimed.get("level") == "error":
-                            raise DmpdError(f"run {run_id}: {claimed.get('message')}")
-                        return reply, claimed
+                        if e.get("level") == "error":
+                            failed = e
+                        else:
+                            ended = e
+                    if (ended or failed) is None or time.monotonic() < next_check:
+                        continue
+                    next_check = time.monotonic() + 0.25  # a flood of events is not a flood of gets
+                    if (st := self._run_over(run_id)) is None:
+                        continue
+                    if st.get("mode") == "FAULT":
+                        raise DmpdError(f"run {run_id}: FAULT: {st.get('fault')}")
+                    if st["generator"]["restarts"] != restarts:
+                        raise DmpdError(f"run {run_id}: the generator died ({st['generator']['error']})")
+                    if ended is not None:
+                        return reply, ended
+                    # an error event, but the daemon reports no fault: wait for the run's own end
                 raise DmpdError(f"run {run_id}: not finished after {timeout:g} s")
         finally:
             if sub is not None:
                 sub.undeclare()
 
-    def _run_over(self, run_id: str) -> bool:
-        """The daemon's own word: the run ``run_id`` is not (or no longer) what its generator plays."""
+    def _run_over(self, run_id: str) -> dict[str, Any] | None:
+        """The daemon's status if it says the run ``run_id`` is over (its own word, from its generator)."""
         try:
             st = self.status()
         except DmpdError:
-            return False
-        return st.get("run_id") != run_id or st.get("mode") in END_MODES
+            return None
+        return st if st.get("run_id") != run_id or st.get("mode") in END_MODES else None
 
     def stop(self) -> dict[str, Any]:
         return self.get(self.keys.stop)
