@@ -31,7 +31,8 @@ from daemon_helpers import motion
 
 from dmpctl.cli import main as dmpctl_main
 from dmpctl.client import Client, NoDaemon
-from dmpd.bus.session import Credentials, client_config
+from dmpd.bus.session import Credentials, client_config, is_loopback
+from dmpd.config import load_config
 
 A1, A2 = prefix("arm1"), prefix("arm2")
 WAVE_GOAL = motion("wave")[0].g.tolist()
@@ -72,6 +73,15 @@ def cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cell]:
         yield c
     finally:
         c.close()
+
+
+@pytest.mark.parametrize("name", ["arm1.yaml", "arm2.yaml", "arm1-tls.yaml"])
+def test_shipped_arm_configs_are_valid(name: str) -> None:
+    cfg = load_config(CELL / name)
+    arm = name.split(".")[0].split("-")[0]
+    assert cfg.zenoh.prefix == prefix(arm) and cfg.zenoh.connect and cfg.robot.backend == "melfa"
+    assert all(is_loopback(ep) for ep in cfg.zenoh.listen)  # the cell reaches the daemon through the router
+    assert (cfg.zenoh.user == arm) or (cfg.zenoh.tls_certificate or "").endswith(f"{arm}.pem")
 
 
 def _finished(events: Feed, run_id: str) -> dict[str, Any]:

@@ -12,7 +12,8 @@ zenoh:
   tls_root_ca: /etc/dmpd/pki/ca.pem
   # CN=arm1: the name the router's access control knows this daemon by
   tls_certificate: /etc/dmpd/pki/arm1.pem
-  tls_private_key: /etc/dmpd/pki/arm1.key
+  # the private key, handed to the service by the drop-in config/cell/dmpd-cell.conf (LoadCredential)
+  tls_private_key: /run/credentials/dmpd.service/arm.key
 robot:
   backend: melfa
   host: 192.168.10.11

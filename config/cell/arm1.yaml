@@ -9,9 +9,11 @@ zenoh:
   # the cell's router
   connect: ['tcp/192.168.10.1:7447']
   # this daemon's user at the router; the users file holds its line arm1:<password>, the same line as in the
-  # router's users file (example: config/cell/arm1-users.example.txt; install it with mode 0600)
+  # router's users file (example: config/cell/arm1-users.example.txt). Install it as
+  # /etc/dmpd/arm1-users.txt (mode 0600) and the drop-in config/cell/dmpd-cell.conf, which hands it to the
+  # service here; running dmpd by hand, give the file's own path.
   user: arm1
-  users_file: /etc/dmpd/arm1-users.txt
+  users_file: /run/credentials/dmpd.service/users.txt
 robot:
   backend: melfa
   host: 192.168.10.11
