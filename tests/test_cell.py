@@ -181,6 +181,26 @@ def test_only_the_arms_publish_state_events_alive_and_answers(cell: Cell) -> Non
         events.close()
 
 
+def test_one_monitor_watches_every_arm_with_one_wildcard_subscription(cell: Cell) -> None:
+    with cell.client("monitor") as mon:
+        keys: set[str] = set()
+        both = threading.Event()
+
+        def on_sample(sample: Any) -> None:
+            keys.add(str(sample.key_expr))
+            if len(keys) == 2:
+                both.set()
+
+        sub = mon.session.declare_subscriber("cell1/*/dmp/state", on_sample)
+        try:
+            assert both.wait(30), keys
+        finally:
+            sub.undeclare()
+        assert keys == {f"{A1}/state", f"{A2}/state"}
+        alive = {str(r.ok.key_expr) for r in mon.session.liveliness().get("cell1/*/dmp/alive", timeout=5.0)}
+        assert alive == {f"{A1}/alive", f"{A2}/alive"}
+
+
 @pytest.mark.parametrize(
     "who",
     [
