@@ -44,9 +44,10 @@ examples:
                                               approach a start point first, then play in 4 s
   dmpctl play place --queue                   blend into "place" before the running motion ends
   dmpctl --connect tcp/192.168.0.10:7447 --json status
-  dmpctl --connect tcp/192.168.10.1:7447 --user operator --password-file ~/.dmpd-password \
-         --prefix cell1/arm1/dmp --prefix cell1/arm2/dmp stop
-                                              a cell: through its router, both arms (docs/cell.md)
+  dmpctl --connect tcp/192.168.10.1:7447 --user operator --password-file ~/.dmpd-pw status
+                                              a cell: through its router, as the operator (docs/cell.md)
+  dmpctl --prefix cell1/arm1/dmp --prefix cell1/arm2/dmp stop
+                                              both arms of the cell, in turn, over one session
 
 exit codes: 0 ok, 1 error (or no daemon answering), 2 usage.
 without dmpctl (PyPI zenoh-cli):
