@@ -325,3 +325,17 @@ def wait_status(c: Client, timeout: float = 30.0) -> dict[str, Any]:
         except DmpdError:
             if time.monotonic() > deadline:
                 raise
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--user", "operator"], "--user: give --password-file too"),
+        (["--password-file", "pw.txt"], "--password-file: give --user too"),
+        (["--tls-cert", "me.pem"], "--tls-cert and --tls-key go together"),
+    ],
+)
+def test_dmpctl_credential_options_that_make_no_sense(args: list[str], message: str, capsys: Any) -> None:
+    with pytest.raises(SystemExit) as exc:
+        dmpctl_main([*args, "status"])
+    assert exc.value.code == 2 and message in capsys.readouterr().err
