@@ -4,6 +4,7 @@ nothing unauthenticated does."""
 
 from __future__ import annotations
 
+import json
 import socket
 import subprocess
 import sys
@@ -49,6 +50,10 @@ def test_exposure_needs_authentication(tmp_path: Path) -> None:
         exposure_problem(ZenohConfig(listen=("tcp/0.0.0.0:7447",), user="arm1", users_file=str(users)))
         is None
     )
+    # authentication may also come from the zenoh config file merged underneath
+    zfile = tmp_path / "zenoh.json5"
+    zfile.write_text(json.dumps({"transport": {"auth": {"usrpwd": {"dictionary_file": str(users)}}}}))
+    assert exposure_problem(ZenohConfig(listen=("tcp/0.0.0.0:7447",), config_file=str(zfile))) is None
     # mutual TLS authenticates tls/ endpoints only
     pem = tmp_path / "x.pem"
     pem.write_text("not read here\n")
