@@ -22,7 +22,8 @@ every change; WATCHDOG=1 every half WATCHDOG_USEC, only while the bus session is
 alive and reporting; STOPPING=1 on SIGTERM or SIGINT, after which the arm is stopped smoothly, the generator
 joined and the session closed, all within 2 s.
 
-Exit codes: 0 after a stop by signal, 1 on a runtime failure (cannot listen, ...), 2 for a bad config.
+Exit codes: 0 after a stop by signal, 1 on a runtime failure (cannot listen, ...), 2 for a bad config (a
+listen endpoint beyond loopback without authentication is one, docs/cell.md).
 """
 
 from __future__ import annotations
