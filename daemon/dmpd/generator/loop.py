@@ -753,6 +753,9 @@ class GeneratorLoop:
             "fault": self.fault,
             "arm": self._arm_status(),
             "stats": self._summary,
+            "s": integ.s if integ is not None else None,
+            "limited": self.limiter.limited,
+            "pose": self.robot.feedback_pose.tolist() if self.robot is not None else None,
         }
 
     def _arm_status(self) -> dict[str, Any]:

@@ -53,7 +53,7 @@ def run_generator(config: Config, conn: Any, connect: Sequence[str] | None = Non
     """The generator process' main: returns the exit status (0 after a clean shutdown)."""
     import zenoh
 
-    from dmpd.bus.session import client_config
+    from dmpd.bus.session import generator_config
     from dmpd.generator.loop import GeneratorLoop
     from dmpd.generator.timing import RealClock, configure_realtime
 
@@ -68,7 +68,7 @@ def run_generator(config: Config, conn: Any, connect: Sequence[str] | None = Non
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     endpoints = list(connect) if connect is not None else connect_endpoints(config)
-    session = zenoh.open(client_config(endpoints, config.zenoh.config_file))  # its threads: normal priority
+    session = zenoh.open(generator_config(config.zenoh, endpoints))  # its threads: normal priority
     warnings = configure_realtime(config.generator.priority, config.generator.cpu)  # this thread only
     loop = None
     try:
