@@ -97,7 +97,7 @@ def arm_config(tmp: Path, arm: str, router: str, users_file: Path, sim_port: int
     port = free_port()
     data["zenoh"].update(listen=[f"tcp/127.0.0.1:{port}"], connect=[router], users_file=str(users_file))
     data["zenoh"].update(zenoh_keys)
-    data["robot"].update(host="127.0.0.1", port=sim_port, lost_after=100)
+    data["robot"].update(host="127.0.0.1", port=sim_port, lost_after=0.5)
     data["store"] = {"path": str(tmp / arm / "motions")}
     data["generator"] = {"priority": 0}
     path = tmp / f"{arm}.yaml"

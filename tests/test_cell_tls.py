@@ -55,7 +55,7 @@ class TlsCell:
             tls_certificate=str(p / "arm1.pem"),
             tls_private_key=str(p / "arm1.key"),
         )
-        data["robot"].update(host="127.0.0.1", port=self.sim.port, lost_after=100)
+        data["robot"].update(host="127.0.0.1", port=self.sim.port, lost_after=0.5)
         data["store"] = {"path": str(tmp / "arm1" / "motions")}
         data["generator"] = {"priority": 0}
         cfg = tmp / "arm1-tls.yaml"
