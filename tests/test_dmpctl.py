@@ -76,7 +76,7 @@ def test_a_zenoh_peer_without_dmpd_is_not_a_daemon(capsys, zenoh_endpoint: str, 
 
 def test_status_text_and_json(daemon, capsys) -> None:
     code, out, _ = ctl(daemon, capsys, "status")
-    assert code == 0 and out.startswith("dmpd 0.1.0") and "library   1 motions" in out
+    assert code == 0 and out.startswith("dmpd 0.1.0") and "library   1 motion in" in out
     code, out, _ = ctl(daemon, capsys, "status", "--json")
     assert code == 0 and json.loads(out)["store"]["motions"] == 1
     code, out, _ = ctl(daemon, capsys, "--json", "status")

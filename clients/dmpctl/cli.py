@@ -1,12 +1,14 @@
 """dmpctl: teach, play and inspect motions of a running dmpd over Zenoh.
 
 Exit codes: 0 done, 1 the request failed (the daemon's reason is printed) or no daemon answers, 2 usage.
-``--json`` makes every command that prints data print one JSON document (``watch``: one per line).
+``--json`` makes every command that prints data print one JSON document (``watch``, ``events``: one per
+line); a failure is then ``{"error": {"key": ..., "reason": ...}}`` on standard output, same exit code.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -17,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import dmpd
 from dmpctl.client import Client, DmpdError
 from dmpd.bus.session import DEFAULT_ENDPOINT
 
@@ -35,6 +38,9 @@ examples:
   dmpctl obstacles 0.35,0.0,0.3               one point obstacle; `dmpctl obstacles` clears
   dmpctl watch --seconds 5                    live state
   dmpctl watch --json --count 100 > state.jsonl
+  dmpctl events                               follow the daemon's events (Ctrl-C ends)
+  dmpctl plot wave --goal 0.4 0.1 0.3 --tau 4 -o preview.png
+                                              preview a play: from where the arm is, in the box
   dmpctl plot wave -o wave.png                demonstration vs reproduction, 3-D and per axis
   dmpctl export wave -o wave.json             the motion and its demonstrations as JSON
   dmpctl import wave.json --name wave2        ... and back, under another name
@@ -49,6 +55,10 @@ exit codes: 0 ok, 1 error (or no daemon answering), 2 usage.
 without dmpctl (PyPI zenoh-cli):
   zenoh --mode client --connect tcp/127.0.0.1:7447 put -k dmp/goal -v '[0.4,0.1,0.3]'
 """
+
+
+BAR_FORMAT = "{desc} {bar} {n:3.0f}%{postfix}"
+"""The progress bars of teach and play (tqdm puts ", " before a postfix itself)."""
 
 
 class UsageError(Exception):
@@ -97,6 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--prefix", default="dmp", help="key prefix the daemon uses (zenoh.prefix; default dmp)")
     p.add_argument("--timeout", type=_positive, default=5.0, help="seconds to wait for a reply (default 5)")
     p.add_argument("--json", action="store_true", default=False, help="print JSON instead of text")
+    p.add_argument("--version", action="version", version=f"dmpctl {dmpd.__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     def cmd(name: str, help: str, description: str | None = None) -> argparse.ArgumentParser:
@@ -118,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
 
-    cmd("status", "mode, motion, progress, robot link, limits")
+    cmd("status", "mode, motion, progress, goal, robot link, limits and workspace")
     cmd("list", "the motion library")
     c = cmd("show", "one motion: its parameters and fit")
     c.add_argument("name")
@@ -129,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("name", help="motion name: letters, digits, '_' or '-', up to 64")
     c.add_argument("--source", help='"camera" (default: the configured one) or a recording directory')
-    c.add_argument("--seconds", type=_positive, help="live recording length")
+    c.add_argument("--seconds", type=_positive, help="live recording length (only with the live cameras)")
     c.add_argument("--overwrite", action="store_true", help="replace a stored motion of that name")
     c = cmd("play", "play a stored motion")
     c.add_argument("name")
@@ -164,11 +175,27 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seconds", type=_positive, help="stop after this long (default: until Ctrl-C)")
     c.add_argument("--count", type=int, help="stop after this many samples")
     c.add_argument("--rate", type=_positive, default=5.0, help="lines per second at most (default 5)")
-    c = cmd("plot", "PNG of demonstration and reproduction, 3-D and per axis")
+    c = cmd("events", "follow the daemon's events: state changes, teach progress, refusals, faults")
+    c.add_argument("--seconds", type=_positive, help="stop after this long (default: until Ctrl-C)")
+    c.add_argument("--count", type=int, help="stop after this many events")
+    c = cmd(
+        "plot",
+        "PNG of demonstration and reproduction, 3-D and per axis",
+        "PNG of demonstration and reproduction, 3-D and per axis. With --goal or --tau, also a preview of "
+        "that play: from where the arm is now, in the workspace box; a goal the play would refuse is refused.",
+    )
     c.add_argument("name")
     c.add_argument("-o", "--output", help="PNG file (default NAME.png)")
-    c.add_argument("--goal", nargs=3, type=float, metavar=("X", "Y", "Z"), help="also reproduce to this goal")
-    c.add_argument("--tau", type=_positive, help="also reproduce with this duration")
+    c.add_argument("--goal", nargs=3, type=float, metavar=("X", "Y", "Z"), help="preview a play to this goal")
+    c.add_argument("--tau", type=_positive, help="preview a play with this duration")
+    c.add_argument(
+        "--from",
+        dest="start",
+        nargs=3,
+        type=float,
+        metavar=("X", "Y", "Z"),
+        help="preview from this point (default: where the arm is; the motion's start without a daemon arm)",
+    )
     c = cmd("rm", "remove a motion from the library")
     c.add_argument("name")
     c = cmd("export", "write a motion (with its demonstrations) as JSON")
@@ -199,6 +226,10 @@ def _fmt_vec(v: Any) -> str:
     return "-" if v is None else "[" + ", ".join(f"{x:.4f}" for x in v) + "]"
 
 
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
+
 def _status_text(st: dict[str, Any]) -> str:
     gen = st.get("generator", {})
     lines = [
@@ -206,14 +237,25 @@ def _status_text(st: dict[str, Any]) -> str:
         f"mode      {st['mode']}" + (f"  motion {st['motion']}" if st.get("motion") else ""),
     ]
     if st.get("progress") is not None:
-        lines.append(f"progress  {100 * st['progress']:.0f}%")
+        lines.append(f"progress  {100 * st['progress'] + 0.0:.0f}%")
+    goal = _fmt_vec(st.get("goal"))
+    if st.get("pending_goal") is not None and st.get("run_id") is None:
+        goal += "  (pending: the next play without --goal goes there)"
+    lim, ws = st.get("limits") or {}, st.get("workspace") or {}
+    lines += [f"position  {_fmt_vec(st.get('x'))}  goal {goal}"]
+    if lim:
+        lines.append(
+            f"limits    v {_fmt_gains(lim['velocity'])} m/s  a {_fmt_gains(lim['acceleration'])} m/s2"
+            f"  j {_fmt_gains(lim['jerk'])} m/s3"
+        )
+    if ws:
+        lines.append(f"workspace {_fmt_vec(ws['min'])} .. {_fmt_vec(ws['max'])}")
     lines += [
-        f"position  {_fmt_vec(st.get('x'))}  goal {_fmt_vec(st.get('goal'))}",
         f"robot     {st['robot']['backend']} {st['robot']['host']}:{st['robot']['port']}"
         f"  link {st.get('link')}  cycle {1000 * st['robot']['cycle']:.1f} ms",
         f"generator {'healthy' if gen.get('healthy') else 'NOT healthy'}  restarts {gen.get('restarts')}"
         + (f"  ({gen['error']})" if gen.get("error") else ""),
-        f"library   {st['store']['motions']} motions in {st['store']['path']}",
+        f"library   {_plural(st['store']['motions'], 'motion')} in {st['store']['path']}",
     ]
     if st.get("fault"):
         lines.append(f"FAULT     {st['fault']}  (fix it, then `dmpctl ack`)")
@@ -275,7 +317,7 @@ def _progress_bar(total: float, desc: str) -> Any:
         total=total,
         desc=desc,
         unit="%",
-        bar_format="{desc} {bar} {n:.0f}% {postfix}",
+        bar_format=BAR_FORMAT,
         file=sys.stderr,
         disable=None,
     )
@@ -330,6 +372,8 @@ def run(args: argparse.Namespace) -> int:
             )
         elif cmd == "watch":
             return _watch(c, args)
+        elif cmd == "events":
+            return _events(c, args)
         elif cmd == "plot":
             return _plot(c, args)
         elif cmd == "rm":
@@ -399,7 +443,13 @@ def _play(c: Client, args: argparse.Namespace) -> int:
     play_args = {"goal": args.goal, "tau": args.tau, "start": start, "queue": args.queue}
     if not args.wait:
         r = c.play(args.name, **play_args)
-        _print(args, r, f"playing {r['motion']} (run {r['run_id']}, {r['expected_duration']:.2f} s)")
+        _print(
+            args,
+            r,
+            f"playing {r['motion']} (run {r['run_id']}, {r['expected_duration']:.2f} s"
+            + (f", goal {_fmt_vec(r['goal'])}" if r.get("goal") is not None else "")
+            + ")",
+        )
         return 0
     bar = None if args.json else _progress_bar(100, f"play {args.name}")
     lock = threading.Lock()
@@ -428,8 +478,20 @@ def _play(c: Client, args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_line(text: str, done: threading.Event, broken: list[bool]) -> bool:
+    """Print from a subscriber's thread; a reader gone (``| head``) ends the command quietly."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        broken[0] = True
+        done.set()
+        return False
+    return True
+
+
 def _watch(c: Client, args: argparse.Namespace) -> int:
     done = threading.Event()
+    broken = [False]
     count = [0]
     last = [0.0]
 
@@ -439,15 +501,16 @@ def _watch(c: Client, args: argparse.Namespace) -> int:
             return
         last[0] = now
         if args.json:
-            print(json.dumps(s), flush=True)
+            text = json.dumps(s)
         else:
             p = s.get("progress")
-            pct = f"{100 * p:5.1f}%" if isinstance(p, int | float) else "     -"
-            print(
+            pct = f"{100 * p + 0.0:5.1f}%" if isinstance(p, int | float) else "     -"
+            text = (
                 f"{s.get('mode', '?'):<9} {s.get('motion') or '-':<16} {pct}  x {_fmt_vec(s.get('x'))}"
-                f"  goal {_fmt_vec(s.get('goal'))}",
-                flush=True,
+                f"  goal {_fmt_vec(s.get('goal'))}"
             )
+        if not _print_line(text, done, broken):
+            return
         count[0] += 1
         if args.count is not None and count[0] >= args.count:
             done.set()
@@ -460,9 +523,48 @@ def _watch(c: Client, args: argparse.Namespace) -> int:
     finally:
         done.set()
         sub.undeclare()
+    if broken[0]:
+        raise BrokenPipeError
     if args.count is not None and count[0] < args.count:
         print(f"dmpctl: only {count[0]} state samples arrived", file=sys.stderr)
         return 1
+    return 0
+
+
+def _event_text(e: dict[str, Any]) -> str:
+    """One event as a line: time, level, source, message, then the extras that say more."""
+    stamp = time.strftime("%H:%M:%S")  # events carry no time: when it arrived here
+    skip = {"level", "source", "message", "version"}
+    extra = "  ".join(f"{k}={v}" for k, v in e.items() if k not in skip and v is not None)
+    return f"{stamp} {str(e.get('level', '?')):<7} {str(e.get('source', '?')):<9} {e.get('message', '')}" + (
+        f"  [{extra}]" if extra else ""
+    )
+
+
+def _events(c: Client, args: argparse.Namespace) -> int:
+    done = threading.Event()
+    count = [0]
+    broken = [False]
+    lock = threading.Lock()
+
+    def on_event(e: dict[str, Any]) -> None:
+        with lock:
+            if done.is_set() or not _print_line(json.dumps(e) if args.json else _event_text(e), done, broken):
+                return
+            count[0] += 1
+            if args.count is not None and count[0] >= args.count:
+                done.set()
+
+    sub = c.subscribe(c.keys.events, on_event)
+    try:
+        done.wait(args.seconds)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        done.set()
+        sub.undeclare()
+    if broken[0]:
+        raise BrokenPipeError
     return 0
 
 
@@ -474,8 +576,36 @@ def _plot(c: Client, args: argparse.Namespace) -> int:
     doc = c.export(args.name)
     motion = Motion.from_dict(doc["motion"])
     demos = [Demonstration(d["t"], d["x"]) for d in doc.get("demonstrations", [])]
-    out = plot_motion(motion, demos, args.output or f"{args.name}.png", goal=args.goal, tau=args.tau)
-    _print(args, {"plot": str(out), "motion": args.name}, f"wrote {out}")
+    st = c.status()
+    ws = st["workspace"]
+    lo, hi = ws["min"], ws["max"]
+    x0 = args.start
+    preview = args.goal is not None or args.tau is not None or x0 is not None
+    if preview:
+        if args.goal is not None and not all(a <= g <= b for g, a, b in zip(args.goal, lo, hi, strict=True)):
+            # the same check as the play's: what would be refused is not drawn as if it would happen
+            raise DmpdError(
+                f"goal {args.goal} is outside the workspace box {lo} .. {hi}; a play would refuse it",
+                "goal",
+            )
+        if x0 is None and st.get("x") is not None:
+            x0 = st["x"]  # where the arm is commanded now: a play starts there
+        if x0 is not None and not all(a <= v <= b for v, a, b in zip(x0, lo, hi, strict=True)):
+            x0 = [min(max(v, a), b) for v, a, b in zip(x0, lo, hi, strict=True)]  # it approaches the box
+    out = plot_motion(
+        motion,
+        demos,
+        args.output or f"{args.name}.png",
+        goal=args.goal,
+        tau=args.tau,
+        x0=x0 if preview else None,
+        workspace=(lo, hi),
+    )
+    _print(
+        args,
+        {"plot": str(out), "motion": args.name, "from": x0 if preview else None},
+        f"wrote {out}" + (f" (preview from {_fmt_vec(x0)})" if preview and x0 is not None else ""),
+    )
     return 0
 
 
@@ -493,17 +623,33 @@ def _import(c: Client, args: argparse.Namespace, doc: Any) -> int:
     return 0
 
 
+def _fail(args: argparse.Namespace, key: str | None, reason: str) -> None:
+    """A failure: with --json a JSON document on standard output, else a line on standard error."""
+    if getattr(args, "json", False):
+        print(json.dumps({"error": {"key": key, "reason": reason}}), flush=True)
+    else:
+        print(f"dmpctl: {key + ': ' if key else ''}{reason}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return run(args)
     except UsageError as e:
+        if args.json:
+            _fail(args, "usage", str(e))
+            return 2
         parser.error(str(e))  # exits 2
+    except BrokenPipeError:
+        # the reader went away (`dmpctl export wave | head`): not an error worth a word
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except DmpdError as e:
-        print(f"dmpctl: {e}", file=sys.stderr)
+        _fail(args, e.key, e.reason)
     except OSError as e:
-        print(f"dmpctl: {e}", file=sys.stderr)
+        _fail(args, getattr(e, "filename", None) and str(e.filename), e.strerror or str(e))
     except KeyboardInterrupt:
         print("dmpctl: interrupted", file=sys.stderr)
         return 130

@@ -1,18 +1,27 @@
-"""A small Python client of the dmpd daemon over Zenoh (client mode), used by the ``dmpctl`` CLI.
+"""The Python client of the dmpd daemon over Zenoh (client mode): the API for other programs, and what the
+``dmpctl`` CLI is built on.
 
 ```python
 from dmpctl.client import Client
 
 with Client("tcp/127.0.0.1:7447") as c:
-    print(c.status()["mode"])
+    print(c.status()["mode"], [m["name"] for m in c.motions()])
     run = c.play("wave", goal=[0.4, 0.1, 0.3])
-    c.goal([0.42, 0.05, 0.3])  # retarget while it plays
-    reply, end = c.play_and_follow("wave")  # play again and wait for the end
+    with c.goal_stream() as goals:  # a declared publisher: put and go on, no waiting
+        for k in range(300):
+            goals.put([0.40, 0.10 + 0.0003 * k, 0.30])  # e.g. at 100 Hz from a camera loop
+            ...
+    end = c.wait_run(run["run_id"])  # the generator's last word on the run (final_error, stopped)
+    print(c.state()["x"])  # the newest telemetry sample
 ```
 
 Gets return the daemon's JSON reply or raise :class:`DmpdError` with the daemon's message. Puts have no
-reply: the daemon answers a rejected put with an error event, which :meth:`Client.put_checked` waits for a
-moment. :class:`NoDaemon` (a DmpdError) means nothing answered at the endpoint.
+reply: the daemon answers a rejected put with an error event. :meth:`Client.goal` (one retarget from a
+person) listens for that event a moment (``PUT_CHECK_SECONDS``); a program streaming goals uses
+:meth:`Client.goal_stream`, which does not wait, and follows ``errors`` (the rejections, as they come).
+:class:`NoDaemon` (a DmpdError) means nothing answered at the endpoint.
+
+A runnable example: ``examples/stream_goals.py``.
 """
 
 from __future__ import annotations
@@ -38,7 +47,17 @@ END_MODES = ("IDLE", "HOLD", "FAULT")
 
 
 class DmpdError(RuntimeError):
-    """The daemon refused a request; the message is the daemon's, meant for a person."""
+    """The daemon refused a request; the message is the daemon's, meant for a person.
+
+    ``key`` is the bus key (or ``connect``, ``file``, ...) the refusal is about and ``reason`` the message
+    without that key, so that a program (or ``dmpctl --json``) can tell them apart."""
+
+    def __init__(self, message: str, key: str | None = None) -> None:
+        super().__init__(message)
+        if key is None and ": " in message and "/" in message.split(": ", 1)[0]:
+            key = message.split(": ", 1)[0]  # the daemon's messages start with the key they are about
+        self.key = key
+        self.reason = message[len(key) + 2 :] if key and message.startswith(f"{key}: ") else message
 
 
 class NoDaemon(DmpdError):
@@ -48,22 +67,32 @@ class NoDaemon(DmpdError):
 class Client:
     """A client-mode Zenoh session to one daemon. Use as a context manager (the session must be closed)."""
 
-    def __init__(self, connect: str = DEFAULT_ENDPOINT, prefix: str = "dmp", timeout: float = 5.0) -> None:
-        self.endpoint = connect
+    def __init__(
+        self,
+        connect: str | zenoh.Config = DEFAULT_ENDPOINT,
+        prefix: str = "dmp",
+        timeout: float = 5.0,
+    ) -> None:
+        """``connect``: the daemon's endpoint (client mode), or a complete ``zenoh.Config`` (TLS, user and
+        password, routers: whatever the deployment needs). ``prefix``: the daemon's ``zenoh.prefix``."""
+        self.endpoint = connect if isinstance(connect, str) else "the configured endpoints"
         self.keys = Keys(prefix)
         self.timeout = timeout
         hint = "is dmpd running (`systemctl status dmpd`) and is --connect right?"
         try:
-            self.session = zenoh.open(client_config((connect,)))
+            conf = client_config((connect,)) if isinstance(connect, str) else connect
+            self.session = zenoh.open(conf)
         except zenoh.ZError as e:
             first = str(e).split(" at ")[0]
-            raise NoDaemon(f"no dmpd answers at {connect} ({first}); {hint}") from None
+            raise NoDaemon(f"no dmpd answers at {self.endpoint} ({first}); {hint}", "connect") from None
         except ValueError as e:  # a malformed endpoint
-            raise NoDaemon(f"--connect {connect!r}: {e}") from None
+            raise NoDaemon(f"--connect {connect!r}: {e}", "connect") from None
         alive = list(self.session.liveliness().get(self.keys.alive, timeout=min(timeout, 2.0)))
         if not any(r.ok is not None for r in alive):
             self.session.close()
-            raise NoDaemon(f"no dmpd answers at {connect} (nothing declares {self.keys.alive}); {hint}")
+            raise NoDaemon(
+                f"no dmpd answers at {self.endpoint} (nothing declares {self.keys.alive}); {hint}", "connect"
+            )
 
     def __enter__(self) -> Client:
         return self
@@ -82,11 +111,11 @@ class Client:
         wait = self.timeout if timeout is None else timeout
         replies = list(self.session.get(key, payload=body, timeout=wait))
         if not replies:
-            raise NoDaemon(f"{key}: no reply within {wait:g} s from {self.endpoint}")
+            raise NoDaemon(f"{key}: no reply within {wait:g} s from {self.endpoint}", key)
         r = replies[0]
         if r.ok is not None:
             return json.loads(r.ok.payload.to_bytes())
-        raise DmpdError(_error_text(r.err.payload.to_bytes()))
+        raise DmpdError(_error_text(r.err.payload.to_bytes()), key)
 
     def get_all(self, key: str, timeout: float | None = None) -> list[tuple[str, Any]]:
         """Every reply of a (wildcard) get as (key, JSON); an error reply raises DmpdError."""
@@ -138,7 +167,7 @@ class Client:
                 if e.get("key") != key and key not in str(e.get("message", "")):
                     continue
                 if e.get("level") == "error":
-                    raise DmpdError(str(e.get("message")))
+                    raise DmpdError(str(e.get("message")), key)
                 if confirm:
                     return e
         if confirm:
@@ -217,23 +246,8 @@ class Client:
         try:
             with self.events() as q:
                 reply = self.play(motion, **play_args)
-                run_id = reply["run_id"]
                 timeout = float(reply.get("expected_duration") or 0.0) * 3 + margin
-                deadline = time.monotonic() + timeout
-                while (left := deadline - time.monotonic()) > 0:
-                    try:
-                        e = q.get(timeout=left)
-                    except queue.Empty:
-                        break
-                    if e.get("source") != "generator":
-                        continue
-                    if e.get("level") == "error" and (
-                        "fault" in e or "died" in str(e.get("message")) or e.get("run_id") == run_id
-                    ):
-                        raise DmpdError(f"run {run_id}: {e.get('message')}")
-                    if e.get("run_id") == run_id and (e.get("finished") or e.get("mode") in END_MODES):
-                        return reply, e
-                raise DmpdError(f"run {run_id}: not finished after {timeout:g} s")
+                return reply, self._await_end(q, reply["run_id"], timeout)
         finally:
             if sub is not None:
                 sub.undeclare()
@@ -244,7 +258,56 @@ class Client:
     def ack(self) -> dict[str, Any]:
         return self.get(self.keys.ack)
 
+    def wait_run(self, run_id: str, timeout: float = 600.0) -> dict[str, Any]:
+        """Wait until run ``run_id`` ends: the generator's ``finished`` event (final_error, stopped). A fault
+        or a dying generator raises DmpdError. A run that already ended before this call is seen through the
+        status (not playing it any more); its final word is then not known: ``{"run_id", "finished": True}``.
+        """
+        with self.events() as q:
+            if self.status().get("run_id") != run_id:
+                return {"run_id": run_id, "finished": True, "final_error": None}
+            return self._await_end(q, run_id, timeout)
+
+    def _await_end(self, q: queue.Queue[dict[str, Any]], run_id: str, timeout: float) -> dict[str, Any]:
+        deadline = time.monotonic() + timeout
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                e = q.get(timeout=left)
+            except queue.Empty:
+                break
+            if e.get("source") != "generator":
+                continue
+            if e.get("level") == "error" and (
+                "fault" in e or "died" in str(e.get("message")) or e.get("run_id") == run_id
+            ):
+                raise DmpdError(f"run {run_id}: {e.get('message')}", self.keys.play)
+            if e.get("run_id") == run_id and (e.get("finished") or e.get("mode") in END_MODES):
+                return e
+        raise DmpdError(f"run {run_id}: not finished after {timeout:g} s", self.keys.play)
+
+    def state(self, timeout: float | None = None) -> dict[str, Any]:
+        """The next telemetry sample (``<prefix>/state``, 50 Hz while the generator runs): mode, motion,
+        run_id, s, progress, x, cmd, v, goal, tau, limited, pose, stats."""
+        sub = self.session.declare_subscriber(self.keys.state, zenoh.handlers.RingChannel(1))
+        try:
+            wait = self.timeout if timeout is None else timeout
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline:
+                sample = sub.try_recv()
+                if sample is not None:
+                    return json.loads(sample.payload.to_bytes())
+                time.sleep(0.002)  # RingChannel has no timed receive; 2 ms against a 20 ms period
+            raise DmpdError(f"{self.keys.state}: no state within {wait:g} s (is the generator running?)")
+        finally:
+            sub.undeclare()
+
+    def goal_stream(self) -> GoalStream:
+        """A publisher on ``<prefix>/goal`` for a program that streams goals (see :class:`GoalStream`)."""
+        return GoalStream(self)
+
     def goal(self, xyz: Sequence[float]) -> None:
+        """One retarget, checked: waits up to PUT_CHECK_SECONDS for a rejection (a person's command). To
+        stream goals use :meth:`goal_stream`."""
         self.put_checked(self.keys.goal, [float(v) for v in xyz])
 
     def tau(self, seconds: float) -> None:
@@ -254,12 +317,53 @@ class Client:
         self.put_checked(self.keys.obstacles, [[float(v) for v in p] for p in points])
 
 
+class GoalStream:
+    """Goals for the running motion, as fast as a program produces them (>= 100 Hz): each :meth:`put` is a
+    Zenoh put on a declared publisher (a few microseconds, no reply awaited). The generator takes the newest
+    goal each cycle. A goal it refuses (outside the workspace, not finite) changes nothing and comes back as
+    an error event, collected in :attr:`errors` while the stream is open. With ``stamp`` each put carries
+    the sender's CLOCK_MONOTONIC time, from which the generator measures put-to-command latency
+    (benchmarks)."""
+
+    def __init__(self, client: Client) -> None:
+        self._key = client.keys.goal
+        self._pub = client.session.declare_publisher(self._key)
+        self.errors: queue.Queue[dict[str, Any]] = queue.Queue()
+        self._sub = client.session.declare_subscriber(client.keys.events, self._on_event)
+        self.sent = 0
+
+    def _on_event(self, sample: zenoh.Sample) -> None:
+        with contextlib.suppress(ValueError):
+            e = json.loads(sample.payload.to_bytes())
+            if isinstance(e, dict) and e.get("level") == "error" and e.get("key") == self._key:
+                self.errors.put(e)
+
+    def put(self, xyz: Sequence[float], stamp: bool = False) -> None:
+        body = f"[{float(xyz[0])!r},{float(xyz[1])!r},{float(xyz[2])!r}]"
+        if stamp:
+            self._pub.put(body, attachment=time.monotonic_ns().to_bytes(8, "little"))
+        else:
+            self._pub.put(body)
+        self.sent += 1
+
+    def close(self) -> None:
+        for d in (self._pub, self._sub):
+            with contextlib.suppress(Exception):
+                d.undeclare()
+
+    def __enter__(self) -> GoalStream:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def _name(name: str) -> str:
     """A motion name checked here already: a path trick never becomes a key."""
     try:
         return check_motion_name("motion", name, "name")
     except PayloadError as e:
-        raise DmpdError(str(e)) from None
+        raise DmpdError(str(e), "name") from None
 
 
 def _error_text(raw: bytes) -> str:

@@ -33,11 +33,15 @@ def plot_motion(
     tau: float | None = None,
     played: tuple[np.ndarray, np.ndarray] | None = None,
     title: str | None = None,
+    x0: Sequence[float] | None = None,
+    workspace: tuple[Sequence[float], Sequence[float]] | None = None,
 ) -> Path:
     """Write the figure to ``path`` (PNG) and return it.
 
-    ``goal``/``tau``: also draw the reproduction towards that goal or with that duration. ``played``:
-    ``(t, x)`` of a trajectory the robot followed (t in s from its start, x (n, 3) in m)."""
+    ``goal``/``tau``/``x0``: also draw the reproduction towards that goal, with that duration, from that
+    start (a preview of a play from where the arm is). ``workspace``: ``(min, max)`` of the box the arm is
+    kept in, drawn as a box (3-D) and as bounds (per axis). ``played``: ``(t, x)`` of a trajectory the robot
+    followed (t in s from its start, x (n, 3) in m)."""
     fig = plt.figure(figsize=(12, 7), constrained_layout=True)
     grid = fig.add_gridspec(3, 2, width_ratios=(1.3, 1))
     ax3d = fig.add_subplot(grid[:, 0], projection="3d")
@@ -51,10 +55,16 @@ def plot_motion(
         )
     rollout = reproduce(motion)
     curves.append(("reproduction", rollout.t, rollout.x, {"lw": 2, "color": "tab:blue"}))
-    if goal is not None or tau is not None:
-        other = reproduce(motion, goal=goal, tau=tau)
+    if goal is not None or tau is not None or x0 is not None:
+        other = reproduce(motion, x0=x0, goal=goal, tau=tau)
         what = ", ".join(
-            s for s in (goal is not None and "new goal", tau is not None and f"tau {tau:g} s") if s
+            s
+            for s in (
+                x0 is not None and "from the arm",
+                goal is not None and "new goal",
+                tau is not None and f"tau {tau:g} s",
+            )
+            if s
         )
         curves.append(
             (f"reproduction ({what})", other.t, other.x, {"lw": 2, "ls": "--", "color": "tab:orange"})
@@ -65,6 +75,10 @@ def plot_motion(
         ax3d.plot(x[:, 0], x[:, 1], x[:, 2], label=label or None, **style)
         for i, ax in enumerate(axes):
             ax.plot(t, x[:, i], label=label or None, **style)
+    if workspace is not None:
+        _draw_box(ax3d, axes, np.asarray(workspace[0], float), np.asarray(workspace[1], float))
+    if x0 is not None:
+        ax3d.scatter(*x0, color="tab:orange", marker="o", s=30, label="arm now")
     ax3d.scatter(*motion.x0, color="k", marker="o", s=30, label="start x0")
     ax3d.scatter(*motion.g, color="tab:red", marker="*", s=90, label="goal g")
     if goal is not None:
@@ -85,3 +99,16 @@ def plot_motion(
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def _draw_box(ax3d: Any, axes: Sequence[Any], lo: np.ndarray, hi: np.ndarray) -> None:
+    """The workspace box: its 12 edges in 3-D, its bounds as dotted lines per axis."""
+    corners = np.array([[(lo, hi)[(k >> i) & 1][i] for i in range(3)] for k in range(8)])
+    for a in range(8):
+        for b in range(a + 1, 8):
+            if bin(a ^ b).count("1") == 1:  # corners differing in one coordinate share an edge
+                ax3d.plot(*corners[[a, b]].T, color="tab:red", lw=0.6, alpha=0.5)
+    ax3d.plot([], [], color="tab:red", lw=0.6, alpha=0.5, label="workspace box")
+    for i, ax in enumerate(axes):
+        for v in (lo[i], hi[i]):
+            ax.axhline(v, color="tab:red", lw=0.6, ls=":", alpha=0.7)

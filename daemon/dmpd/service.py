@@ -361,6 +361,7 @@ class Daemon:
             "pose": telemetry.get("pose"),
             "x": st.get("x"),
             "goal": st.get("goal"),
+            "pending_goal": st.get("pending_goal"),
             "tau": st.get("tau"),
             "link": st.get("link"),
             "fault": st.get("fault"),
@@ -407,10 +408,13 @@ class Daemon:
         }
         accepted: asyncio.Future[dict[str, Any]] = self._loop.create_future()
         self._pending_plays[run_id] = accepted
+        goal = plan["goal"] if plan["goal"] is not None else self._gp_status.get("pending_goal")
         try:
             gp.play(plan)
             # the generator answers a refusal at once and reports the new run in its next status
-            await asyncio.wait_for(asyncio.shield(accepted), PLAY_ACCEPT_WAIT)
+            confirmed = await asyncio.wait_for(asyncio.shield(accepted), PLAY_ACCEPT_WAIT)
+            if confirmed.get("goal") is not None:  # the goal it really plays to (a goal put while idle)
+                goal = confirmed["goal"]
         except RequestError:
             raise
         except asyncio.TimeoutError:
@@ -420,13 +424,15 @@ class Daemon:
         finally:
             del self._pending_plays[run_id]
         tau = req.tau if req.tau is not None else motion.tau
-        self._event("info", "play", f"playing {req.motion}", run_id=run_id, motion=req.motion, tau=tau)
+        self._event(
+            "info", "play", f"playing {req.motion}", run_id=run_id, motion=req.motion, tau=tau, goal=goal
+        )
         return {
             "run_id": run_id,
             "motion": req.motion,
             "tau": tau,
             "expected_duration": tau,
-            "goal": plan["goal"],
+            "goal": goal,
             "start": start,
         }
 
@@ -475,6 +481,12 @@ class Daemon:
                 f"{key}: a motion named {req.name!r} exists; pass overwrite (dmpctl teach --overwrite)"
             )
         source = self._resolve_source(key, req.source)
+        if req.seconds is not None and source != "live":
+            raise PayloadError(
+                key,
+                "seconds",
+                f"only a live recording has a length; {source} is a recording (drop --seconds)",
+            )
         self._teaching = {"name": req.name, "source": str(source), "stage": "starting", "progress": 0.0}
         self._set_status(f"teaching {req.name}")
         try:
@@ -825,7 +837,7 @@ class Daemon:
         mode = st.get("mode", "STARTING")
         if mode in ("PLAYING", "APPROACH", "SETTLING") and st.get("motion"):
             p = st.get("progress")
-            pct = f" {100 * p:.0f}%" if isinstance(p, int | float) else ""
+            pct = f" {100 * p + 0.0:.0f}%" if isinstance(p, int | float) else ""  # + 0.0: never "-0%"
             return f"{mode.lower()} {st['motion']}{pct}"
         if mode == "FAULT":
             return f"FAULT: {st.get('fault')}"

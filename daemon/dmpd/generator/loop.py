@@ -386,6 +386,12 @@ class GeneratorLoop:
                     self.integ.set_tau(tau)
                 elif self.mode == Mode.APPROACH and self.plan is not None:
                     self.plan.tau = tau
+                else:  # a duration belongs to a run: kept for "the next play" it would surprise someone
+                    raise PayloadError(
+                        key,
+                        "",
+                        f"nothing is playing ({self.mode.value}); give the duration with the play (--tau)",
+                    )
             elif name == "obstacles":
                 pts = parse_obstacles(key, value)
                 self.obstacles = pts
@@ -548,12 +554,22 @@ class GeneratorLoop:
             "motion": plan.motion.name if plan is not None else None,
             "progress": integ.progress if integ is not None else None,
             "x": list(self.limiter.position),
-            "goal": integ.goal_target.tolist() if integ is not None else None,
+            "goal": self._goal_shown(),
+            "pending_goal": self.bus_goal.tolist() if self.bus_goal is not None else None,
             "tau": integ.tau if integ is not None else None,
             "link": not self.backend.link_lost and self.mode != Mode.FAULT,
             "fault": self.fault,
             "stats": self._summary,
         }
+
+    def _goal_shown(self) -> list[float] | None:
+        """The goal of the run (the filter's target), else the approach's, else a goal put while idle that
+        the next play without a goal will take."""
+        if self.integ is not None:
+            return self.integ.goal_target.tolist()
+        if self.plan is not None and self.plan.goal is not None:
+            return self.plan.goal.tolist()
+        return self.bus_goal.tolist() if self.bus_goal is not None else None
 
     def _emit_status(self) -> None:
         self._emit(self.status())
@@ -590,7 +606,7 @@ class GeneratorLoop:
             "x": integ.x.tolist() if integ is not None else list(lim.position),
             "cmd": list(lim.position),
             "v": list(lim.velocity),
-            "goal": integ.goal_target.tolist() if integ is not None else None,
+            "goal": self._goal_shown(),
             "tau": integ.tau if integ is not None else None,
             "limited": lim.limited,
             "pose": robot.feedback_pose.tolist() if robot is not None else None,

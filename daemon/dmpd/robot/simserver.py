@@ -193,6 +193,9 @@ def _parser() -> argparse.ArgumentParser:
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
+    from dmpd import __version__
+
+    ap.add_argument("--version", action="version", version=f"dmpd-melfa-sim {__version__}")
     ap.add_argument("--host", default="127.0.0.1", help="address to bind (0.0.0.0 for every interface)")
     ap.add_argument("--port", type=int, default=10000, help="UDP port (0 = any free port)")
     ap.add_argument("--cycle", type=float, default=0.0071, help="control cycle, s (3.5 ms on CR800-R/D)")
