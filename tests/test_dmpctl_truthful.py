@@ -116,9 +116,7 @@ def test_teach_seconds_with_a_recording_is_refused(daemon, capsys) -> None:
 
 def test_plot_previews_from_the_arm_and_refuses_a_goal_play_would_refuse(daemon, capsys, tmp_path) -> None:
     png = tmp_path / "preview.png"
-    code, out, err = ctl(
-        daemon, capsys, "--json", "plot", "wave", "-o", str(png), "--goal", "0.9", "0", "0.3"
-    )
+    code, out, _ = ctl(daemon, capsys, "--json", "plot", "wave", "-o", str(png), "--goal", "0.9", "0", "0.3")
     assert code == 1 and "outside the workspace box" in json.loads(out)["error"]["reason"]
     assert not png.exists()
     code, out, _ = ctl(daemon, capsys, "--json", "status")

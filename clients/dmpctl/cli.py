@@ -182,7 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
         "plot",
         "PNG of demonstration and reproduction, 3-D and per axis",
         "PNG of demonstration and reproduction, 3-D and per axis. With --goal or --tau, also a preview of "
-        "that play: from where the arm is now, in the workspace box; a goal the play would refuse is refused.",
+        "that play: from where the arm is now, in the workspace box; a goal a play would refuse is refused.",
     )
     c.add_argument("name")
     c.add_argument("-o", "--output", help="PNG file (default NAME.png)")
@@ -536,9 +536,8 @@ def _event_text(e: dict[str, Any]) -> str:
     stamp = time.strftime("%H:%M:%S")  # events carry no time: when it arrived here
     skip = {"level", "source", "message", "version"}
     extra = "  ".join(f"{k}={v}" for k, v in e.items() if k not in skip and v is not None)
-    return f"{stamp} {str(e.get('level', '?')):<7} {str(e.get('source', '?')):<9} {e.get('message', '')}" + (
-        f"  [{extra}]" if extra else ""
-    )
+    head = f"{stamp} {e.get('level', '?')!s:<7} {e.get('source', '?')!s:<9} {e.get('message', '')}"
+    return head + (f"  [{extra}]" if extra else "")
 
 
 def _events(c: Client, args: argparse.Namespace) -> int:
