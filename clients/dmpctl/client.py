@@ -319,9 +319,10 @@ class Client:
 
 class GoalStream:
     """Goals for the running motion, as fast as a program produces them (>= 100 Hz): each :meth:`put` is a
-    Zenoh put on a declared publisher (a few microseconds, no reply awaited). The generator takes the newest
-    goal each cycle. A goal it refuses (outside the workspace, not finite) changes nothing and comes back as
-    an error event, collected in :attr:`errors` while the stream is open. With ``stamp`` each put carries
+    Zenoh put on a declared publisher (tens of microseconds, no reply awaited). The generator takes the
+    newest goal each cycle (a goal superseded within the same cycle is never looked at). A goal it refuses
+    (outside the workspace, not finite) changes nothing and comes back as an error event, collected in
+    :attr:`errors` while the stream is open. With ``stamp`` each put carries
     the sender's CLOCK_MONOTONIC time, from which the generator measures put-to-command latency
     (benchmarks)."""
 
