@@ -133,8 +133,8 @@ def run(quick: bool = False) -> list[dict]:
         {
             "title": "Client API: streaming goals",
             "note": f"{seconds:g} s per row, a fresh generator process each (7.1 ms cycle, in-process "
-            "simulated controller), dmpctl.client.Client in client mode over Zenoh on loopback. goals/s: what "
-            "the client sustained; put us: the call's own time; put->cmd ms: from the put to the first "
+            "simulated controller), dmpctl.client.Client in client mode over Zenoh on loopback. goals/s: "
+            "what the client sustained; put us: the call's own time; put->cmd ms: from the put to the first "
             "command sent with that goal applied (the generator takes the newest goal each cycle, so at most "
             "one applied goal per cycle); applied/cycles: goals that changed a command, of all cycles.",
             "columns": [
