@@ -81,6 +81,10 @@ camera:
 teach:
   # live recording length for a teach, s
   seconds: 6.0
+  # where live teaches keep their recordings; empty: recordings/ beside the motion library
+  recordings: ''
+  # live recordings kept (the newest); older ones are deleted after a teach
+  keep_recordings: 20
   # basis functions; null: chosen from the demonstration
   n_bases: null
   # spring constant of the transformation system

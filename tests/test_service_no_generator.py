@@ -1,5 +1,6 @@
 """A cell with nothing attached: the controller does not answer (the generator cannot start) and the cameras
-do not exist. dmpd keeps serving, says why on every request, and withholds the watchdog."""
+do not exist. dmpd keeps serving, says why on every request, keeps trying the controller and pings the
+watchdog (it is healthy itself)."""
 
 from __future__ import annotations
 
@@ -36,17 +37,17 @@ def cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[DaemonProce
         notify.close()
 
 
-def test_watchdog_is_withheld_while_the_generator_cannot_start(cell) -> None:
+def test_watchdog_pings_while_the_controller_is_off_and_status_says_so(cell) -> None:
+    """dmpd is healthy although the controller is off: it keeps retrying; a restart would not help."""
     d, notify = cell
-    d.wait_for_line("watchdog withheld: generator unhealthy")
-    notify.setblocking(False)
     seen = []
-    with contextlib.suppress(BlockingIOError):
-        while True:
-            seen.append(notify.recv(4096).decode())
+    while not any("WATCHDOG=1" in m for m in seen) or not any("(attempt 2)" in m for m in seen):
+        seen.append(notify.recv(4096).decode())
     assert any("READY=1" in m for m in seen)
-    assert not any("WATCHDOG=1" in m for m in seen)
-    assert any("generator down" in m for m in seen)  # STATUS says why
+    assert any("STATUS=generator down, waiting for the controller at 127.0.0.1:" in m for m in seen)
+    ok, st = d.get("dmp/status")
+    assert ok and st["generator"]["failed_starts"] >= 2 and st["generator"]["next_start_in"] is not None
+    assert "withheld" not in d.output()
 
 
 def test_requests_are_refused_with_the_reason(cell) -> None:

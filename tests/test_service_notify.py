@@ -31,6 +31,14 @@ def messages(s: socket.socket) -> Iterator[dict[str, str]]:
         yield dict(line.split("=", 1) for line in data.split("\n"))
 
 
+def test_a_service_manager_that_does_not_read_never_blocks_the_daemon(notify_socket) -> None:
+    _, path = notify_socket  # bound, never read: its queue fills after a few datagrams
+    n = Notifier({"NOTIFY_SOCKET": path})
+    sent = [n.notify(WATCHDOG=1) for _ in range(1000)]
+    assert sent[0] and not all(sent)  # the first went, later ones were dropped instead of waiting
+    n.close()
+
+
 def test_notifier_speaks_the_protocol(notify_socket) -> None:
     s, path = notify_socket
     n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "3000000"})

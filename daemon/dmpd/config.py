@@ -151,6 +151,13 @@ class CameraConfig:
 @dataclass(frozen=True)
 class TeachConfig:
     seconds: float = _opt(6.0, "live recording length for a teach, s", _range(0.5, 600.0))
+    recordings: str = _opt(
+        "",
+        "where live teaches keep their recordings; empty: recordings/ beside the motion library",
+    )
+    keep_recordings: int = _opt(
+        20, "live recordings kept (the newest); older ones are deleted after a teach", _range(0, 10000)
+    )
     n_bases: int | None = _opt(None, "basis functions; null: chosen from the demonstration", _range(2, 500))
     K: float = _opt(150.0, "spring constant of the transformation system", _positive)
     D: float | None = _opt(None, "damping; null: 2 sqrt(K) (critically damped)", _positive)
@@ -167,6 +174,12 @@ class Config:
     generator: GeneratorConfig = field(default_factory=GeneratorConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     teach: TeachConfig = field(default_factory=TeachConfig)
+
+    def recordings_path(self) -> Path:
+        """Where live teaches keep their recordings (see ``teach.recordings``)."""
+        if self.teach.recordings:
+            return Path(self.teach.recordings).expanduser()
+        return self.store_path().parent / "recordings"
 
     def store_path(self) -> Path:
         """The motion library directory this config resolves to (see ``store.path``)."""

@@ -51,7 +51,10 @@ class Notifier:
         message = "\n".join(f"{k}={_one_line(v)}" for k, v in fields.items()).encode()
         try:
             if self._sock is None:
-                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+                # non-blocking: a service manager that does not read (a full queue) drops a ping rather
+                # than stopping the daemon's event loop
+                kind = socket.SOCK_DGRAM | socket.SOCK_CLOEXEC | socket.SOCK_NONBLOCK
+                self._sock = socket.socket(socket.AF_UNIX, kind)
             self._sock.sendto(message, self._address)
         except OSError:
             return False

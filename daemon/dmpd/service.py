@@ -72,7 +72,8 @@ GENERATOR_SHUTDOWN = 1.2
 GENERATOR_SILENCE = 2.0
 """A generator that sent nothing for this long is not healthy (it reports status a few times a second)."""
 RESTART_BACKOFF = (0.2, 0.5, 1.0, 2.0, 5.0)
-"""Delays before successive restarts of a generator that keeps dying."""
+"""Delays before successive restarts of a generator that keeps dying or cannot start (a controller that is
+off: dmpd stays up and tries again every 5 s until it answers)."""
 FIRST_START_WAIT = 20.0
 """Seconds READY=1 waits for the generator's first start (spawn, imports, robot session)."""
 PLAY_ACCEPT_WAIT = 1.0
@@ -157,6 +158,8 @@ class Daemon:
         self._gp_last_message = 0.0
         self._gp_status: dict[str, Any] = {}
         self._gp_restarts = 0
+        self._gp_failed_starts = 0  # consecutive starts that failed (a controller that does not answer)
+        self._gp_next_try: float | None = None  # monotonic time of the next start, while waiting
         self._gp_dead = asyncio.Event()
         self._gp_first_try = asyncio.Event()
         self._gp_fd: int | None = None
@@ -164,6 +167,7 @@ class Daemon:
         self._state: dict[str, Any] = {}
         self._live_seconds = config.teach.seconds  # of the teach running (one at a time)
         self._pending_plays: dict[str, asyncio.Future[dict[str, Any]]] = {}
+        self._supervisor: asyncio.Task[Any] | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------------------
     def request_stop(self) -> None:
@@ -185,7 +189,7 @@ class Daemon:
             declared = self._declare(self._session)
             self._events_pub = declared[0]
             self._set_status("starting the generator")
-            supervisor = self._spawn(self._supervise())
+            supervisor = self._supervisor = self._spawn(self._supervise())
             await self._first_generator_attempt()
             self.notifier.notify(READY=1, STATUS=self._status_text)
             log.info(
@@ -370,6 +374,10 @@ class Daemon:
                 "pid": self._gp.pid if self._generator_alive() else None,
                 "restarts": self._gp_restarts,
                 "error": self._gp_error,
+                "failed_starts": self._gp_failed_starts,
+                "next_start_in": None
+                if self._gp_next_try is None
+                else round(max(0.0, self._gp_next_try - time.monotonic()), 1),
                 "stats": st.get("stats"),
             },
             "robot": {
@@ -712,18 +720,20 @@ class Daemon:
         failures = 0
         while not self._stop.is_set():
             gp = GeneratorProcess(self.config)
+            self._gp_next_try = None
             try:
                 await asyncio.to_thread(gp.start)
             except Exception as e:
                 with contextlib.suppress(Exception):
                     gp.shutdown(timeout=0.5)
+                self._gp_failed_starts += 1
                 self._gp_error = f"start failed: {e}"
-                self._event(
-                    "error", "generator", f"the generator did not start: {e}", restarts=self._gp_restarts
-                )
-                self._set_status(f"generator down: {e}")
+                self._start_failed(e, RESTART_BACKOFF[min(failures, len(RESTART_BACKOFF) - 1)])
                 self._gp_first_try.set()
             else:
+                if self._gp_failed_starts:
+                    log.info("the generator started after %d failed starts", self._gp_failed_starts)
+                self._gp_failed_starts = 0
                 self._gp_error = None
                 self._gp_dead.clear()
                 self._gp = gp
@@ -761,8 +771,27 @@ class Daemon:
             delay = RESTART_BACKOFF[min(failures, len(RESTART_BACKOFF) - 1)]
             failures += 1
             self._gp_restarts += 1
+            self._gp_next_try = time.monotonic() + delay
             with contextlib.suppress(asyncio.TimeoutError):
                 await asyncio.wait_for(self._stop.wait(), delay)
+
+    def _start_failed(self, error: Exception, retry_in: float) -> None:
+        """Say that the generator did not start (status, event) and that dmpd tries again: a controller
+        switched on after dmpd is the normal order of a cell's morning, not a reason for dmpd to exit."""
+        robot = self.config.robot
+        where = "the simulator" if robot.backend == "sim" else f"the controller at {robot.host}:{robot.port}"
+        n = self._gp_failed_starts
+        text = f"waiting for {where}: {error}; trying again in {retry_in:g} s (attempt {n})"
+        self._set_status(f"generator down, {text}")
+        # an error the first time; then a warning per attempt (the operator watching events sees it retry)
+        self._event(
+            "error" if n == 1 else "warning",
+            "generator",
+            f"the generator did not start, {text}",
+            restarts=self._gp_restarts,
+            failed_starts=n,
+            retry_in=retry_in,
+        )
 
     async def _watch_generator(self, gp: Any) -> None:
         """Return when the generator died (pipe closed or process gone) or the daemon stops."""
@@ -856,6 +885,20 @@ class Daemon:
         except Exception as e:
             log.warning("generator shutdown: %s", e)
 
+    def _unhealthy(self) -> str | None:
+        """Why dmpd itself is not healthy, or None. dmpd's own health: the bus session is open, the loop runs
+        (this is called from it), the supervisor runs, and a running generator reports. A generator that
+        cannot start because the controller does not answer is *not* dmpd failing: it keeps trying and
+        says so; a restart by systemd would not switch the controller on."""
+        if self._session is None or self._session.is_closed():
+            return "bus closed"
+        sup = self._supervisor
+        if sup is not None and sup.done() and not sup.cancelled() and sup.exception() is not None:
+            return f"generator supervision failed ({sup.exception()!r})"
+        if self._generator_alive() and not self._generator_healthy():
+            return "generator silent (hung)"
+        return None
+
     async def _watchdog(self) -> None:
         interval = self.notifier.watchdog_interval
         if interval is None:
@@ -863,14 +906,13 @@ class Daemon:
         withheld = False
         while True:
             await asyncio.sleep(interval)
-            bus_ok = self._session is not None and not self._session.is_closed()
-            if bus_ok and self._generator_healthy():
+            why = self._unhealthy()
+            if why is None:
                 self.notifier.notify(WATCHDOG=1)
                 if withheld:
                     log.info("watchdog pings again")
                 withheld = False
             elif not withheld:  # said once per outage; systemd restarts dmpd if it lasts WatchdogSec
-                why = "bus closed" if not bus_ok else f"generator unhealthy ({self._gp_error or 'silent'})"
                 log.warning("watchdog withheld: %s", why)
                 withheld = True
 
