@@ -4,7 +4,6 @@ watchdog (it is healthy itself)."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import queue
 import socket
