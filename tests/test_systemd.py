@@ -38,6 +38,7 @@ def test_the_unit_has_what_a_robot_service_needs() -> None:
     families = one["RestrictAddressFamilies"].split()
     assert {"AF_INET", "AF_UNIX"} <= set(families)  # UDP to the controller, the notify socket
     assert "--config %E/dmpd/dmpd.yaml" in one["ExecStart"]
+    assert one["ExecReload"] == "/bin/kill -HUP $MAINPID"  # SIGHUP reloads; without it SIGHUP ended dmpd
     assert "PrivateDevices" not in d  # it would hide /dev/video*
     assert "PrivateNetwork" not in d and "IPAddressDeny" not in d
 

@@ -18,9 +18,10 @@ generator validates goal, tau, stop and obstacles puts itself (it subscribes to 
 puts and deletes on ``motions/<name>`` and puts on keys that are answered only on get.
 
 systemd (sd_notify(3)): READY=1 once the bus is up and the generator's first start was tried; STATUS= on
-every change; WATCHDOG=1 every half WATCHDOG_USEC, only while the bus session is open and the generator is
-alive and reporting; STOPPING=1 on SIGTERM or SIGINT, after which the arm is stopped smoothly, the generator
-joined and the session closed, all within 2 s.
+every change; WATCHDOG=1 every half WATCHDOG_USEC while dmpd itself is healthy (bus session open, loop
+running, supervision running, a running generator reporting; a controller that is off is retried, not a
+reason to be restarted); RELOADING=1 then READY=1 around a SIGHUP reload; STOPPING=1 on SIGTERM or SIGINT,
+after which the arm is stopped smoothly, the generator joined and the session closed, all within 2 s.
 
 Exit codes: 0 after a stop by signal, 1 on a runtime failure (cannot listen, ...), 2 for a bad config.
 """
@@ -82,6 +83,10 @@ GENERATOR_STABLE = 30.0
 """A generator that ran this long resets the restart backoff."""
 
 
+RELOADABLE = ("camera", "teach")
+"""Config sections a SIGHUP applies while running; the others need a restart (see ``Daemon.reload``)."""
+
+
 class RequestError(ValueError):
     """A request that cannot be served as asked; the message says what to do instead."""
 
@@ -137,8 +142,11 @@ def _payload(query: zenoh.Query) -> bytes:
 class Daemon:
     """One dmpd instance for a validated :class:`Config`. ``await run()`` until ``request_stop()``."""
 
-    def __init__(self, config: Config, notifier: Notifier | None = None) -> None:
+    def __init__(
+        self, config: Config, notifier: Notifier | None = None, config_path: str | None = None
+    ) -> None:
         self.config = config
+        self.config_path = config_path  # read again on SIGHUP
         self.keys = Keys(config.zenoh.prefix)
         self.store = MotionStore(config.store_path())
         self.notifier = notifier if notifier is not None else Notifier()
@@ -178,6 +186,8 @@ class Daemon:
         for sig in (signal.SIGTERM, signal.SIGINT):
             with contextlib.suppress(NotImplementedError, RuntimeError):  # not the main thread
                 self._loop.add_signal_handler(sig, self.request_stop)
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            self._loop.add_signal_handler(signal.SIGHUP, self.reload)
         declared: list[Any] = []
         try:
             try:
@@ -337,6 +347,40 @@ class Daemon:
         if text != self._status_text:
             self._status_text = text
             self.notifier.notify(STATUS=text)
+
+    # -- reload (SIGHUP) ------------------------------------------------------------------------------------
+    def reload(self) -> dict[str, list[str]] | None:
+        """Read the config file again (SIGHUP, ``systemctl reload dmpd``). What can change while running
+        does (``camera.*``, ``teach.*``: the next teach uses them); what cannot (the bus, the library, the
+        robot, limits, workspace and generator: the running generator and its arm use them) is kept and
+        reported as needing a restart. A config that does not load changes nothing. Returns what was
+        applied and what was not, or None when the file was refused."""
+        self.notifier.notify(RELOADING=1, MONOTONIC_USEC=time.monotonic_ns() // 1000)
+        try:
+            new = load_config(self.config_path)
+        except ConfigError as e:
+            log.error("reload refused, the running configuration is kept: %s", e)
+            self._event("error", "daemon", f"reload refused, the running configuration is kept: {e}")
+            self.notifier.notify(READY=1, STATUS=self._status_text)
+            return None
+        applied: list[str] = []
+        restart: list[str] = []
+        for section in dataclasses.fields(Config):
+            old_s, new_s = getattr(self.config, section.name), getattr(new, section.name)
+            for f in dataclasses.fields(old_s):
+                if getattr(old_s, f.name) != getattr(new_s, f.name):
+                    key = f"{section.name}.{f.name}"
+                    (applied if section.name in RELOADABLE else restart).append(key)
+        self.config = dataclasses.replace(self.config, **{k: getattr(new, k) for k in RELOADABLE})
+        message = "configuration reloaded: " + (f"applied {', '.join(applied)}" if applied else "no change")
+        if restart:
+            message += f"; not applied (restart dmpd for these): {', '.join(restart)}"
+        log.info("%s", message)
+        self._event(
+            "warning" if restart else "info", "daemon", message, applied=applied, restart_needed=restart
+        )
+        self.notifier.notify(READY=1, STATUS=self._status_text)
+        return {"applied": applied, "restart_needed": restart}
 
     # -- gets ----------------------------------------------------------------------------------------------
     def _latest_state(self) -> dict[str, Any]:
@@ -958,7 +1002,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"dmpd: {args.config or 'defaults'}: valid")
         return 0
     try:
-        daemon = Daemon(config)
+        daemon = Daemon(config, config_path=args.config)
     except StoreError as e:
         print(f"dmpd: store.path: {e}", file=sys.stderr)
         return 2
