@@ -47,6 +47,7 @@ from typing import Any, TypeVar
 import zenoh
 
 import dmpd
+from dmpd import logs
 from dmpd.bus import Keys, PayloadError
 from dmpd.bus.payloads import (
     PlayRequest,
@@ -336,8 +337,13 @@ class Daemon:
             query.reply_err(json.dumps({"error": message}))
 
     def _event(self, level: str, source: str, message: str, **extra: Any) -> None:
-        if level in ("error", "warning"):
+        if level == "error" and source in ("generator", "daemon"):  # dmpd's own trouble: priority err
+            log.error("%s: %s", source, message)
+        elif level in ("error", "warning"):  # a refused request is the requester's, not an error of dmpd
             log.warning("%s: %s", source, message)
+        elif extra.get("stage") in (None, "done"):  # not every teach progress step: the journal is no bar
+            context = " ".join(f"{k}={extra[k]}" for k in ("run_id", "motion", "goal", "name") if k in extra)
+            log.info("%s: %s%s", source, message, f" ({context})" if context else "")
         pub = self._events_pub
         if pub is not None:
             with contextlib.suppress(zenoh.ZError):
@@ -359,7 +365,6 @@ class Daemon:
         try:
             new = load_config(self.config_path)
         except ConfigError as e:
-            log.error("reload refused, the running configuration is kept: %s", e)
             self._event("error", "daemon", f"reload refused, the running configuration is kept: {e}")
             self.notifier.notify(READY=1, STATUS=self._status_text)
             return None
@@ -375,7 +380,6 @@ class Daemon:
         message = "configuration reloaded: " + (f"applied {', '.join(applied)}" if applied else "no change")
         if restart:
             message += f"; not applied (restart dmpd for these): {', '.join(restart)}"
-        log.info("%s", message)
         self._event(
             "warning" if restart else "info", "daemon", message, applied=applied, restart_needed=restart
         )
@@ -992,7 +996,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    logs.configure(args.log_level)
     try:
         config = load_config(args.config)
     except ConfigError as e:

@@ -161,6 +161,7 @@ class GeneratorLoop:
         self.queued: Plan | None = None
         self.robot: RobotState | None = None
         self.tracking_error = 0.0
+        self._last_plan: Plan | None = None  # the run a mode change is about, once it ended
         self._landing = False  # SETTLING's last stretch: a ruckig move onto the goal (see _advance)
         self.bus_goal: np.ndarray | None = None
         self.obstacles = np.zeros((0, 3))
@@ -541,7 +542,16 @@ class GeneratorLoop:
         old, self.mode = self.mode, mode
         if mode in (Mode.IDLE, Mode.HOLD, Mode.FAULT):
             self.integ = None
-        self.publish_event("info", f"mode {old.value} -> {mode.value}" + (f": {why}" if why else ""))
+        plan = self.plan if self.plan is not None else self._last_plan
+        self._last_plan = plan
+        context = None  # what the line is about (a mode change only, not per cycle)
+        if plan is not None:
+            goal = None if plan.goal is None else [round(v, 4) for v in plan.goal.tolist()]
+            context = {"run_id": plan.run_id, "motion": plan.motion.name, "goal": goal}
+        text = f"mode {old.value} -> {mode.value}" + (f": {why}" if why else "")
+        if context is not None:
+            text += f" (motion {context['motion']}, run {context['run_id']}, goal {context['goal']})"
+        self.publish_event("info", text, context=context)
         self._emit_status()
 
     def status(self) -> dict[str, Any]:

@@ -57,7 +57,9 @@ def run_generator(config: Config, conn: Any, connect: Sequence[str] | None = Non
     from dmpd.generator.loop import GeneratorLoop
     from dmpd.generator.timing import RealClock, configure_realtime
 
-    logging.basicConfig(level=logging.INFO, format="dmpd-generator: %(levelname)s %(message)s")
+    from dmpd import logs
+
+    logs.configure(logging.INFO, "dmpd-generator")
     shutdown = {"asked": False, "loop": None}
 
     def on_signal(signum: int, frame: object) -> None:  # a flag only: the loop stops at its next cycle

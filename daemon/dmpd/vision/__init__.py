@@ -9,6 +9,10 @@ The chain the daemon runs (see docs/vision.md)::
 ``t`` (N,) seconds and ``x`` (N, 3) metres in the robot base frame are a demonstration for the learner.
 """
 
+from dmpd.logs import quiet_third_parties
+
+quiet_third_parties()  # before cv2 is imported below: OpenCV reads OPENCV_LOG_LEVEL once
+
 from .calibrate import RobotFit, StereoCalibration, calibrate_robot, calibrate_stereo, fit_camera_to_robot
 from .errors import BallNotFoundError, CalibrationError, RecordingError, VisionError
 from .pipeline import TrackInfo, track_recording
