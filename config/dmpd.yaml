@@ -81,6 +81,8 @@ camera:
 teach:
   # live recording length for a teach, s
   seconds: 6.0
+  # live teach: seconds counted down (in events) before recording
+  countdown: 3
   # where live teaches keep their recordings; empty: recordings/ beside the motion library
   recordings: ''
   # live recordings kept (the newest); older ones are deleted after a teach

@@ -16,10 +16,22 @@ REGION = ",".join(str(v) for v in DEMO_SAMPLE_REGION)
 
 
 def test_first_frame(tmp_path: Path, capsys) -> None:
-    assert main(["first-frame", str(demo_recording()), str(tmp_path / "f.png")]) == 0
+    assert main(["first-frame", str(demo_recording()), str(tmp_path / "f.png"), "--bare"]) == 0
     assert "640x480" in capsys.readouterr().out
     first = next(iter(open_source(demo_recording()))).left
     assert np.array_equal(cv2.imread(str(tmp_path / "f.png")), first)
+
+
+def test_first_frame_draws_the_ball_found_and_a_grid(tmp_path: Path, capsys) -> None:
+    assert main(["first-frame", str(demo_recording()), str(tmp_path / "f.png")]) == 0
+    out = capsys.readouterr().out
+    assert "ball found (round, saturated, moving) at (258, 267)" in out and "No sample region" in out
+    drawn = cv2.imread(str(tmp_path / "f.png"))
+    first = next(iter(open_source(demo_recording()))).left
+    changed = np.any(drawn != first, axis=2)
+    green = (drawn[..., 1] == 255) & (drawn[..., 0] == 0) & (drawn[..., 2] == 0)
+    assert green[267 - 20 : 267 + 20, 258 - 20 : 258 + 20].sum() > 50  # the circle around the ball
+    assert changed[:, 100].all() and changed[150, :].all()  # grid lines every 50 px
 
 
 def test_record_then_track_to_csv(tmp_path: Path, capsys) -> None:
@@ -33,9 +45,16 @@ def test_record_then_track_to_csv(tmp_path: Path, capsys) -> None:
     np.testing.assert_allclose(rows[:, 1:], truth[:, 2:5], atol=2e-3)
 
 
+def test_track_finds_the_ball_without_a_sample_region(capsys) -> None:
+    assert main(["track", str(demo_recording())]) == 0
+    out = capsys.readouterr().out
+    assert "ball found automatically at (258, 267)" in out and "points: 60" in out
+
+
 def test_track_errors_are_reported_not_raised(tmp_path: Path, capsys) -> None:
-    assert main(["track", str(demo_recording())]) == 2
-    assert "--sample" in capsys.readouterr().err
+    assert main(["record", str(demo_recording()), str(tmp_path / "rest"), "--frames", "4"]) == 0
+    assert main(["track", str(tmp_path / "rest")]) == 2  # the ball at rest: nothing moves, no guess
+    assert "none of which moved" in capsys.readouterr().err
     assert main(["track", str(tmp_path / "none"), "--sample", REGION]) == 2
     assert "not a recording directory" in capsys.readouterr().err
 

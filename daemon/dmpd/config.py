@@ -151,6 +151,7 @@ class CameraConfig:
 @dataclass(frozen=True)
 class TeachConfig:
     seconds: float = _opt(6.0, "live recording length for a teach, s", _range(0.5, 600.0))
+    countdown: int = _opt(3, "live teach: seconds counted down (in events) before recording", _range(0, 30))
     recordings: str = _opt(
         "",
         "where live teaches keep their recordings; empty: recordings/ beside the motion library",

@@ -43,6 +43,9 @@ def quiet_third_parties() -> None:
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
 
 
+quiet_third_parties()  # at import: whoever imports dmpd.vision (which imports this first) gets it
+
+
 def configure(level: str | int = "INFO", name: str = "%(name)s") -> None:
     """Configure the root logger once for this process (``name``: what each line is prefixed with)."""
     quiet_third_parties()

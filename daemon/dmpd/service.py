@@ -312,6 +312,8 @@ class Daemon:
             result = await handler(query)
         except (PayloadError, StoreError, RequestError) as e:
             self._reply_err(query, str(e))
+        except PermissionError as e:  # a path the service may not read or write: say which
+            self._reply_err(query, f"{query.key_expr}: {permission_denied(e)}")
         except asyncio.CancelledError:
             self._reply_err(query, "dmpd is stopping; the request was not carried out")
             raise
@@ -536,22 +538,30 @@ class Daemon:
             raise RequestError(
                 f"{key}: a motion named {req.name!r} exists; pass overwrite (dmpctl teach --overwrite)"
             )
-        source = self._resolve_source(key, req.source)
-        if req.seconds is not None and source != "live":
+        sources = [self._resolve_source(key, one) for one in (req.sources or (req.source,))]
+        if req.seconds is not None and "live" not in sources:
             raise PayloadError(
                 key,
                 "seconds",
-                f"only a live recording has a length; {source} is a recording (drop --seconds)",
+                f"only a live recording has a length; {_source_text(sources[0])} is a recording "
+                "(drop --seconds)",
             )
-        self._teaching = {"name": req.name, "source": str(source), "stage": "starting", "progress": 0.0}
+        if sources.count("live") > 1:
+            raise PayloadError(key, "source", "one live demonstration per teach; record the others first")
+        what = ", ".join(_source_text(one) for one in sources)
+        self._teaching = {"name": req.name, "source": what, "stage": "starting", "progress": 0.0}
         self._set_status(f"teaching {req.name}")
         try:
-            result = await _in_thread(lambda: self._teach_blocking(req, source))
+            result = await _in_thread(lambda: self._teach_blocking(req, sources))
         except Cancelled:
             raise RequestError(f"{key}: dmpd is stopping; {req.name!r} was not stored") from None
         except (RequestError, StoreError) as e:
             self._event("error", "teach", f"teach {req.name} failed: {e}", name=req.name, stage="failed")
             raise
+        except PermissionError as e:
+            message = f"{key}: teaching {req.name!r} failed, nothing stored: {permission_denied(e)}"
+            self._event("error", "teach", message, name=req.name, stage="failed")
+            raise RequestError(message) from None
         except Exception as e:
             message = f"{key}: teaching {req.name!r} failed, nothing stored: {type(e).__name__}: {e}"
             self._event("error", "teach", message, name=req.name, stage="failed")
@@ -583,9 +593,11 @@ class Daemon:
             self._teaching = None
         return {"source": str(source), "ranking": ranking}
 
-    def _resolve_source(self, key: str, source: Any) -> Path | str:
+    def _resolve_source(self, key: str, source: Any) -> Path | str | tuple[Path, Path]:
         if not isinstance(source, str) or not source or "\x00" in source:
             raise PayloadError(key, "source", 'expected "camera" or a recording directory')
+        if "," in source and source != "camera":  # LEFT.mp4,RIGHT.mp4: a video pair, taught directly
+            return _video_pair(key, source)
         if source == "camera":
             cam = self.config.camera.source
             if cam == "live":
@@ -645,8 +657,10 @@ class Daemon:
             teaching.update(stage=stage, progress=round(frac, 4))
         self._event("info", "teach", message, name=name, stage=stage, progress=round(frac, 4))
 
-    def _tracker(self, source: Path) -> Any:
-        """The tracker (or the sample region it is built from) for a recording, from ``camera.*``."""
+    def _tracker(self, source: Any) -> Any:
+        """The tracker (or the sample region it is built from) for a source, from ``camera.*``: configured
+        thresholds, else a configured sample region, else the ball found automatically in the first frames
+        (round, saturated, moving; ``dmpd.vision.detect``), else the default red thresholds."""
         from dmpd import vision
 
         cam = self.config.camera
@@ -655,77 +669,150 @@ class Daemon:
             return vision.BallTracker(vision.HsvThresholds(lo, hi))
         if cam.sample_region is not None:
             return cam.sample_region
-        if source.resolve() == vision.demo_recording().resolve():
+        if isinstance(source, Path) and source.resolve() == vision.demo_recording().resolve():
             return vision.DEMO_SAMPLE_REGION
-        return vision.BallTracker(vision.HsvThresholds(*DEFAULT_RED))
+        try:
+            with vision.open_source(source) as src:
+                found = vision.find_ball(src)
+        except vision.BallNotFoundError as e:
+            log.info("%s; tracking with the default red thresholds", e)
+            return vision.BallTracker(vision.HsvThresholds(*DEFAULT_RED))
+        log.info("ball found automatically at (%.0f, %.0f) px in %s", *found.start, _source_text(source))
+        return found.tracker()
 
-    def _track(self, name: str, source: Path | str) -> Any:
-        """Source -> tracker -> stereo: one Demonstration in the robot frame."""
+    def _calibration(self, source: Any) -> str | Path | None:
+        """``camera.calibration``, else a recording's own; a video pair's: ``calibration.yaml`` beside it."""
+        if self.config.camera.calibration is not None:
+            return self.config.camera.calibration
+        if isinstance(source, tuple):
+            beside = source[0].parent / "calibration.yaml"
+            if not beside.is_file():
+                raise RequestError(
+                    f"{_source_text(source)}: no calibration (camera.calibration, or {beside})"
+                )
+            return beside
+        return None
+
+    def _track(self, name: str, source: Any, part: tuple[float, float] = (0.0, 0.85)) -> Any:
+        """Source -> tracker -> stereo: one Demonstration in the robot frame. ``part``: the share of the
+        teach's progress this demonstration covers."""
         from dmpd import learn, vision
 
-        base = 0.0
+        lo, hi = part
         if source == "live":
-            source, base = self._record_live(name, self._live_seconds), 0.3
-        calibration = self.config.camera.calibration
+            source = self._record_live(name, self._live_seconds)
+            lo = lo + 0.3 * (hi - lo)
         try:
+            calibration = self._calibration(source)
             with vision.open_source(source) as src:
                 t, x, info = vision.track_recording(
                     src,
                     calibration,
                     self._tracker(source),
-                    lambda f: self._progress(
-                        name, "track", base + (0.85 - base) * f, f"tracking {100 * f:.0f}%"
-                    ),
+                    lambda f: self._progress(name, "track", lo + (hi - lo) * f, f"tracking {100 * f:.0f}%"),
                 )
         except vision.VisionError as e:
-            raise RequestError(f"{source}: {e}") from None
-        self._progress(
-            name, "track", 0.85, f"tracked {info.summary()['points']} points of {info.frames} pairs"
-        )
+            raise RequestError(f"{_source_text(source)}: {e}") from None
+        self._progress(name, "track", hi, f"tracked {info.summary()['points']} points of {info.frames} pairs")
         try:
-            return learn.Demonstration(t, x, source=str(source))
+            return learn.Demonstration(t, x, source=_source_text(source))
         except ValueError as e:
-            raise RequestError(f"{source}: the tracked path is not a usable demonstration ({e})") from None
+            raise RequestError(
+                f"{_source_text(source)}: the tracked path is not a usable demonstration ({e})"
+            ) from None
 
     def _record_live(self, name: str, seconds: float) -> Path:
-        """Record ``seconds`` of the live cameras into ``<library>/../recordings/<name>-<time>`` (kept, so a
-        motion can be taught again from the same demonstration)."""
+        """Count down (``teach.countdown`` seconds, in events), then record ``seconds`` of the live cameras
+        into ``teach.recordings``/<name>-<time> (kept, so a motion can be taught again from the same
+        demonstration; the oldest beyond ``teach.keep_recordings`` are deleted after the teach)."""
         from dmpd import vision
 
         cam = self.config.camera
         devices: list[int | str] = [int(d) if d.isdigit() else d for d in (cam.left, cam.right) if d]
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        out = self.store.path.parent / "recordings" / f"{name}-{stamp}"
-        self._progress(name, "record", 0.0, f"recording {seconds:g} s from cameras {devices} into {out}")
+        out = self.config.recordings_path() / f"{name}-{stamp}"
         try:
             with vision.CameraSource(
                 devices[:1] if cam.side_by_side else devices,
                 side_by_side=cam.side_by_side,
                 size=(cam.width, cam.height),
             ) as src:
+                self._countdown(name, seconds)
+                self._progress(
+                    name, "record", 0.0, f"recording {seconds:g} s from cameras {devices} into {out}"
+                )
                 pairs = vision.write_recording(src, out, calibration=cam.calibration, seconds=seconds)
         except vision.VisionError as e:
             raise RequestError(f"live cameras: {e}") from None
         self._progress(name, "record", 0.3, f"recorded {pairs} pairs")
         return out
 
-    def _teach_blocking(self, req: TeachRequest, source: Path | str) -> dict[str, Any]:
+    def _countdown(self, name: str, seconds: float) -> None:
+        """``starts in 3 s``, 2, 1, then ``move now``: the demonstrator knows when the recording runs."""
+        n = int(self.config.teach.countdown)
+        for left in range(n, 0, -1):
+            self._progress(name, "countdown", 0.0, f"get ready: recording starts in {left} s", countdown=left)
+            if self._cancel_jobs.wait(1.0):
+                raise Cancelled
+        self._progress(name, "countdown", 0.0, f"move now: recording {seconds:g} s", countdown=0)
+
+    def _prune_recordings(self) -> list[Path]:
+        """Keep the newest ``teach.keep_recordings`` live recordings (the directories dmpd wrote: a
+        frames.csv inside, named <motion>-<YYYYmmdd-HHMMSS>); delete the older ones. Returns the deleted."""
+        import re
+        import shutil
+
+        root = self.config.recordings_path()
+        if not root.is_dir():
+            return []
+        ours = [
+            p
+            for p in root.iterdir()
+            if p.is_dir() and re.fullmatch(r".+-\d{8}-\d{6}", p.name) and (p / "frames.csv").is_file()
+        ]
+        ours.sort(key=lambda p: (p.stat().st_mtime, p.name))
+        keep = self.config.teach.keep_recordings
+        old = ours[: max(0, len(ours) - keep)]
+        for p in old:
+            shutil.rmtree(p, ignore_errors=True)
+        if old:
+            log.info("removed %d old recording(s) from %s (teach.keep_recordings: %d)", len(old), root, keep)
+        return old
+
+    def _teach_blocking(self, req: TeachRequest, sources: list[Any]) -> dict[str, Any]:
         from dmpd import learn
 
         self._live_seconds = req.seconds if req.seconds is not None else self.config.teach.seconds
-        self._progress(req.name, "record", 0.0, f"teaching {req.name} from {source}")
-        demo = self._track(req.name, source)
-        self._progress(req.name, "learn", 0.9, f"learning {req.name} from {len(demo.t)} samples")
+        what = ", ".join(_source_text(s) for s in sources)
+        self._progress(req.name, "record", 0.0, f"teaching {req.name} from {what}")
+        share = 0.85 / len(sources)
+        try:
+            demos = [
+                self._track(req.name, src, (i * share, (i + 1) * share)) for i, src in enumerate(sources)
+            ]
+        finally:
+            if "live" in sources:
+                self._prune_recordings()
+        samples = sum(len(d.t) for d in demos)
+        self._progress(
+            req.name,
+            "learn",
+            0.9,
+            f"learning {req.name} from {len(demos)} demonstration(s), {samples} samples",
+        )
         t = self.config.teach
         try:
+            # several demonstrations are time-aligned by the learner: each is cut to its movement (the rest
+            # at both ends trimmed) and mapped onto the phase by its own duration, so their starts and ends
+            # coincide whatever their speeds
             motion = learn.learn(
-                [demo], req.name, n_bases=t.n_bases, K=t.K, D=t.D, spacing=t.spacing, source=str(source)
+                demos, req.name, n_bases=t.n_bases, K=t.K, D=t.D, spacing=t.spacing, source=what
             )
         except ValueError as e:
-            raise RequestError(f"{source}: learning failed, nothing stored ({e})") from None
+            raise RequestError(f"{what}: learning failed, nothing stored ({e})") from None
         self._progress(req.name, "store", 0.97, f"storing {req.name}")
-        self.store.save(motion, [demo], overwrite=req.overwrite)
-        return _fit_summary(motion, demo)
+        self.store.save(motion, demos, overwrite=req.overwrite)
+        return {**_fit_summary(motion, demos[0]), "samples": samples, "demonstrations": len(demos)}
 
     def _recognize_blocking(self, key: str, source: Path | str) -> list[dict[str, Any]]:
         from dmpd import learn
@@ -963,6 +1050,40 @@ class Daemon:
             elif not withheld:  # said once per outage; systemd restarts dmpd if it lasts WatchdogSec
                 log.warning("watchdog withheld: %s", why)
                 withheld = True
+
+
+def _source_text(source: Any) -> str:
+    """A source as the operator wrote it: a directory, ``LEFT,RIGHT`` video files, or live."""
+    if isinstance(source, tuple):
+        return ",".join(str(p) for p in source)
+    return str(source)
+
+
+def _video_pair(key: str, source: str) -> tuple[Path, Path]:
+    """``LEFT.mp4,RIGHT.mp4`` as two existing video files on the daemon's machine."""
+    parts = [Path(p.strip()).expanduser() for p in source.split(",")]
+    if len(parts) != 2 or not all(str(p) for p in parts):
+        raise PayloadError(key, "source", f"{source!r}: a video pair is LEFT.mp4,RIGHT.mp4 (two files)")
+    for p in parts:
+        if not p.is_file():
+            raise RequestError(f"{key}: source {str(p)!r} is not a video file on the daemon's machine")
+    return parts[0], parts[1]
+
+
+def permission_denied(e: PermissionError) -> str:
+    """A PermissionError as the operator can act on it: the path, and what the service's sandbox allows."""
+    path = e.filename or "(unknown path)"
+    return (
+        f"permission denied: {path} (dmpd runs as uid {_uid()}; under systemd its sandbox lets it read "
+        "the config and its state directory and write only there: put recordings under teach.recordings "
+        "or the state directory, readable by the service)"
+    )
+
+
+def _uid() -> int:
+    import os
+
+    return os.getuid()
 
 
 def _loads(store: MotionStore, name: str) -> bool:

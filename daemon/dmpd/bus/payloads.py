@@ -214,12 +214,19 @@ def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
 
 @dataclass(frozen=True)
 class TeachRequest:
-    """A validated ``teach`` request: ``source`` is ``"camera"`` (the configured camera) or a directory."""
+    """A validated ``teach`` request: ``source`` is ``"camera"`` (the configured camera), a recording
+    directory or ``LEFT.mp4,RIGHT.mp4``; ``sources`` all the demonstrations of one motion (``source`` is the
+    first)."""
 
     name: str
     source: str = "camera"
+    sources: tuple[str, ...] = ()
     seconds: float | None = None
     overwrite: bool = False
+
+
+MAX_TEACH_SOURCES = 20
+"""Demonstrations one teach may learn from."""
 
 
 def parse_teach(key: str, v: Any) -> TeachRequest:
@@ -227,8 +234,13 @@ def parse_teach(key: str, v: Any) -> TeachRequest:
     d = _object(key, v, ("name", "source", "seconds", "overwrite"), ("name",))
     name = check_motion_name(key, d["name"], "name")
     source = d.get("source", "camera")
-    if not isinstance(source, str) or not source or "\x00" in source:
-        raise PayloadError(key, "source", f'expected "camera" or a recording directory, got {_show(source)}')
+    sources = tuple(source) if isinstance(source, list) else (source,)  # several demonstrations of one motion
+    if not 1 <= len(sources) <= MAX_TEACH_SOURCES:
+        raise PayloadError(key, "source", f"expected 1..{MAX_TEACH_SOURCES} sources, got {len(sources)}")
+    for one in sources:
+        if not isinstance(one, str) or not one or "\x00" in one:
+            raise PayloadError(key, "source", f'expected "camera" or a recording directory, got {_show(one)}')
+    source = sources[0]
     seconds = None
     if d.get("seconds") is not None:
         seconds = _number(key, "seconds", d["seconds"])
@@ -237,7 +249,7 @@ def parse_teach(key: str, v: Any) -> TeachRequest:
     overwrite = d.get("overwrite", False)
     if not isinstance(overwrite, bool):
         raise PayloadError(key, "overwrite", f"expected true or false, got {_show(overwrite)}")
-    return TeachRequest(name=name, source=source, seconds=seconds, overwrite=overwrite)
+    return TeachRequest(name=name, source=source, sources=sources, seconds=seconds, overwrite=overwrite)
 
 
 def event(level: str, source: str, message: str, **extra: Any) -> bytes:

@@ -53,11 +53,10 @@ def run_generator(config: Config, conn: Any, connect: Sequence[str] | None = Non
     """The generator process' main: returns the exit status (0 after a clean shutdown)."""
     import zenoh
 
+    from dmpd import logs
     from dmpd.bus.session import client_config
     from dmpd.generator.loop import GeneratorLoop
     from dmpd.generator.timing import RealClock, configure_realtime
-
-    from dmpd import logs
 
     logs.configure(logging.INFO, "dmpd-generator")
     shutdown = {"asked": False, "loop": None}

@@ -9,11 +9,10 @@ The chain the daemon runs (see docs/vision.md)::
 ``t`` (N,) seconds and ``x`` (N, 3) metres in the robot base frame are a demonstration for the learner.
 """
 
-from dmpd.logs import quiet_third_parties
-
-quiet_third_parties()  # before cv2 is imported below: OpenCV reads OPENCV_LOG_LEVEL once
+import dmpd.logs  # noqa: F401  (first: sets OPENCV_LOG_LEVEL before cv2 is loaded below)
 
 from .calibrate import RobotFit, StereoCalibration, calibrate_robot, calibrate_stereo, fit_camera_to_robot
+from .detect import BallFound, DetectParams, draw_detection, find_ball
 from .errors import BallNotFoundError, CalibrationError, RecordingError, VisionError
 from .pipeline import TrackInfo, track_recording
 from .sources import (
@@ -33,10 +32,12 @@ from .tracker import BallTracker, Detection, HsvThresholds, Region, TrackerParam
 
 __all__ = [
     "DEMO_SAMPLE_REGION",
+    "BallFound",
     "BallNotFoundError",
     "BallTracker",
     "CalibrationError",
     "CameraSource",
+    "DetectParams",
     "Detection",
     "HsvThresholds",
     "RecordingError",
@@ -54,6 +55,8 @@ __all__ = [
     "calibrate_robot",
     "calibrate_stereo",
     "demo_recording",
+    "draw_detection",
+    "find_ball",
     "first_frame_png",
     "fit_camera_to_robot",
     "open_source",

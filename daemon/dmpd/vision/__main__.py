@@ -10,10 +10,12 @@ import argparse
 import csv
 from pathlib import Path
 
+import cv2
 from tqdm import tqdm
 
 from .calibrate import add_colour_options, hsv_option, run_command
-from .errors import VisionError
+from .detect import draw_detection, find_ball
+from .errors import BallNotFoundError, VisionError
 from .pipeline import track_recording
 from .sources import StereoSource, first_frame_png, open_source, write_recording
 from .tracker import BallTracker
@@ -28,8 +30,28 @@ def _open(spec: str) -> StereoSource:
 
 def _cmd_first_frame(args: argparse.Namespace) -> int:
     with _open(args.source) as src:
-        w, h = first_frame_png(src, args.png)
-    print(f"wrote the first left frame ({w}x{h}) to {args.png}; mark a region inside the ball as X,Y,W,H")
+        if args.bare:
+            w, h = first_frame_png(src, args.png)
+            print(f"wrote the first left frame ({w}x{h}) to {args.png}")
+            return 0
+        try:
+            found = find_ball(src)
+        except BallNotFoundError as e:
+            found, why = None, str(e)
+        first = next(iter(src)).left
+        if not cv2.imwrite(str(args.png), draw_detection(first, found)):
+            raise VisionError(f"{args.png}: could not be written")
+    h, w = first.shape[:2]
+    print(f"wrote the first left frame ({w}x{h}) with a {50} px grid to {args.png}")
+    if found is None:
+        print(f"no ball found automatically: {why}")
+        print("read a region inside the ball off the grid and pass it as --sample X,Y,W,H")
+        return 1
+    x, y = found.start
+    print(
+        f"ball found (round, saturated, moving) at ({x:.0f}, {y:.0f}), radius {found.radius:.0f} px, "
+        f"moving by frame {found.frame}; circled in the image. No sample region is needed."
+    )
     return 0
 
 
@@ -61,7 +83,11 @@ def _cmd_track(args: argparse.Namespace) -> int:
     elif args.sample is not None:
         tracker = args.sample
     else:
-        raise VisionError("track: give --sample X,Y,W,H (inside the ball in the first left frame) or --hsv")
+        with _open(args.source) as src:
+            found = find_ball(src)  # a BallNotFoundError says what to give instead
+        x, y = found.start
+        print(f"ball found automatically at ({x:.0f}, {y:.0f}), radius {found.radius:.0f} px")
+        tracker = found.tracker()
     with _open(args.source) as src, tqdm(total=100, unit="%", disable=src.frame_count is None) as bar:
 
         def step(fraction: float) -> None:
@@ -84,9 +110,13 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``python -m dmpd.vision``."""
     ap = argparse.ArgumentParser(prog="python -m dmpd.vision", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
-    ff = sub.add_parser("first-frame", help="write the first left frame as PNG (to choose the sample region)")
+    ff = sub.add_parser(
+        "first-frame",
+        help="the first left frame as PNG, with a pixel grid and the ball found in the first frames circled",
+    )
     ff.add_argument("source")
     ff.add_argument("png", type=Path)
+    ff.add_argument("--bare", action="store_true", help="the frame as it is (no grid, no detection)")
     ff.set_defaults(func=_cmd_first_frame)
     rec = sub.add_parser("record", help="write a source as a recording directory (lossless PNG)")
     rec.add_argument("source")
@@ -97,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     rec.set_defaults(func=_cmd_record)
     tr = sub.add_parser("track", help="track the ball and reconstruct its path in the robot frame")
     tr.add_argument("source")
-    add_colour_options(tr, "the first left frame")
+    add_colour_options(tr, "the first left frame (default: the ball is found automatically)")
     tr.add_argument("--calibration", type=Path, help="calibration YAML (default: the recording's)")
     tr.add_argument("--max-ray-gap", type=float, default=0.01, help="outlier threshold in metres (0.01)")
     tr.add_argument("--csv", type=Path, help="write t,x,y,z here")
