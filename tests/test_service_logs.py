@@ -37,7 +37,9 @@ def test_the_daemon_under_the_journal_prefixes_priorities_and_gives_context(tmp_
         d.connect()
         d.wait_generator()
         events: queue.Queue[dict[str, Any]] = queue.Queue()
-        sub = d.session.declare_subscriber("dmp/events", lambda s: events.put(json.loads(s.payload.to_bytes())))
+        sub = d.session.declare_subscriber(
+            "dmp/events", lambda s: events.put(json.loads(s.payload.to_bytes()))
+        )
         ok, r = d.get("dmp/play", {"motion": "wave", "goal": [0.4, 0.1, 0.3]})
         assert ok, r
         while "-> PLAYING" not in (e := events.get(timeout=30)).get("message", ""):

@@ -17,7 +17,9 @@ def test_sighup_reloads_what_it_can_and_reports_the_rest(tmp_path) -> None:
     with running_daemon(tmp_path, free_port()) as d:
         d.wait_generator()
         events: queue.Queue[dict[str, Any]] = queue.Queue()
-        sub = d.session.declare_subscriber("dmp/events", lambda s: events.put(json.loads(s.payload.to_bytes())))
+        sub = d.session.declare_subscriber(
+            "dmp/events", lambda s: events.put(json.loads(s.payload.to_bytes()))
+        )
         try:
             ok, before = d.get("dmp/status")
             data = yaml.safe_load(d.config.read_text())

@@ -29,6 +29,11 @@ examples:
   dmpctl teach wave                           record with the configured camera, learn, store "wave"
   dmpctl teach wave --source ~/rec/wave1 --overwrite
                                               learn from a recording directory (left/, right/, frames.csv)
+  dmpctl teach wave --source left.mp4,right.mp4 --overwrite
+                                              learn from a pair of videos (their own timestamps)
+  dmpctl teach wave --source ~/rec/w1 --source ~/rec/w2 --overwrite
+                                              one motion from several demonstrations
+  dmpctl cameras                              which cameras the daemon sees
   dmpctl list                                 the motion library
   dmpctl play wave --goal 0.4 0.1 0.3 --wait  play towards a goal, progress bar to the end
   dmpctl goal 0.42 0.05 0.3                   retarget the running motion
@@ -139,7 +144,12 @@ def build_parser() -> argparse.ArgumentParser:
         "Record (camera, or a recording directory), track the ball, reconstruct in 3-D, learn, store.",
     )
     c.add_argument("name", help="motion name: letters, digits, '_' or '-', up to 64")
-    c.add_argument("--source", help='"camera" (default: the configured one) or a recording directory')
+    c.add_argument(
+        "--source",
+        action="append",
+        help='"camera" (default: the configured one), a recording directory or LEFT.mp4,RIGHT.mp4; '
+        "repeat it to learn one motion from several demonstrations",
+    )
     c.add_argument("--seconds", type=_positive, help="live recording length (only with the live cameras)")
     c.add_argument("--overwrite", action="store_true", help="replace a stored motion of that name")
     c = cmd("play", "play a stored motion")
@@ -167,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
         c.add_argument(axis, type=float, help=f"{axis} in metres (robot base frame)")
     c = cmd("tau", "change the duration of the running motion")
     c.add_argument("seconds", type=_positive)
+    cmd("cameras", "the camera devices on the daemon's machine, and whether the configured ones open")
     cmd("stop", "smooth stop within the limits, then hold")
     cmd("ack", "acknowledge a fault so that playing is allowed again")
     c = cmd("obstacles", "set point obstacles (none given: clear them)")
@@ -215,11 +226,21 @@ def _print(args: argparse.Namespace, data: Any, text: str) -> None:
 
 
 def _source(source: str | None) -> str | None:
-    """A recording directory given relative to here, made absolute for the daemon."""
+    """A recording directory (or ``LEFT,RIGHT`` videos) given relative to here, made absolute for the
+    daemon."""
     if source is None or source == "camera":
         return source
+    if "," in source:
+        return ",".join(_source(part) or part for part in source.split(","))
     p = Path(source).expanduser()
     return str(p.resolve()) if p.exists() else source
+
+
+def _sources(sources: list[str] | None) -> str | list[str] | None:
+    if not sources:
+        return None
+    resolved = [_source(s) or s for s in sources]
+    return resolved[0] if len(resolved) == 1 else resolved
 
 
 def _fmt_vec(v: Any) -> str:
@@ -259,6 +280,20 @@ def _status_text(st: dict[str, Any]) -> str:
     ]
     if st.get("fault"):
         lines.append(f"FAULT     {st['fault']}  (fix it, then `dmpctl ack`)")
+    return "\n".join(lines)
+
+
+def _cameras_text(r: dict[str, Any]) -> str:
+    lines = [f"{'device':<14} {'open':<5} name"]
+    for cam in r["cameras"]:
+        lines.append(f"{cam['path']:<14} {'yes' if cam['accessible'] else 'NO':<5} {cam['name'] or '-'}")
+    if not r["cameras"]:
+        lines.append("(no /dev/video* devices on the daemon's machine)")
+    lines.append(
+        f"configured: camera.source {r['source']}" + (" (side by side)" if r["side_by_side"] else "")
+    )
+    for k in r["configured"]:
+        lines.append(f"  {k['role']:<6} {k['device']} -> {k['path']}: {'ok' if k['ok'] else k['hint']}")
     return "\n".join(lines)
 
 
@@ -353,6 +388,11 @@ def run(args: argparse.Namespace) -> int:
         elif cmd == "tau":
             c.tau(args.seconds)
             _print(args, {"tau": args.seconds}, f"tau {args.seconds:g} s")
+        elif cmd == "cameras":
+            r = c.cameras()
+            _print(args, r, _cameras_text(r))
+            if any(not k["ok"] for k in r["configured"]) and r["source"] == "live":
+                return 1
         elif cmd == "stop":
             r = c.stop()
             _print(args, r, "stopping; the arm holds when at rest")
@@ -402,7 +442,11 @@ def _teach(c: Client, args: argparse.Namespace) -> int:
     bar = None if args.json else _progress_bar(100, f"teach {args.name}")
 
     def on_event(e: dict[str, Any]) -> None:
-        if bar is not None and e.get("source") == "teach" and e.get("name") == args.name:
+        if e.get("source") != "teach" or e.get("name") != args.name:
+            return
+        if e.get("stage") == "countdown" and not args.json:  # the demonstrator reads this, bar or not
+            print(f"\r{e.get('message')}", file=sys.stderr, flush=True)
+        if bar is not None:
             p = e.get("progress")
             if isinstance(p, int | float):
                 bar.n = 100 * p
@@ -410,7 +454,7 @@ def _teach(c: Client, args: argparse.Namespace) -> int:
 
     sub = c.subscribe(c.keys.events, on_event)
     try:
-        r = c.teach(args.name, _source(args.source), args.seconds, args.overwrite)
+        r = c.teach(args.name, _sources(args.source), args.seconds, args.overwrite)
     finally:
         sub.undeclare()
         if bar is not None:

@@ -178,6 +178,10 @@ class Client:
     def status(self) -> dict[str, Any]:
         return self.get(self.keys.status)
 
+    def cameras(self) -> dict[str, Any]:
+        """The camera devices on the daemon's machine and the configured ones (with hints)."""
+        return self.get(self.keys.cameras)
+
     def motions(self) -> list[dict[str, Any]]:
         """Summaries of the library, sorted by name (broken files have ``ok: False`` and an error)."""
         return sorted((d for _, d in self.get_all(self.keys.motions)), key=lambda d: d["name"])
@@ -215,14 +219,14 @@ class Client:
     def teach(
         self,
         name: str,
-        source: str | None = None,
+        source: str | Sequence[str] | None = None,
         seconds: float | None = None,
         overwrite: bool = False,
         timeout: float = 600.0,
     ) -> dict[str, Any]:
         req: dict[str, Any] = {"name": name, "overwrite": overwrite}
         if source is not None:
-            req["source"] = source
+            req["source"] = source if isinstance(source, str) else list(source)
         if seconds is not None:
             req["seconds"] = seconds
         return self.get(self.keys.teach, req, timeout=timeout)

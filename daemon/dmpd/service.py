@@ -35,6 +35,7 @@ import dataclasses
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -241,6 +242,7 @@ class Daemon:
         out: list[Any] = [s.declare_publisher(k.events)]
         reads: dict[str, Callable[[zenoh.Query], Awaitable[Any]]] = {
             k.status: self._on_status,
+            k.cameras: self._on_cameras,
             motions_any: self._on_motions_get,
         }
         actions: dict[str, Callable[[zenoh.Query], Awaitable[Any]]] = {
@@ -255,7 +257,7 @@ class Daemon:
         for key, handler in actions.items():
             out.append(s.declare_queryable(key, self._query_callback(self._by_name_only(key, handler))))
         out.append(s.declare_subscriber(motions_any, self._threadsafe(self._on_motions_sample)))
-        get_only = [k.play, k.teach, k.status, k.ack, k.recognize]
+        get_only = [k.play, k.teach, k.status, k.ack, k.recognize, k.cameras]
         for key in get_only:
             out.append(s.declare_subscriber(key, self._threadsafe(self._on_put_to_get_key)))
         for key in (k.goal, k.tau, k.stop, k.obstacles):
@@ -441,6 +443,28 @@ class Daemon:
             "store": {"path": str(self.store.path), "motions": len(self.store.names())},
             "teaching": self._teaching,
             "status": self._status_text,
+        }
+
+    async def _on_cameras(self, query: zenoh.Query) -> dict[str, Any]:
+        """The V4L2 devices on this machine (path, name, accessible) and the configured cameras, each with
+        what would stop it from opening."""
+        from dmpd.vision.sources import camera_device_path, camera_hint, list_cameras
+
+        cam = self.config.camera
+        configured = []
+        for role, dev in (("left", cam.left), ("right", cam.right)):
+            if not dev or (role == "right" and cam.side_by_side):
+                continue
+            path = camera_device_path(dev)
+            ok = path.exists() and os.access(path, os.R_OK | os.W_OK)
+            configured.append(
+                {"role": role, "device": dev, "path": str(path), "ok": ok, "hint": camera_hint(dev)}
+            )
+        return {
+            "cameras": await asyncio.to_thread(list_cameras),
+            "configured": configured,
+            "source": cam.source,
+            "side_by_side": cam.side_by_side,
         }
 
     async def _on_play(self, query: zenoh.Query) -> dict[str, Any]:
@@ -647,7 +671,7 @@ class Daemon:
             self._event("error", "store", f"{key}: rejected: {e}", key=key)
 
     # -- teaching (worker thread) --------------------------------------------------------------------------
-    def _progress(self, name: str, stage: str, fraction: float, message: str) -> None:
+    def _progress(self, name: str, stage: str, fraction: float, message: str, **extra: Any) -> None:
         """Called from the worker: publish a progress event; raise Cancelled when the daemon stops."""
         if self._cancel_jobs.is_set():
             raise Cancelled
@@ -655,7 +679,7 @@ class Daemon:
         teaching = self._teaching
         if teaching is not None:
             teaching.update(stage=stage, progress=round(frac, 4))
-        self._event("info", "teach", message, name=name, stage=stage, progress=round(frac, 4))
+        self._event("info", "teach", message, name=name, stage=stage, progress=round(frac, 4), **extra)
 
     def _tracker(self, source: Any) -> Any:
         """The tracker (or the sample region it is built from) for a source, from ``camera.*``: configured
@@ -1081,8 +1105,6 @@ def permission_denied(e: PermissionError) -> str:
 
 
 def _uid() -> int:
-    import os
-
     return os.getuid()
 
 

@@ -92,6 +92,11 @@ class Keys:
         return self._k("status")
 
     @property
+    def cameras(self) -> str:
+        """get: the camera devices on the daemon's machine and the configured ones."""
+        return self._k("cameras")
+
+    @property
     def state(self) -> str:
         return self._k("state")
 

@@ -305,7 +305,7 @@ class CameraSource(StereoSource):
             if not cap.isOpened():
                 cap.release()
                 self.close()
-                raise RecordingError(f"camera {d}: cannot be opened")
+                raise RecordingError(f"camera {d}: cannot be opened ({camera_hint(d)})")
             if size is not None:
                 width = size[0] * (2 if side_by_side else 1)
                 cap.set(cv2.CAP_PROP_FRAME_WIDTH, width)
@@ -336,6 +336,54 @@ class CameraSource(StereoSource):
         for cap in self.caps:
             cap.release()
         self.caps = []
+
+
+def camera_device_path(device: int | str) -> Path:
+    """The device node of a camera index (``0`` -> ``/dev/video0``) or the path given."""
+    return Path(f"/dev/video{device}") if isinstance(device, int) or str(device).isdigit() else Path(device)
+
+
+def camera_hint(device: int | str) -> str:
+    """Why a camera may not open, from what can be checked without OpenCV: the node, its permissions (the
+    ``video`` group), and otherwise a device busy in another program or not a capture device."""
+    path = camera_device_path(device)
+    if not path.exists():
+        present = ", ".join(str(c["path"]) for c in list_cameras()) or "none"
+        return f"{path} does not exist; cameras present: {present}"
+    if not os.access(path, os.R_OK | os.W_OK):
+        try:
+            import grp
+
+            group = grp.getgrgid(path.stat().st_gid).gr_name
+        except (KeyError, OSError):
+            group = str(path.stat().st_gid)
+        return f"permission denied on {path} (group {group}): add the user to the {group} group"
+    return (
+        f"{path} exists and is accessible: busy (another program has it open: `fuser {path}`) or not a "
+        "capture device (a camera's second node is often metadata only)"
+    )
+
+
+def list_cameras(root: str | Path = "/dev") -> list[dict[str, object]]:
+    """The V4L2 device nodes (``/dev/video*``): path, index, name (from sysfs) and whether this user may
+    open them."""
+    out: list[dict[str, object]] = []
+    for node in sorted(Path(root).glob("video*"), key=lambda p: (len(p.name), p.name)):
+        index = node.name.removeprefix("video")
+        sysfs = Path("/sys/class/video4linux") / node.name / "name"
+        try:
+            name = sysfs.read_text().strip()
+        except OSError:
+            name = ""
+        out.append(
+            {
+                "path": str(node),
+                "index": int(index) if index.isdigit() else None,
+                "name": name,
+                "accessible": os.access(node, os.R_OK | os.W_OK),
+            }
+        )
+    return out
 
 
 def _camera_ended(device: int | str) -> RecordingError:
