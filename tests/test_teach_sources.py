@@ -122,7 +122,7 @@ def test_live_teach_counts_down_and_keeps_only_the_newest_recordings(tmp_path, c
         )
         try:
             for name in ("live1", "live2"):
-                code, out, err = ctl(d, capsys, "teach", name)
+                _code, out, err = ctl(d, capsys, "teach", name)
                 assert "internal error" not in out + err
                 assert "get ready: recording starts in 2 s" in err and "move now" in err
         finally:
@@ -140,7 +140,7 @@ def test_live_teach_counts_down_and_keeps_only_the_newest_recordings(tmp_path, c
 def test_a_recordings_place_the_service_may_not_write_is_named(tmp_path, capsys) -> None:
     videos = write_videos(tmp_path / "cams")
     with live_daemon(tmp_path, videos, recordings="/sys/kernel/dmpd-recordings", countdown=0) as d:
-        code, out, err = ctl(d, capsys, "--json", "teach", "nowhere")
+        code, out, _err = ctl(d, capsys, "--json", "teach", "nowhere")
     assert code == 1
     reason = json.loads(out)["error"]["reason"]
     assert "permission denied: /sys/kernel/dmpd-recordings" in reason and "internal error" not in reason
