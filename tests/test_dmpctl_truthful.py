@@ -149,3 +149,16 @@ def test_progress_bar_and_status_line_cosmetics(tmp_path: Path) -> None:
     d = Daemon(Config(store=StoreConfig(path=str(tmp_path / "m"))))
     d._gp_status = {"mode": "PLAYING", "motion": "wave", "progress": -0.0}
     assert d._idle_status() == "playing wave 0%"
+
+
+def test_an_exported_motion_plays_with_the_generator_alone(daemon, capsys, tmp_path: Path) -> None:
+    f = tmp_path / "wave.json"
+    assert ctl(daemon, capsys, "export", "wave", "-o", str(f))[0] == 0
+    r = subprocess.run(
+        [sys.executable, "-m", "dmpd.generator", "--no-bus", "--virtual", "--play", str(f), "--seconds", "1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "schema_version" not in r.stderr and '"op": "stats"' in r.stdout

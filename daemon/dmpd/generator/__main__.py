@@ -69,7 +69,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         from dmpd.motion import Motion
 
         try:
-            motion = Motion.from_json(args.play.read_text())
+            data = json.loads(args.play.read_text())
+            if isinstance(data, dict) and data.get("format") == "dmpd-motion":
+                data = data.get("motion")  # what `dmpctl export` writes: the motion and its demonstrations
+            if not isinstance(data, dict):
+                raise ValueError("not a motion (a JSON object, or an export document holding one)")
+            motion = Motion.from_dict(data)
         except (OSError, ValueError) as e:
             print(f"error: --play {args.play}: {e}", file=sys.stderr)
             return 2
