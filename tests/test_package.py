@@ -19,3 +19,9 @@ def test_console_scripts_declared() -> None:
     assert scripts["dmpd"] == "dmpd.service:main"
     assert scripts["dmpctl"] == "dmpctl.cli:main"
     assert dmpctl.__doc__
+
+
+def test_the_zenoh_cli_the_readme_uses_is_an_extra_of_its_own() -> None:
+    requires = importlib.metadata.requires("dmpd") or []
+    tools = [r for r in requires if 'extra == "tools"' in r]
+    assert any(r.startswith("zenoh-cli") for r in tools), requires
