@@ -275,7 +275,12 @@ def _status_text(st: dict[str, Any]) -> str:
         f"robot     {st['robot']['backend']} {st['robot']['host']}:{st['robot']['port']}"
         f"  link {st.get('link')}  cycle {1000 * st['robot']['cycle']:.1f} ms",
         f"generator {'healthy' if gen.get('healthy') else 'NOT healthy'}  restarts {gen.get('restarts')}"
-        + (f"  ({gen['error']})" if gen.get("error") else ""),
+        + (f"  ({gen['error']})" if gen.get("error") else "")
+        + (
+            f"  failed starts {gen['failed_starts']}, next in {gen['next_start_in']:g} s"
+            if gen.get("failed_starts") and gen.get("next_start_in") is not None
+            else ""
+        ),
         f"library   {_plural(st['store']['motions'], 'motion')} in {st['store']['path']}",
     ]
     if st.get("fault"):

@@ -842,7 +842,11 @@ class Daemon:
         from dmpd import learn
 
         self._live_seconds = self.config.teach.seconds
-        demo = self._track("(recognize)", source)
+        try:
+            demo = self._track("(recognize)", source)
+        finally:
+            if source == "live":
+                self._prune_recordings()
         motions = [self.store.load(n) for n in self.store.names() if _loads(self.store, n)]
         if not motions:
             raise RequestError(f"{key}: the library is empty; teach a motion first")
