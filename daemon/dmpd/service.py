@@ -805,6 +805,7 @@ class Daemon:
 
     def _teach_blocking(self, req: TeachRequest, sources: list[Any]) -> dict[str, Any]:
         from dmpd import learn
+        from dmpd.align import align
 
         self._live_seconds = req.seconds if req.seconds is not None else self.config.teach.seconds
         what = ", ".join(_source_text(s) for s in sources)
@@ -826,11 +827,11 @@ class Daemon:
         )
         t = self.config.teach
         try:
-            # several demonstrations are time-aligned by the learner: each is cut to its movement (the rest
-            # at both ends trimmed) and mapped onto the phase by its own duration, so their starts and ends
-            # coincide whatever their speeds
+            # several demonstrations: each warped in time onto the first (dmpd.align), then the learner
+            # maps each onto the phase by its own duration; the raw demonstrations are what is stored
+            aligned = align(demos) if len(demos) > 1 else demos
             motion = learn.learn(
-                demos, req.name, n_bases=t.n_bases, K=t.K, D=t.D, spacing=t.spacing, source=what
+                aligned, req.name, n_bases=t.n_bases, K=t.K, D=t.D, spacing=t.spacing, source=what
             )
         except ValueError as e:
             raise RequestError(f"{what}: learning failed, nothing stored ({e})") from None

@@ -1,0 +1,92 @@
+"""Time alignment of several demonstrations of one motion, before they are learned together.
+
+People do not repeat a movement with the same timing: one demonstration hesitates in the middle, another
+hurries the end. The learner maps every demonstration onto the phase by its own duration (start and end of
+the movement line up, rest trimmed), which is a *linear* alignment; what differs inside would be averaged
+into a blur. Here each demonstration after the first is warped in time onto the first (the reference):
+
+1. both are cleaned (``dmpd.learn.clean``: outliers, smoothing, the rest at both ends trimmed) and sampled at
+   ``n`` points equally spaced in normalised time ``u = (t - t_start) / duration`` in [0, 1];
+2. dynamic time warping (Sakoe and Chiba 1978) of the two paths of positions, with the squared distance as
+   local cost and the usual steps (1, 0), (0, 1), (1, 1), gives a monotone matching of samples;
+3. from it a warp ``w(u)`` of the demonstration's normalised time onto the reference's: the mean reference
+   index matched to each sample, smoothed (a Gaussian of ``smooth`` of the samples), made strictly
+   increasing and pinned to ``w(0) = 0``, ``w(1) = 1``;
+4. the demonstration's raw samples inside its movement get the times ``t_start + duration * w(u)``; the rest
+   before and after keeps its times. Its duration and its positions are unchanged, only *when* it is where.
+
+The learner then maps both onto the same phase, and the same phase means the same point of the movement.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.ndimage import gaussian_filter1d
+
+from dmpd.learn import CleanDemo, Demonstration, clean
+
+
+def dtw_path(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.int64]:
+    """The optimal monotone matching of rows of ``a`` (n, d) and ``b`` (m, d): (k, 2) index pairs from
+    (0, 0) to (n - 1, m - 1), squared Euclidean local cost."""
+    cost = ((a[:, None, :] - b[None, :, :]) ** 2).sum(axis=2)
+    n, m = cost.shape
+    acc = np.full((n + 1, m + 1), np.inf)
+    acc[0, 0] = 0.0
+    for i in range(1, n + 1):
+        row, prev = acc[i], acc[i - 1]
+        c = cost[i - 1]
+        diag_up = np.minimum(prev[:-1], prev[1:])  # from (i-1, j-1) or (i-1, j)
+        for j in range(1, m + 1):  # the left neighbour depends on this row: a plain loop
+            row[j] = c[j - 1] + min(diag_up[j - 1], row[j - 1])
+    i, j = n, m
+    path = [(n - 1, m - 1)]
+    while (i, j) != (1, 1):
+        steps = ((i - 1, j - 1), (i - 1, j), (i, j - 1))
+        i, j = min(steps, key=lambda ij: acc[ij])
+        path.append((i - 1, j - 1))
+    return np.asarray(path[::-1], dtype=np.int64)
+
+
+def time_warp(
+    reference: CleanDemo, demo: CleanDemo, n: int = 150, smooth: float = 0.03
+) -> NDArray[np.float64]:
+    """``w`` on ``n`` points of the (cleaned) demonstration's normalised time (see the module docstring)."""
+    u = np.linspace(0.0, 1.0, n)
+
+    def sampled(c: CleanDemo) -> NDArray[np.float64]:
+        return np.column_stack([np.interp(u * c.t[-1], c.t, c.x[:, k]) for k in range(c.x.shape[1])])
+
+    path = dtw_path(sampled(reference), sampled(demo))
+    matched = np.zeros(n)
+    count = np.zeros(n)
+    np.add.at(matched, path[:, 1], u[path[:, 0]])
+    np.add.at(count, path[:, 1], 1.0)
+    w = matched / count
+    w = gaussian_filter1d(w, sigma=max(1.0, smooth * n), mode="nearest")
+    w = (w - w[0]) / (w[-1] - w[0]) if w[-1] > w[0] else u.copy()
+    w = 0.95 * np.maximum.accumulate(w) + 0.05 * u  # strictly increasing: never a standstill in time
+    w[0], w[-1] = 0.0, 1.0
+    return w
+
+
+def align(demos: Sequence[Demonstration], n: int = 150) -> list[Demonstration]:
+    """The demonstrations with every one after the first warped in time onto the first (see above)."""
+    demos = list(demos)
+    if len(demos) < 2:
+        return demos
+    out = [demos[0]]
+    u_grid = np.linspace(0.0, 1.0, n)
+    ref = clean(demos[0])
+    for d in demos[1:]:
+        c = clean(d)
+        w = time_warp(ref, c, n)
+        u = (d.t - c.t_start) / c.duration
+        inside = (u > 0.0) & (u < 1.0)
+        t = d.t.copy()
+        t[inside] = c.t_start + c.duration * np.interp(u[inside], u_grid, w)
+        out.append(Demonstration(t, d.x, source=d.source))
+    return out
