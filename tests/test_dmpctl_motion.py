@@ -67,7 +67,7 @@ def test_refusals_exit_1_with_the_reason(daemon, capsys) -> None:
 def test_accepted_puts_exit_0(daemon, capsys) -> None:
     code, out, _ = ctl(daemon, capsys, "--json", "goal", "0.4", "0.1", "0.3")
     assert code == 0 and json.loads(out) == {"goal": [0.4, 0.1, 0.3]}
-    assert ctl(daemon, capsys, "tau", "2")[0] == 0
+    assert ctl(daemon, capsys, "tau", "2")[0] == 1  # nothing plays: refused (see test_dmpctl_truthful)
     code, out, _ = ctl(daemon, capsys, "--json", "obstacles", "0.35,0,0.3", "0.4,0.1,0.3")
     assert code == 0 and len(json.loads(out)["obstacles"]) == 2
     code, out, _ = ctl(daemon, capsys, "obstacles")

@@ -345,7 +345,8 @@ class Daemon:
             log.error("%s: %s", source, message)
         elif level in ("error", "warning"):  # a refused request is the requester's, not an error of dmpd
             log.warning("%s: %s", source, message)
-        elif extra.get("stage") in (None, "done"):  # not every teach progress step: the journal is no bar
+        elif source != "daemon" and extra.get("stage") in (None, "done"):  # the daemon logs its own; and
+            # not every teach progress step: the journal is no progress bar
             context = " ".join(f"{k}={extra[k]}" for k in ("run_id", "motion", "goal", "name") if k in extra)
             log.info("%s: %s%s", source, message, f" ({context})" if context else "")
         pub = self._events_pub
@@ -384,6 +385,8 @@ class Daemon:
         message = "configuration reloaded: " + (f"applied {', '.join(applied)}" if applied else "no change")
         if restart:
             message += f"; not applied (restart dmpd for these): {', '.join(restart)}"
+        if not restart:
+            log.info("%s", message)  # (a warning is logged by _event)
         self._event(
             "warning" if restart else "info", "daemon", message, applied=applied, restart_needed=restart
         )
