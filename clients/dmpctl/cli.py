@@ -583,7 +583,7 @@ def _watch(c: Client, args: argparse.Namespace) -> int:
 def _event_text(e: dict[str, Any]) -> str:
     """One event as a line: time, level, source, message, then the extras that say more."""
     stamp = time.strftime("%H:%M:%S")  # events carry no time: when it arrived here
-    skip = {"level", "source", "message", "version"}
+    skip = {"level", "source", "message", "version", "context"}  # context: already in the message
     extra = "  ".join(f"{k}={v}" for k, v in e.items() if k not in skip and v is not None)
     head = f"{stamp} {e.get('level', '?')!s:<7} {e.get('source', '?')!s:<9} {e.get('message', '')}"
     return head + (f"  [{extra}]" if extra else "")

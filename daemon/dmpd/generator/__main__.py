@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from dmpd import logs
 from dmpd.config import ConfigError, load_config
 
 
@@ -58,7 +59,7 @@ def _start(values: list[str] | None) -> Any:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="dmpd-generator: %(levelname)s %(message)s")
+    logs.configure(logging.INFO, "dmpd-generator")
     try:
         config = load_config(args.config)
     except ConfigError as e:
