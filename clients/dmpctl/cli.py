@@ -638,6 +638,8 @@ def _plot(c: Client, args: argparse.Namespace) -> int:
             )
         if x0 is None and st.get("x") is not None:
             x0 = st["x"]  # where the arm is commanded now: a play starts there
+        if args.goal is None and st.get("pending_goal") is not None:
+            args.goal = st["pending_goal"]  # a goal put while idle: the play without --goal goes there
         if x0 is not None and not all(a <= v <= b for v, a, b in zip(x0, lo, hi, strict=True)):
             x0 = [min(max(v, a), b) for v, a, b in zip(x0, lo, hi, strict=True)]  # it approaches the box
     out = plot_motion(
