@@ -72,6 +72,9 @@ def test_json_failures_are_a_json_document_on_stdout_with_the_same_exit_code(dae
     assert code == 1 and json.loads(out)["error"]["key"] == "connect"
     code, out, _ = ctl(daemon, capsys, "--json", "play", "wave", "--queue", "--start", "current")
     assert code == 2 and json.loads(out)["error"]["key"] == "usage"
+    with pytest.raises(SystemExit) as e:
+        main(["--json", "goal", "1", "2"])  # argparse's own usage error
+    assert e.value.code == 2 and "goal" in json.loads(capsys.readouterr().out)["error"]["reason"]
 
 
 @pytest.mark.parametrize("program", ["dmpctl.cli", "dmpd.service", "dmpd.robot.simserver"])

@@ -17,7 +17,7 @@ import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import dmpd
 from dmpctl.client import Client, DmpdError
@@ -66,6 +66,19 @@ BAR_FORMAT = "{desc} {bar} {n:3.0f}%{postfix}"
 """The progress bars of teach and play (tqdm puts ", " before a postfix itself)."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """With ``--json`` anywhere on the command line a usage error is a JSON document on standard output too
+    (``{"error": {"key": "usage", "reason"}}``, exit 2), so a program reading JSON never gets text."""
+
+    json_errors = False
+
+    def error(self, message: str) -> NoReturn:
+        if _Parser.json_errors:
+            print(json.dumps({"error": {"key": "usage", "reason": f"{self.prog}: {message}"}}), flush=True)
+            raise SystemExit(2)
+        super().error(message)
+
+
 class UsageError(Exception):
     """Arguments that parse but make no sense together (exit code 2)."""
 
@@ -97,7 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument(
         "--json", action="store_true", default=argparse.SUPPRESS, help="print JSON instead of text"
     )
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="dmpctl",
         description="Teach a robot arm by demonstration and play the motions: the client of dmpd.",
         epilog=EPILOG,
@@ -683,6 +696,7 @@ def _fail(args: argparse.Namespace, key: str | None, reason: str) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
+    _Parser.json_errors = "--json" in (sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     try:
         return run(args)
