@@ -292,16 +292,20 @@ class Client:
     def state(self, timeout: float | None = None) -> dict[str, Any]:
         """The next telemetry sample (``<prefix>/state``, 50 Hz while the generator runs): mode, motion,
         run_id, s, progress, x, cmd, v, goal, tau, limited, pose, stats."""
-        sub = self.session.declare_subscriber(self.keys.state, zenoh.handlers.RingChannel(1))
+        got: queue.Queue[dict[str, Any]] = queue.Queue(maxsize=1)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            with contextlib.suppress(ValueError, queue.Full):
+                got.put_nowait(json.loads(sample.payload.to_bytes()))
+
+        sub = self.session.declare_subscriber(self.keys.state, on_sample)
+        wait = self.timeout if timeout is None else timeout
         try:
-            wait = self.timeout if timeout is None else timeout
-            deadline = time.monotonic() + wait
-            while time.monotonic() < deadline:
-                sample = sub.try_recv()
-                if sample is not None:
-                    return json.loads(sample.payload.to_bytes())
-                time.sleep(0.002)  # RingChannel has no timed receive; 2 ms against a 20 ms period
-            raise DmpdError(f"{self.keys.state}: no state within {wait:g} s (is the generator running?)")
+            return got.get(timeout=wait)
+        except queue.Empty:
+            raise DmpdError(
+                f"{self.keys.state}: no state within {wait:g} s (is the generator running?)", self.keys.state
+            ) from None
         finally:
             sub.undeclare()
 
