@@ -613,12 +613,17 @@ class Daemon:
             raise RequestError(
                 f"{key}: the camera is busy teaching {self._teaching['name']!r}; try again after"
             )
-        self._teaching = {"name": "(recognize)", "source": str(source), "stage": "starting", "progress": 0.0}
+        self._teaching = {
+            "name": "(recognize)",
+            "source": _source_text(source),
+            "stage": "starting",
+            "progress": 0.0,
+        }
         try:
             ranking = await _in_thread(lambda: self._recognize_blocking(key, source))
         finally:
             self._teaching = None
-        return {"source": str(source), "ranking": ranking}
+        return {"source": _source_text(source), "ranking": ranking}
 
     def _resolve_source(self, key: str, source: Any) -> Path | str | tuple[Path, Path]:
         if not isinstance(source, str) or not source or "\x00" in source:
