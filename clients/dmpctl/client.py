@@ -1,13 +1,18 @@
-"""A small Python client of the dmpd daemon over Zenoh (client mode), used by the ``dmpctl`` CLI.
+"""The Python client of the dmpd daemon over Zenoh (client mode): the API for other programs, and what the
+``dmpctl`` CLI is built on.
 
 ```python
 from dmpctl.client import Client
 
 with Client("tcp/127.0.0.1:7447") as c:
-    print(c.status()["mode"])
+    print(c.status()["mode"], [m["name"] for m in c.motions()])
     run = c.play("wave", goal=[0.4, 0.1, 0.3])
-    c.goal([0.42, 0.05, 0.3])  # retarget while it plays
-    reply, end = c.play_and_follow("wave")  # play again and wait for the end
+    with c.goal_stream() as goals:  # a declared publisher: put and go on, no waiting
+        for k in range(300):
+            goals.put([0.40, 0.10 + 0.0003 * k, 0.30])  # e.g. at 100 Hz from a camera loop
+            ...
+    end = c.wait_run(run["run_id"])  # the generator's last word on the run (final_error, stopped)
+    print(c.state()["x"])  # the newest telemetry sample
 
 # a cell: one session to the router, one Client view per arm (docs/cell.md)
 cred = Credentials(user="operator", password=read_password_file("/etc/dmpd/operator.password"))
@@ -17,8 +22,12 @@ with Client("tcp/192.168.10.1:7447", prefix="cell1/arm1/dmp", credentials=cred) 
 ```
 
 Gets return the daemon's JSON reply or raise :class:`DmpdError` with the daemon's message. Puts have no
-reply: the daemon answers a rejected put with an error event, which :meth:`Client.put_checked` waits for a
-moment. :class:`NoDaemon` (a DmpdError) means nothing answered at the endpoint.
+reply: the daemon answers a rejected put with an error event. :meth:`Client.goal` (one retarget from a
+person) listens for that event a moment (``PUT_CHECK_SECONDS``); a program streaming goals uses
+:meth:`Client.goal_stream`, which does not wait, and follows ``errors`` (the rejections, as they come).
+:class:`NoDaemon` (a DmpdError) means nothing answered at the endpoint.
+
+A runnable example: ``examples/stream_goals.py``.
 """
 
 from __future__ import annotations
@@ -44,7 +53,17 @@ END_MODES = ("IDLE", "HOLD", "FAULT")
 
 
 class DmpdError(RuntimeError):
-    """The daemon refused a request; the message is the daemon's, meant for a person."""
+    """The daemon refused a request; the message is the daemon's, meant for a person.
+
+    ``key`` is the bus key (or ``connect``, ``file``, ...) the refusal is about and ``reason`` the message
+    without that key, so that a program (or ``dmpctl --json``) can tell them apart."""
+
+    def __init__(self, message: str, key: str | None = None) -> None:
+        super().__init__(message)
+        if key is None and ": " in message and "/" in message.split(": ", 1)[0]:
+            key = message.split(": ", 1)[0]  # the daemon's messages start with the key they are about
+        self.key = key
+        self.reason = message[len(key) + 2 :] if key and message.startswith(f"{key}: ") else message
 
 
 class NoDaemon(DmpdError):
@@ -56,16 +75,18 @@ class Client:
 
     def __init__(
         self,
-        connect: str = DEFAULT_ENDPOINT,
+        connect: str | zenoh.Config = DEFAULT_ENDPOINT,
         prefix: str = "dmp",
         timeout: float = 5.0,
         credentials: Credentials | None = None,
         config_file: str | None = None,
         session: zenoh.Session | None = None,
     ) -> None:
-        """``connect``: the daemon's endpoint, or the cell's router; ``credentials``: what the router (or a
-        daemon with a users file) asks for; ``session``: share an open session (see :meth:`arm`)."""
-        self.endpoint = connect
+        """``connect``: the daemon's endpoint (client mode) or the cell's router, or a complete
+        ``zenoh.Config`` (TLS, user and password, routers: whatever the deployment needs). ``prefix``: the
+        daemon's ``zenoh.prefix``. ``credentials``: what the router (or a daemon with a users file) asks for;
+        ``session``: share an open session (see :meth:`arm`)."""
+        self.endpoint = connect if isinstance(connect, str) else "the configured endpoints"
         self.keys = Keys(prefix)
         self.timeout = timeout
         self._owns_session = session is None
@@ -74,17 +95,24 @@ class Client:
             hint += " Are the credentials (user, password, certificate) right?"
         if session is None:
             try:
-                session = zenoh.open(client_config((connect,), config_file, credentials))
+                conf = (
+                    client_config((connect,), config_file, credentials)
+                    if isinstance(connect, str)
+                    else connect
+                )
+                session = zenoh.open(conf)
             except zenoh.ZError as e:
                 first = str(e).split(" at ")[0]
-                raise NoDaemon(f"no dmpd answers at {connect} ({first}); {hint}") from None
+                raise NoDaemon(f"no dmpd answers at {self.endpoint} ({first}); {hint}", "connect") from None
             except ValueError as e:  # a malformed endpoint
-                raise NoDaemon(f"--connect {connect!r}: {e}") from None
+                raise NoDaemon(f"--connect {connect!r}: {e}", "connect") from None
         self.session = session
         alive = list(self.session.liveliness().get(self.keys.alive, timeout=min(timeout, 2.0)))
         if not any(r.ok is not None for r in alive):
             self.close()
-            raise NoDaemon(f"no dmpd answers at {connect} (nothing declares {self.keys.alive}); {hint}")
+            raise NoDaemon(
+                f"no dmpd answers at {self.endpoint} (nothing declares {self.keys.alive}); {hint}", "connect"
+            )
 
     def arm(self, prefix: str) -> Client:
         """Another daemon (another arm's ``zenoh.prefix``) over this client's session; NoDaemon if none
@@ -108,11 +136,11 @@ class Client:
         wait = self.timeout if timeout is None else timeout
         replies = list(self.session.get(key, payload=body, timeout=wait))
         if not replies:
-            raise NoDaemon(f"{key}: no reply within {wait:g} s from {self.endpoint}")
+            raise NoDaemon(f"{key}: no reply within {wait:g} s from {self.endpoint}", key)
         r = replies[0]
         if r.ok is not None:
             return json.loads(r.ok.payload.to_bytes())
-        raise DmpdError(_error_text(r.err.payload.to_bytes()))
+        raise DmpdError(_error_text(r.err.payload.to_bytes()), key)
 
     def get_all(self, key: str, timeout: float | None = None) -> list[tuple[str, Any]]:
         """Every reply of a (wildcard) get as (key, JSON); an error reply raises DmpdError."""
@@ -164,7 +192,7 @@ class Client:
                 if e.get("key") != key and key not in str(e.get("message", "")):
                     continue
                 if e.get("level") == "error":
-                    raise DmpdError(str(e.get("message")))
+                    raise DmpdError(str(e.get("message")), key)
                 if confirm:
                     return e
         if confirm:
@@ -174,6 +202,10 @@ class Client:
     # -- the interface -------------------------------------------------------------------------------------
     def status(self) -> dict[str, Any]:
         return self.get(self.keys.status)
+
+    def cameras(self) -> dict[str, Any]:
+        """The camera devices on the daemon's machine and the configured ones (with hints)."""
+        return self.get(self.keys.cameras)
 
     def motions(self) -> list[dict[str, Any]]:
         """Summaries of the library, sorted by name (broken files have ``ok: False`` and an error)."""
@@ -212,14 +244,14 @@ class Client:
     def teach(
         self,
         name: str,
-        source: str | None = None,
+        source: str | Sequence[str] | None = None,
         seconds: float | None = None,
         overwrite: bool = False,
         timeout: float = 600.0,
     ) -> dict[str, Any]:
         req: dict[str, Any] = {"name": name, "overwrite": overwrite}
         if source is not None:
-            req["source"] = source
+            req["source"] = source if isinstance(source, str) else list(source)
         if seconds is not None:
             req["seconds"] = seconds
         return self.get(self.keys.teach, req, timeout=timeout)
@@ -247,37 +279,8 @@ class Client:
         try:
             with self.events() as q:
                 reply = self.play(motion, **play_args)
-                run_id = reply["run_id"]
                 timeout = float(reply.get("expected_duration") or 0.0) * 3 + margin
-                deadline = time.monotonic() + timeout
-                restarts = self.status()["generator"]["restarts"]
-                ended: dict[str, Any] | None = None  # the run's end, as an event announced it
-                failed: dict[str, Any] | None = None  # an error event that would end it
-                next_check = 0.0
-                while (left := deadline - time.monotonic()) > 0:
-                    claimed = ended or failed
-                    try:
-                        e = q.get(timeout=min(left, 0.25) if claimed is not None else left)
-                    except queue.Empty:
-                        e = None
-                    if e is not None and e.get("source") == "generator" and _ends_run(e, run_id):
-                        if e.get("level") == "error":
-                            failed = e
-                        else:
-                            ended = e
-                    if (ended or failed) is None or time.monotonic() < next_check:
-                        continue
-                    next_check = time.monotonic() + 0.25  # a flood of events is not a flood of gets
-                    if (st := self._run_over(run_id)) is None:
-                        continue
-                    if st.get("mode") == "FAULT":
-                        raise DmpdError(f"run {run_id}: FAULT: {st.get('fault')}")
-                    if st["generator"]["restarts"] != restarts:
-                        raise DmpdError(f"run {run_id}: the generator died ({st['generator']['error']})")
-                    if ended is not None:
-                        return reply, ended
-                    # an error event, but the daemon reports no fault: wait for the run's own end
-                raise DmpdError(f"run {run_id}: not finished after {timeout:g} s")
+                return reply, self._await_end(q, reply["run_id"], timeout)
         finally:
             if sub is not None:
                 sub.undeclare()
@@ -296,7 +299,81 @@ class Client:
     def ack(self) -> dict[str, Any]:
         return self.get(self.keys.ack)
 
+    def wait_run(self, run_id: str, timeout: float = 600.0) -> dict[str, Any]:
+        """Wait until run ``run_id`` ends: the generator's ``finished`` event (final_error, stopped). A fault
+        or a dying generator raises DmpdError. A run that already ended before this call is seen through the
+        status (not playing it any more); its final word is then not known: ``{"run_id", "finished": True}``.
+        """
+        with self.events() as q:
+            if self.status().get("run_id") != run_id:
+                return {"run_id": run_id, "finished": True, "final_error": None}
+            return self._await_end(q, run_id, timeout)
+
+    def _await_end(self, q: queue.Queue[dict[str, Any]], run_id: str, timeout: float) -> dict[str, Any]:
+        """The run's end from the events ``q`` carries, confirmed by the daemon's status.
+
+        An event is a sample anyone allowed to publish on ``events`` can forge (in a cell the router's policy
+        lets only the daemon; on an open bus anyone): so an end is taken only once the daemon's status (a
+        get, answered by the daemon from its generator) says the run is no longer running."""
+        deadline = time.monotonic() + timeout
+        restarts = self.status()["generator"]["restarts"]
+        ended: dict[str, Any] | None = None  # the run's end, as an event announced it
+        failed: dict[str, Any] | None = None  # an error event that would end it
+        next_check = 0.0
+        while (left := deadline - time.monotonic()) > 0:
+            claimed = ended or failed
+            try:
+                e = q.get(timeout=min(left, 0.25) if claimed is not None else left)
+            except queue.Empty:
+                e = None
+            if e is not None and e.get("source") == "generator" and _ends_run(e, run_id):
+                if e.get("level") == "error":
+                    failed = e
+                else:
+                    ended = e
+            if (ended or failed) is None or time.monotonic() < next_check:
+                continue
+            next_check = time.monotonic() + 0.25  # a flood of events is not a flood of gets
+            if (st := self._run_over(run_id)) is None:
+                continue
+            if st.get("mode") == "FAULT":
+                raise DmpdError(f"run {run_id}: FAULT: {st.get('fault')}", self.keys.play)
+            if st["generator"]["restarts"] != restarts:
+                raise DmpdError(
+                    f"run {run_id}: the generator died ({st['generator']['error']})", self.keys.play
+                )
+            if ended is not None:
+                return ended
+            # an error event, but the daemon reports no fault: wait for the run's own end
+        raise DmpdError(f"run {run_id}: not finished after {timeout:g} s", self.keys.play)
+
+    def state(self, timeout: float | None = None) -> dict[str, Any]:
+        """The next telemetry sample (``<prefix>/state``, 50 Hz while the generator runs): mode, motion,
+        run_id, s, progress, x, cmd, v, goal, tau, limited, pose, stats."""
+        got: queue.Queue[dict[str, Any]] = queue.Queue(maxsize=1)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            with contextlib.suppress(ValueError, queue.Full):
+                got.put_nowait(json.loads(sample.payload.to_bytes()))
+
+        sub = self.session.declare_subscriber(self.keys.state, on_sample)
+        wait = self.timeout if timeout is None else timeout
+        try:
+            return got.get(timeout=wait)
+        except queue.Empty:
+            raise DmpdError(
+                f"{self.keys.state}: no state within {wait:g} s (is the generator running?)", self.keys.state
+            ) from None
+        finally:
+            sub.undeclare()
+
+    def goal_stream(self) -> GoalStream:
+        """A publisher on ``<prefix>/goal`` for a program that streams goals (see :class:`GoalStream`)."""
+        return GoalStream(self)
+
     def goal(self, xyz: Sequence[float]) -> None:
+        """One retarget, checked: waits up to PUT_CHECK_SECONDS for a rejection (a person's command). To
+        stream goals use :meth:`goal_stream`."""
         self.put_checked(self.keys.goal, [float(v) for v in xyz])
 
     def tau(self, seconds: float) -> None:
@@ -304,6 +381,48 @@ class Client:
 
     def obstacles(self, points: Sequence[Sequence[float]]) -> None:
         self.put_checked(self.keys.obstacles, [[float(v) for v in p] for p in points])
+
+
+class GoalStream:
+    """Goals for the running motion, as fast as a program produces them (>= 100 Hz): each :meth:`put` is a
+    Zenoh put on a declared publisher (tens of microseconds, no reply awaited). The generator takes the
+    newest goal each cycle (a goal superseded within the same cycle is never looked at). A goal it refuses
+    (outside the workspace, not finite) changes nothing and comes back as an error event, collected in
+    :attr:`errors` while the stream is open. With ``stamp`` each put carries
+    the sender's CLOCK_MONOTONIC time, from which the generator measures put-to-command latency
+    (benchmarks)."""
+
+    def __init__(self, client: Client) -> None:
+        self._key = client.keys.goal
+        self._pub = client.session.declare_publisher(self._key)
+        self.errors: queue.Queue[dict[str, Any]] = queue.Queue()
+        self._sub = client.session.declare_subscriber(client.keys.events, self._on_event)
+        self.sent = 0
+
+    def _on_event(self, sample: zenoh.Sample) -> None:
+        with contextlib.suppress(ValueError):
+            e = json.loads(sample.payload.to_bytes())
+            if isinstance(e, dict) and e.get("level") == "error" and e.get("key") == self._key:
+                self.errors.put(e)
+
+    def put(self, xyz: Sequence[float], stamp: bool = False) -> None:
+        body = f"[{float(xyz[0])!r},{float(xyz[1])!r},{float(xyz[2])!r}]"
+        if stamp:
+            self._pub.put(body, attachment=time.monotonic_ns().to_bytes(8, "little"))
+        else:
+            self._pub.put(body)
+        self.sent += 1
+
+    def close(self) -> None:
+        for d in (self._pub, self._sub):
+            with contextlib.suppress(Exception):
+                d.undeclare()
+
+    def __enter__(self) -> GoalStream:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def _ends_run(e: dict[str, Any], run_id: str) -> bool:
@@ -319,7 +438,7 @@ def _name(name: str) -> str:
     try:
         return check_motion_name("motion", name, "name")
     except PayloadError as e:
-        raise DmpdError(str(e)) from None
+        raise DmpdError(str(e), "name") from None
 
 
 def _error_text(raw: bytes) -> str:

@@ -18,9 +18,10 @@ generator validates goal, tau, stop and obstacles puts itself (it subscribes to 
 puts and deletes on ``motions/<name>`` and puts on keys that are answered only on get.
 
 systemd (sd_notify(3)): READY=1 once the bus is up and the generator's first start was tried; STATUS= on
-every change; WATCHDOG=1 every half WATCHDOG_USEC, only while the bus session is open and the generator is
-alive and reporting; STOPPING=1 on SIGTERM or SIGINT, after which the arm is stopped smoothly, the generator
-joined and the session closed, all within 2 s.
+every change; WATCHDOG=1 every half WATCHDOG_USEC while dmpd itself is healthy (bus session open, loop
+running, supervision running, a running generator reporting; a controller that is off is retried, not a
+reason to be restarted); RELOADING=1 then READY=1 around a SIGHUP reload; STOPPING=1 on SIGTERM or SIGINT,
+after which the arm is stopped smoothly, the generator joined and the session closed, all within 2 s.
 
 Exit codes: 0 after a stop by signal, 1 on a runtime failure (cannot listen, ...), 2 for a bad config (a
 listen endpoint beyond loopback without authentication is one, docs/cell.md).
@@ -35,6 +36,7 @@ import dataclasses
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -47,6 +49,7 @@ from typing import Any, TypeVar
 import zenoh
 
 import dmpd
+from dmpd import logs
 from dmpd.bus import Keys, PayloadError
 from dmpd.bus.payloads import (
     PlayRequest,
@@ -73,7 +76,8 @@ GENERATOR_SHUTDOWN = 1.2
 GENERATOR_SILENCE = 2.0
 """A generator that sent nothing for this long is not healthy (it reports status a few times a second)."""
 RESTART_BACKOFF = (0.2, 0.5, 1.0, 2.0, 5.0)
-"""Delays before successive restarts of a generator that keeps dying."""
+"""Delays before successive restarts of a generator that keeps dying or cannot start (a controller that is
+off: dmpd stays up and tries again every 5 s until it answers)."""
 FIRST_START_WAIT = 20.0
 """Seconds READY=1 waits for the generator's first start (spawn, imports, robot session)."""
 PLAY_ACCEPT_WAIT = 1.0
@@ -82,6 +86,10 @@ ACK_MARGIN = 2.0
 """Seconds a play waits for the generator to confirm the run (status) or refuse it before replying."""
 GENERATOR_STABLE = 30.0
 """A generator that ran this long resets the restart backoff."""
+
+
+RELOADABLE = ("camera", "teach")
+"""Config sections a SIGHUP applies while running; the others need a restart (see ``Daemon.reload``)."""
 
 
 class RequestError(ValueError):
@@ -139,8 +147,11 @@ def _payload(query: zenoh.Query) -> bytes:
 class Daemon:
     """One dmpd instance for a validated :class:`Config`. ``await run()`` until ``request_stop()``."""
 
-    def __init__(self, config: Config, notifier: Notifier | None = None) -> None:
+    def __init__(
+        self, config: Config, notifier: Notifier | None = None, config_path: str | None = None
+    ) -> None:
         self.config = config
+        self.config_path = config_path  # read again on SIGHUP
         self.keys = Keys(config.zenoh.prefix)
         self.store = MotionStore(config.store_path())
         self.notifier = notifier if notifier is not None else Notifier()
@@ -160,12 +171,15 @@ class Daemon:
         self._gp_last_message = 0.0
         self._gp_status: dict[str, Any] = {}
         self._gp_restarts = 0
+        self._gp_failed_starts = 0  # consecutive starts that failed (a controller that does not answer)
+        self._gp_next_try: float | None = None  # monotonic time of the next start, while waiting
         self._gp_dead = asyncio.Event()
         self._gp_first_try = asyncio.Event()
         self._gp_fd: int | None = None
         self._live_seconds = config.teach.seconds  # of the teach running (one at a time)
         self._pending_plays: dict[str, asyncio.Future[dict[str, Any]]] = {}
         self._pending_acks: dict[str, asyncio.Future[dict[str, Any]]] = {}
+        self._supervisor: asyncio.Task[Any] | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------------------
     def request_stop(self) -> None:
@@ -176,6 +190,8 @@ class Daemon:
         for sig in (signal.SIGTERM, signal.SIGINT):
             with contextlib.suppress(NotImplementedError, RuntimeError):  # not the main thread
                 self._loop.add_signal_handler(sig, self.request_stop)
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            self._loop.add_signal_handler(signal.SIGHUP, self.reload)
         declared: list[Any] = []
         try:
             try:
@@ -197,7 +213,7 @@ class Daemon:
             declared = self._declare(self._session)
             self._events_pub = declared[0]
             self._set_status("starting the generator")
-            supervisor = self._spawn(self._supervise())
+            supervisor = self._supervisor = self._spawn(self._supervise())
             await self._first_generator_attempt()
             self.notifier.notify(READY=1, STATUS=self._status_text)
             log.info(
@@ -238,6 +254,7 @@ class Daemon:
         out: list[Any] = [s.declare_publisher(k.events)]
         reads: dict[str, Callable[[zenoh.Query], Awaitable[Any]]] = {
             k.status: self._on_status,
+            k.cameras: self._on_cameras,
             motions_any: self._on_motions_get,
         }
         actions: dict[str, Callable[[zenoh.Query], Awaitable[Any]]] = {
@@ -252,7 +269,7 @@ class Daemon:
         for key, handler in actions.items():
             out.append(s.declare_queryable(key, self._query_callback(self._by_name_only(key, handler))))
         out.append(s.declare_subscriber(motions_any, self._threadsafe(self._on_motions_sample)))
-        get_only = [k.play, k.teach, k.status, k.ack, k.recognize]
+        get_only = [k.play, k.teach, k.status, k.ack, k.recognize, k.cameras]
         for key in get_only:
             out.append(s.declare_subscriber(key, self._threadsafe(self._on_put_to_get_key)))
         for key in (k.goal, k.tau, k.stop, k.obstacles):
@@ -308,6 +325,8 @@ class Daemon:
             result = await handler(query)
         except (PayloadError, StoreError, RequestError) as e:
             self._reply_err(query, str(e))
+        except PermissionError as e:  # a path the service may not read or write: say which
+            self._reply_err(query, f"{query.key_expr}: {permission_denied(e)}")
         except asyncio.CancelledError:
             self._reply_err(query, "dmpd is stopping; the request was not carried out")
             raise
@@ -333,8 +352,14 @@ class Daemon:
             query.reply_err(json.dumps({"error": message}))
 
     def _event(self, level: str, source: str, message: str, **extra: Any) -> None:
-        if level in ("error", "warning"):
+        if level == "error" and source in ("generator", "daemon"):  # dmpd's own trouble: priority err
+            log.error("%s: %s", source, message)
+        elif level in ("error", "warning"):  # a refused request is the requester's, not an error of dmpd
             log.warning("%s: %s", source, message)
+        elif source != "daemon" and extra.get("stage") in (None, "done"):  # the daemon logs its own; and
+            # not every teach progress step: the journal is no progress bar
+            context = " ".join(f"{k}={extra[k]}" for k in ("run_id", "motion", "goal", "name") if k in extra)
+            log.info("%s: %s%s", source, message, f" ({context})" if context else "")
         pub = self._events_pub
         if pub is not None:
             with contextlib.suppress(zenoh.ZError):
@@ -344,6 +369,40 @@ class Daemon:
         if text != self._status_text:
             self._status_text = text
             self.notifier.notify(STATUS=text)
+
+    # -- reload (SIGHUP) ------------------------------------------------------------------------------------
+    def reload(self) -> dict[str, list[str]] | None:
+        """Read the config file again (SIGHUP, ``systemctl reload dmpd``). What can change while running
+        does (``camera.*``, ``teach.*``: the next teach uses them); what cannot (the bus, the library, the
+        robot, limits, workspace and generator: the running generator and its arm use them) is kept and
+        reported as needing a restart. A config that does not load changes nothing. Returns what was
+        applied and what was not, or None when the file was refused."""
+        self.notifier.notify(RELOADING=1, MONOTONIC_USEC=time.monotonic_ns() // 1000)
+        try:
+            new = load_config(self.config_path)
+        except ConfigError as e:
+            self._event("error", "daemon", f"reload refused, the running configuration is kept: {e}")
+            self.notifier.notify(READY=1, STATUS=self._status_text)
+            return None
+        applied: list[str] = []
+        restart: list[str] = []
+        for section in dataclasses.fields(Config):
+            old_s, new_s = getattr(self.config, section.name), getattr(new, section.name)
+            for f in dataclasses.fields(old_s):
+                if getattr(old_s, f.name) != getattr(new_s, f.name):
+                    key = f"{section.name}.{f.name}"
+                    (applied if section.name in RELOADABLE else restart).append(key)
+        self.config = dataclasses.replace(self.config, **{k: getattr(new, k) for k in RELOADABLE})
+        message = "configuration reloaded: " + (f"applied {', '.join(applied)}" if applied else "no change")
+        if restart:
+            message += f"; not applied (restart dmpd for these): {', '.join(restart)}"
+        if not restart:
+            log.info("%s", message)  # (a warning is logged by _event)
+        self._event(
+            "warning" if restart else "info", "daemon", message, applied=applied, restart_needed=restart
+        )
+        self.notifier.notify(READY=1, STATUS=self._status_text)
+        return {"applied": applied, "restart_needed": restart}
 
     # -- gets ----------------------------------------------------------------------------------------------
     async def _on_status(self, query: zenoh.Query) -> dict[str, Any]:
@@ -361,6 +420,7 @@ class Daemon:
             "pose": st.get("pose"),
             "x": st.get("x"),
             "goal": st.get("goal"),
+            "pending_goal": st.get("pending_goal"),
             "tau": st.get("tau"),
             "link": st.get("link"),
             "fault": st.get("fault"),
@@ -369,6 +429,10 @@ class Daemon:
                 "pid": self._gp.pid if self._generator_alive() else None,
                 "restarts": self._gp_restarts,
                 "error": self._gp_error,
+                "failed_starts": self._gp_failed_starts,
+                "next_start_in": None
+                if self._gp_next_try is None
+                else round(max(0.0, self._gp_next_try - time.monotonic()), 1),
                 "stats": st.get("stats"),
             },
             "robot": {
@@ -383,6 +447,28 @@ class Daemon:
             "store": {"path": str(self.store.path), "motions": len(self.store.names())},
             "teaching": self._teaching,
             "status": self._status_text,
+        }
+
+    async def _on_cameras(self, query: zenoh.Query) -> dict[str, Any]:
+        """The V4L2 devices on this machine (path, name, accessible) and the configured cameras, each with
+        what would stop it from opening."""
+        from dmpd.vision.sources import camera_device_path, camera_hint, list_cameras
+
+        cam = self.config.camera
+        configured = []
+        for role, dev in (("left", cam.left), ("right", cam.right)):
+            if not dev or (role == "right" and cam.side_by_side):
+                continue
+            path = camera_device_path(dev)
+            ok = path.exists() and os.access(path, os.R_OK | os.W_OK)
+            configured.append(
+                {"role": role, "device": dev, "path": str(path), "ok": ok, "hint": camera_hint(dev)}
+            )
+        return {
+            "cameras": await asyncio.to_thread(list_cameras),
+            "configured": configured,
+            "source": cam.source,
+            "side_by_side": cam.side_by_side,
         }
 
     async def _on_play(self, query: zenoh.Query) -> dict[str, Any]:
@@ -408,10 +494,13 @@ class Daemon:
         }
         accepted: asyncio.Future[dict[str, Any]] = self._loop.create_future()
         self._pending_plays[run_id] = accepted
+        goal = plan["goal"] if plan["goal"] is not None else self._gp_status.get("pending_goal")
         try:
             gp.play(plan)
             # the generator answers a refusal at once and reports the new run in its next status
-            await asyncio.wait_for(asyncio.shield(accepted), PLAY_ACCEPT_WAIT)
+            confirmed = await asyncio.wait_for(asyncio.shield(accepted), PLAY_ACCEPT_WAIT)
+            if confirmed.get("goal") is not None:  # the goal it really plays to (a goal put while idle)
+                goal = confirmed["goal"]
         except RequestError:
             raise
         except asyncio.TimeoutError:
@@ -421,13 +510,15 @@ class Daemon:
         finally:
             del self._pending_plays[run_id]
         tau = req.tau if req.tau is not None else motion.tau
-        self._event("info", "play", f"playing {req.motion}", run_id=run_id, motion=req.motion, tau=tau)
+        self._event(
+            "info", "play", f"playing {req.motion}", run_id=run_id, motion=req.motion, tau=tau, goal=goal
+        )
         return {
             "run_id": run_id,
             "motion": req.motion,
             "tau": tau,
             "expected_duration": tau,
-            "goal": plan["goal"],
+            "goal": goal,
             "start": start,
         }
 
@@ -498,16 +589,30 @@ class Daemon:
             raise RequestError(
                 f"{key}: a motion named {req.name!r} exists; pass overwrite (dmpctl teach --overwrite)"
             )
-        source = self._resolve_source(key, req.source)
-        self._teaching = {"name": req.name, "source": str(source), "stage": "starting", "progress": 0.0}
+        sources = [self._resolve_source(key, one) for one in (req.sources or (req.source,))]
+        if req.seconds is not None and "live" not in sources:
+            raise PayloadError(
+                key,
+                "seconds",
+                f"only a live recording has a length; {_source_text(sources[0])} is a recording "
+                "(drop --seconds)",
+            )
+        if sources.count("live") > 1:
+            raise PayloadError(key, "source", "one live demonstration per teach; record the others first")
+        what = ", ".join(_source_text(one) for one in sources)
+        self._teaching = {"name": req.name, "source": what, "stage": "starting", "progress": 0.0}
         self._set_status(f"teaching {req.name}")
         try:
-            result = await _in_thread(lambda: self._teach_blocking(req, source))
+            result = await _in_thread(lambda: self._teach_blocking(req, sources))
         except Cancelled:
             raise RequestError(f"{key}: dmpd is stopping; {req.name!r} was not stored") from None
         except (RequestError, StoreError) as e:
             self._event("error", "teach", f"teach {req.name} failed: {e}", name=req.name, stage="failed")
             raise
+        except PermissionError as e:
+            message = f"{key}: teaching {req.name!r} failed, nothing stored: {permission_denied(e)}"
+            self._event("error", "teach", message, name=req.name, stage="failed")
+            raise RequestError(message) from None
         except Exception as e:
             message = f"{key}: teaching {req.name!r} failed, nothing stored: {type(e).__name__}: {e}"
             self._event("error", "teach", message, name=req.name, stage="failed")
@@ -532,16 +637,23 @@ class Daemon:
             raise RequestError(
                 f"{key}: the camera is busy teaching {self._teaching['name']!r}; try again after"
             )
-        self._teaching = {"name": "(recognize)", "source": str(source), "stage": "starting", "progress": 0.0}
+        self._teaching = {
+            "name": "(recognize)",
+            "source": _source_text(source),
+            "stage": "starting",
+            "progress": 0.0,
+        }
         try:
             ranking = await _in_thread(lambda: self._recognize_blocking(key, source))
         finally:
             self._teaching = None
-        return {"source": str(source), "ranking": ranking}
+        return {"source": _source_text(source), "ranking": ranking}
 
-    def _resolve_source(self, key: str, source: Any) -> Path | str:
+    def _resolve_source(self, key: str, source: Any) -> Path | str | tuple[Path, Path]:
         if not isinstance(source, str) or not source or "\x00" in source:
             raise PayloadError(key, "source", 'expected "camera" or a recording directory')
+        if "," in source and source != "camera":  # LEFT.mp4,RIGHT.mp4: a video pair, taught directly
+            return _video_pair(key, source)
         if source == "camera":
             cam = self.config.camera.source
             if cam == "live":
@@ -591,7 +703,7 @@ class Daemon:
             self._event("error", "store", f"{key}: rejected: {e}", key=key)
 
     # -- teaching (worker thread) --------------------------------------------------------------------------
-    def _progress(self, name: str, stage: str, fraction: float, message: str) -> None:
+    def _progress(self, name: str, stage: str, fraction: float, message: str, **extra: Any) -> None:
         """Called from the worker: publish a progress event; raise Cancelled when the daemon stops."""
         if self._cancel_jobs.is_set():
             raise Cancelled
@@ -599,10 +711,12 @@ class Daemon:
         teaching = self._teaching
         if teaching is not None:
             teaching.update(stage=stage, progress=round(frac, 4))
-        self._event("info", "teach", message, name=name, stage=stage, progress=round(frac, 4))
+        self._event("info", "teach", message, name=name, stage=stage, progress=round(frac, 4), **extra)
 
-    def _tracker(self, source: Path) -> Any:
-        """The tracker (or the sample region it is built from) for a recording, from ``camera.*``."""
+    def _tracker(self, source: Any) -> Any:
+        """The tracker (or the sample region it is built from) for a source, from ``camera.*``: configured
+        thresholds, else a configured sample region, else the ball found automatically in the first frames
+        (round, saturated, moving; ``dmpd.vision.detect``), else the default red thresholds."""
         from dmpd import vision
 
         cam = self.config.camera
@@ -611,83 +725,161 @@ class Daemon:
             return vision.BallTracker(vision.HsvThresholds(lo, hi))
         if cam.sample_region is not None:
             return cam.sample_region
-        if source.resolve() == vision.demo_recording().resolve():
+        if isinstance(source, Path) and source.resolve() == vision.demo_recording().resolve():
             return vision.DEMO_SAMPLE_REGION
-        return vision.BallTracker(vision.HsvThresholds(*DEFAULT_RED))
+        try:
+            with vision.open_source(source) as src:
+                found = vision.find_ball(src)
+        except vision.BallNotFoundError as e:
+            log.info("%s; tracking with the default red thresholds", e)
+            return vision.BallTracker(vision.HsvThresholds(*DEFAULT_RED))
+        log.info("ball found automatically at (%.0f, %.0f) px in %s", *found.start, _source_text(source))
+        return found.tracker()
 
-    def _track(self, name: str, source: Path | str) -> Any:
-        """Source -> tracker -> stereo: one Demonstration in the robot frame."""
+    def _calibration(self, source: Any) -> str | Path | None:
+        """``camera.calibration``, else a recording's own; a video pair's: ``calibration.yaml`` beside it."""
+        if self.config.camera.calibration is not None:
+            return self.config.camera.calibration
+        if isinstance(source, tuple):
+            beside = source[0].parent / "calibration.yaml"
+            if not beside.is_file():
+                raise RequestError(
+                    f"{_source_text(source)}: no calibration (camera.calibration, or {beside})"
+                )
+            return beside
+        return None
+
+    def _track(self, name: str, source: Any, part: tuple[float, float] = (0.0, 0.85)) -> Any:
+        """Source -> tracker -> stereo: one Demonstration in the robot frame. ``part``: the share of the
+        teach's progress this demonstration covers."""
         from dmpd import learn, vision
 
-        base = 0.0
+        lo, hi = part
         if source == "live":
-            source, base = self._record_live(name, self._live_seconds), 0.3
-        calibration = self.config.camera.calibration
+            source = self._record_live(name, self._live_seconds)
+            lo = lo + 0.3 * (hi - lo)
         try:
+            calibration = self._calibration(source)
             with vision.open_source(source) as src:
                 t, x, info = vision.track_recording(
                     src,
                     calibration,
                     self._tracker(source),
-                    lambda f: self._progress(
-                        name, "track", base + (0.85 - base) * f, f"tracking {100 * f:.0f}%"
-                    ),
+                    lambda f: self._progress(name, "track", lo + (hi - lo) * f, f"tracking {100 * f:.0f}%"),
                 )
         except vision.VisionError as e:
-            raise RequestError(f"{source}: {e}") from None
-        self._progress(
-            name, "track", 0.85, f"tracked {info.summary()['points']} points of {info.frames} pairs"
-        )
+            raise RequestError(f"{_source_text(source)}: {e}") from None
+        self._progress(name, "track", hi, f"tracked {info.summary()['points']} points of {info.frames} pairs")
         try:
-            return learn.Demonstration(t, x, source=str(source))
+            return learn.Demonstration(t, x, source=_source_text(source))
         except ValueError as e:
-            raise RequestError(f"{source}: the tracked path is not a usable demonstration ({e})") from None
+            raise RequestError(
+                f"{_source_text(source)}: the tracked path is not a usable demonstration ({e})"
+            ) from None
 
     def _record_live(self, name: str, seconds: float) -> Path:
-        """Record ``seconds`` of the live cameras into ``<library>/../recordings/<name>-<time>`` (kept, so a
-        motion can be taught again from the same demonstration)."""
+        """Count down (``teach.countdown`` seconds, in events), then record ``seconds`` of the live cameras
+        into ``teach.recordings``/<name>-<time> (kept, so a motion can be taught again from the same
+        demonstration; the oldest beyond ``teach.keep_recordings`` are deleted after the teach)."""
         from dmpd import vision
 
         cam = self.config.camera
         devices: list[int | str] = [int(d) if d.isdigit() else d for d in (cam.left, cam.right) if d]
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        out = self.store.path.parent / "recordings" / f"{name}-{stamp}"
-        self._progress(name, "record", 0.0, f"recording {seconds:g} s from cameras {devices} into {out}")
+        out = self.config.recordings_path() / f"{name}-{stamp}"
         try:
             with vision.CameraSource(
                 devices[:1] if cam.side_by_side else devices,
                 side_by_side=cam.side_by_side,
                 size=(cam.width, cam.height),
             ) as src:
+                self._countdown(name, seconds)
+                self._progress(
+                    name, "record", 0.0, f"recording {seconds:g} s from cameras {devices} into {out}"
+                )
                 pairs = vision.write_recording(src, out, calibration=cam.calibration, seconds=seconds)
         except vision.VisionError as e:
             raise RequestError(f"live cameras: {e}") from None
         self._progress(name, "record", 0.3, f"recorded {pairs} pairs")
         return out
 
-    def _teach_blocking(self, req: TeachRequest, source: Path | str) -> dict[str, Any]:
+    def _countdown(self, name: str, seconds: float) -> None:
+        """``starts in 3 s``, 2, 1, then ``move now``: the demonstrator knows when the recording runs."""
+        n = int(self.config.teach.countdown)
+        for left in range(n, 0, -1):
+            self._progress(name, "countdown", 0.0, f"get ready: recording starts in {left} s", countdown=left)
+            if self._cancel_jobs.wait(1.0):
+                raise Cancelled
+        self._progress(name, "countdown", 0.0, f"move now: recording {seconds:g} s", countdown=0)
+
+    def _prune_recordings(self) -> list[Path]:
+        """Keep the newest ``teach.keep_recordings`` live recordings (the directories dmpd wrote: a
+        frames.csv inside, named <motion>-<YYYYmmdd-HHMMSS>); delete the older ones. Returns the deleted."""
+        import re
+        import shutil
+
+        root = self.config.recordings_path()
+        if not root.is_dir():
+            return []
+        ours = [
+            p
+            for p in root.iterdir()
+            if p.is_dir() and re.fullmatch(r".+-\d{8}-\d{6}", p.name) and (p / "frames.csv").is_file()
+        ]
+        ours.sort(key=lambda p: (p.stat().st_mtime, p.name))
+        keep = self.config.teach.keep_recordings
+        old = ours[: max(0, len(ours) - keep)]
+        for p in old:
+            shutil.rmtree(p, ignore_errors=True)
+        if old:
+            log.info("removed %d old recording(s) from %s (teach.keep_recordings: %d)", len(old), root, keep)
+        return old
+
+    def _teach_blocking(self, req: TeachRequest, sources: list[Any]) -> dict[str, Any]:
         from dmpd import learn
+        from dmpd.align import align
 
         self._live_seconds = req.seconds if req.seconds is not None else self.config.teach.seconds
-        self._progress(req.name, "record", 0.0, f"teaching {req.name} from {source}")
-        demo = self._track(req.name, source)
-        self._progress(req.name, "learn", 0.9, f"learning {req.name} from {len(demo.t)} samples")
+        what = ", ".join(_source_text(s) for s in sources)
+        self._progress(req.name, "record", 0.0, f"teaching {req.name} from {what}")
+        share = 0.85 / len(sources)
+        try:
+            demos = [
+                self._track(req.name, src, (i * share, (i + 1) * share)) for i, src in enumerate(sources)
+            ]
+        finally:
+            if "live" in sources:
+                self._prune_recordings()
+        samples = sum(len(d.t) for d in demos)
+        self._progress(
+            req.name,
+            "learn",
+            0.9,
+            f"learning {req.name} from {len(demos)} demonstration(s), {samples} samples",
+        )
         t = self.config.teach
         try:
+            # several demonstrations: each warped in time onto the first (dmpd.align), then the learner
+            # maps each onto the phase by its own duration; the raw demonstrations are what is stored
+            aligned = align(demos) if len(demos) > 1 else demos
             motion = learn.learn(
-                [demo], req.name, n_bases=t.n_bases, K=t.K, D=t.D, spacing=t.spacing, source=str(source)
+                aligned, req.name, n_bases=t.n_bases, K=t.K, D=t.D, spacing=t.spacing, source=what
             )
         except ValueError as e:
-            raise RequestError(f"{source}: learning failed, nothing stored ({e})") from None
+            raise RequestError(f"{what}: learning failed, nothing stored ({e})") from None
         self._progress(req.name, "store", 0.97, f"storing {req.name}")
-        self.store.save(motion, [demo], overwrite=req.overwrite)
-        return _fit_summary(motion, demo)
+        self.store.save(motion, demos, overwrite=req.overwrite)
+        return {**_fit_summary(motion, demos[0]), "samples": samples, "demonstrations": len(demos)}
 
     def _recognize_blocking(self, key: str, source: Path | str) -> list[dict[str, Any]]:
         from dmpd import learn
 
         self._live_seconds = self.config.teach.seconds
-        demo = self._track("(recognize)", source)
+        try:
+            demo = self._track("(recognize)", source)
+        finally:
+            if source == "live":
+                self._prune_recordings()
         motions = [self.store.load(n) for n in self.store.names() if _loads(self.store, n)]
         if not motions:
             raise RequestError(f"{key}: the library is empty; teach a motion first")
@@ -724,18 +916,20 @@ class Daemon:
         failures = 0
         while not self._stop.is_set():
             gp = GeneratorProcess(self.config)
+            self._gp_next_try = None
             try:
                 await asyncio.to_thread(gp.start)
             except Exception as e:
                 with contextlib.suppress(Exception):
                     gp.shutdown(timeout=0.5)
+                self._gp_failed_starts += 1
                 self._gp_error = f"start failed: {e}"
-                self._event(
-                    "error", "generator", f"the generator did not start: {e}", restarts=self._gp_restarts
-                )
-                self._set_status(f"generator down: {e}")
+                self._start_failed(e, RESTART_BACKOFF[min(failures, len(RESTART_BACKOFF) - 1)])
                 self._gp_first_try.set()
             else:
+                if self._gp_failed_starts:
+                    log.info("the generator started after %d failed starts", self._gp_failed_starts)
+                self._gp_failed_starts = 0
                 self._gp_error = None
                 self._gp_dead.clear()
                 self._gp = gp
@@ -773,8 +967,27 @@ class Daemon:
             delay = RESTART_BACKOFF[min(failures, len(RESTART_BACKOFF) - 1)]
             failures += 1
             self._gp_restarts += 1
+            self._gp_next_try = time.monotonic() + delay
             with contextlib.suppress(asyncio.TimeoutError):
                 await asyncio.wait_for(self._stop.wait(), delay)
+
+    def _start_failed(self, error: Exception, retry_in: float) -> None:
+        """Say that the generator did not start (status, event) and that dmpd tries again: a controller
+        switched on after dmpd is the normal order of a cell's morning, not a reason for dmpd to exit."""
+        robot = self.config.robot
+        where = "the simulator" if robot.backend == "sim" else f"the controller at {robot.host}:{robot.port}"
+        n = self._gp_failed_starts
+        text = f"waiting for {where}: {error}; trying again in {retry_in:g} s (attempt {n})"
+        self._set_status(f"generator down, {text}")
+        # an error the first time; then a warning per attempt (the operator watching events sees it retry)
+        self._event(
+            "error" if n == 1 else "warning",
+            "generator",
+            f"the generator did not start, {text}",
+            restarts=self._gp_restarts,
+            failed_starts=n,
+            retry_in=retry_in,
+        )
 
     async def _watch_generator(self, gp: Any) -> None:
         """Return when the generator died (pipe closed or process gone) or the daemon stops."""
@@ -857,7 +1070,7 @@ class Daemon:
         mode = st.get("mode", "STARTING")
         if mode in ("PLAYING", "APPROACH", "SETTLING") and st.get("motion"):
             p = st.get("progress")
-            pct = f" {100 * p:.0f}%" if isinstance(p, int | float) else ""
+            pct = f" {100 * p + 0.0:.0f}%" if isinstance(p, int | float) else ""  # + 0.0: never "-0%"
             return f"{mode.lower()} {st['motion']}{pct}"
         if mode == "FAULT":
             return f"FAULT: {st.get('fault')}"
@@ -876,6 +1089,20 @@ class Daemon:
         except Exception as e:
             log.warning("generator shutdown: %s", e)
 
+    def _unhealthy(self) -> str | None:
+        """Why dmpd itself is not healthy, or None. dmpd's own health: the bus session is open, the loop runs
+        (this is called from it), the supervisor runs, and a running generator reports. A generator that
+        cannot start because the controller does not answer is *not* dmpd failing: it keeps trying and
+        says so; a restart by systemd would not switch the controller on."""
+        if self._session is None or self._session.is_closed():
+            return "bus closed"
+        sup = self._supervisor
+        if sup is not None and sup.done() and not sup.cancelled() and sup.exception() is not None:
+            return f"generator supervision failed ({sup.exception()!r})"
+        if self._generator_alive() and not self._generator_healthy():
+            return "generator silent (hung)"
+        return None
+
     async def _watchdog(self) -> None:
         interval = self.notifier.watchdog_interval
         if interval is None:
@@ -883,16 +1110,47 @@ class Daemon:
         withheld = False
         while True:
             await asyncio.sleep(interval)
-            bus_ok = self._session is not None and not self._session.is_closed()
-            if bus_ok and self._generator_healthy():
+            why = self._unhealthy()
+            if why is None:
                 self.notifier.notify(WATCHDOG=1)
                 if withheld:
                     log.info("watchdog pings again")
                 withheld = False
             elif not withheld:  # said once per outage; systemd restarts dmpd if it lasts WatchdogSec
-                why = "bus closed" if not bus_ok else f"generator unhealthy ({self._gp_error or 'silent'})"
                 log.warning("watchdog withheld: %s", why)
                 withheld = True
+
+
+def _source_text(source: Any) -> str:
+    """A source as the operator wrote it: a directory, ``LEFT,RIGHT`` video files, or live."""
+    if isinstance(source, tuple):
+        return ",".join(str(p) for p in source)
+    return str(source)
+
+
+def _video_pair(key: str, source: str) -> tuple[Path, Path]:
+    """``LEFT.mp4,RIGHT.mp4`` as two existing video files on the daemon's machine."""
+    parts = [Path(p.strip()).expanduser() for p in source.split(",")]
+    if len(parts) != 2 or not all(str(p) for p in parts):
+        raise PayloadError(key, "source", f"{source!r}: a video pair is LEFT.mp4,RIGHT.mp4 (two files)")
+    for p in parts:
+        if not p.is_file():
+            raise RequestError(f"{key}: source {str(p)!r} is not a video file on the daemon's machine")
+    return parts[0], parts[1]
+
+
+def permission_denied(e: PermissionError) -> str:
+    """A PermissionError as the operator can act on it: the path, and what the service's sandbox allows."""
+    path = e.filename or "(unknown path)"
+    return (
+        f"permission denied: {path} (dmpd runs as uid {_uid()}; under systemd its sandbox lets it read "
+        "the config and its state directory and write only there: put recordings under teach.recordings "
+        "or the state directory, readable by the service)"
+    )
+
+
+def _uid() -> int:
+    return os.getuid()
 
 
 def _loads(store: MotionStore, name: str) -> bool:
@@ -926,7 +1184,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    logs.configure(args.log_level)
     try:
         config = load_config(args.config)
     except ConfigError as e:
@@ -936,7 +1194,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"dmpd: {args.config or 'defaults'}: valid")
         return 0
     try:
-        daemon = Daemon(config)
+        daemon = Daemon(config, config_path=args.config)
     except StoreError as e:
         print(f"dmpd: store.path: {e}", file=sys.stderr)
         return 2

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from dmpd import logs
 from dmpd.config import ConfigError, load_config
 
 
@@ -58,7 +59,7 @@ def _start(values: list[str] | None) -> Any:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="dmpd-generator: %(levelname)s %(message)s")
+    logs.configure(logging.INFO, "dmpd-generator")
     try:
         config = load_config(args.config)
     except ConfigError as e:
@@ -69,7 +70,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         from dmpd.motion import Motion
 
         try:
-            motion = Motion.from_json(args.play.read_text())
+            data = json.loads(args.play.read_text())
+            if isinstance(data, dict) and data.get("format") == "dmpd-motion":
+                data = data.get("motion")  # what `dmpctl export` writes: the motion and its demonstrations
+            if not isinstance(data, dict):
+                raise ValueError("not a motion (a JSON object, or an export document holding one)")
+            motion = Motion.from_dict(data)
         except (OSError, ValueError) as e:
             print(f"error: --play {args.play}: {e}", file=sys.stderr)
             return 2

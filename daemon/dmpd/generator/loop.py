@@ -186,6 +186,7 @@ class GeneratorLoop:
         self._fb_step = math.inf  # encoder movement of the last reply, m
         self._fb_last = [0.0, 0.0, 0.0]
         self.tracking_error = 0.0
+        self._last_plan: Plan | None = None  # the run a mode change is about, once it ended
         self._landing = False  # SETTLING's last stretch: a ruckig move onto the goal (see _advance)
         self.bus_goal: np.ndarray | None = None
         self.obstacles = np.zeros((0, 3))
@@ -571,6 +572,12 @@ class GeneratorLoop:
                     self.integ.set_tau(tau)
                 elif self.mode == Mode.APPROACH and self.plan is not None:
                     self.plan.tau = tau
+                else:  # a duration belongs to a run: kept for "the next play" it would surprise someone
+                    raise PayloadError(
+                        key,
+                        "",
+                        f"nothing is playing ({self.mode.value}); give the duration with the play (--tau)",
+                    )
             elif name == "obstacles":
                 pts = parse_obstacles(key, value)
                 self.obstacles = pts
@@ -734,7 +741,16 @@ class GeneratorLoop:
         old, self.mode = self.mode, mode
         if mode in (Mode.IDLE, Mode.HOLD, Mode.FAULT):
             self.integ = None
-        self.publish_event("info", f"mode {old.value} -> {mode.value}" + (f": {why}" if why else ""))
+        plan = self.plan if self.plan is not None else self._last_plan
+        self._last_plan = plan
+        context = None  # what the line is about (a mode change only, not per cycle)
+        if plan is not None:
+            goal = None if plan.goal is None else [round(v, 4) for v in plan.goal.tolist()]
+            context = {"run_id": plan.run_id, "motion": plan.motion.name, "goal": goal}
+        text = f"mode {old.value} -> {mode.value}" + (f": {why}" if why else "")
+        if context is not None:
+            text += f" (motion {context['motion']}, run {context['run_id']}, goal {context['goal']})"
+        self.publish_event("info", text, context=context)
         self._emit_status()
 
     def status(self) -> dict[str, Any]:
@@ -747,7 +763,8 @@ class GeneratorLoop:
             "motion": plan.motion.name if plan is not None else None,
             "progress": integ.progress if integ is not None else None,
             "x": list(self.limiter.position),
-            "goal": integ.goal_target.tolist() if integ is not None else None,
+            "goal": self._goal_shown(),
+            "pending_goal": self.bus_goal.tolist() if self.bus_goal is not None else None,
             "tau": integ.tau if integ is not None else None,
             "link": not self.backend.link_lost and self.mode != Mode.FAULT,
             "fault": self.fault,
@@ -773,6 +790,15 @@ class GeneratorLoop:
             "blind_stop": self._blind_stop,
             "acknowledging": self._ack is not None,
         }
+
+    def _goal_shown(self) -> list[float] | None:
+        """The goal of the run (the filter's target), else the approach's, else a goal put while idle that
+        the next play without a goal will take."""
+        if self.integ is not None:
+            return self.integ.goal_target.tolist()
+        if self.plan is not None and self.plan.goal is not None:
+            return self.plan.goal.tolist()
+        return self.bus_goal.tolist() if self.bus_goal is not None else None
 
     def _emit_status(self) -> None:
         self._emit(self.status())
@@ -809,7 +835,7 @@ class GeneratorLoop:
             "x": integ.x.tolist() if integ is not None else list(lim.position),
             "cmd": list(lim.position),
             "v": list(lim.velocity),
-            "goal": integ.goal_target.tolist() if integ is not None else None,
+            "goal": self._goal_shown(),
             "tau": integ.tau if integ is not None else None,
             "limited": lim.limited,
             "pose": robot.feedback_pose.tolist() if robot is not None else None,

@@ -53,11 +53,12 @@ def run_generator(config: Config, conn: Any, connect: Sequence[str] | None = Non
     """The generator process' main: returns the exit status (0 after a clean shutdown)."""
     import zenoh
 
+    from dmpd import logs
     from dmpd.bus.session import generator_config
     from dmpd.generator.loop import GeneratorLoop
     from dmpd.generator.timing import RealClock, configure_realtime
 
-    logging.basicConfig(level=logging.INFO, format="dmpd-generator: %(levelname)s %(message)s")
+    logs.configure(logging.INFO, "dmpd-generator")
     shutdown = {"asked": False, "loop": None}
 
     def on_signal(signum: int, frame: object) -> None:  # a flag only: the loop stops at its next cycle
