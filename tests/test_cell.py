@@ -30,7 +30,7 @@ from conftest import free_port
 from daemon_helpers import motion
 
 from dmpctl.cli import main as dmpctl_main
-from dmpctl.client import Client, NoDaemon
+from dmpctl.client import Client, DmpdError, NoDaemon
 from dmpd.bus.session import Credentials, client_config, is_loopback
 from dmpd.config import load_config
 
@@ -136,6 +136,8 @@ def test_monitor_reads_but_its_goal_and_play_are_refused_and_change_nothing(cell
         assert [m["name"] for m in mon.motions()] == ["wave"]  # ... motions ...
         before = mon.status()  # ... and status
         mon.session.put(mon.keys.goal, json.dumps(bad_goal))
+        with pytest.raises(DmpdError, match="does not show the goal"):  # dmpctl goal does not claim it
+            mon.goal(bad_goal)
         refused = list(mon.session.get(mon.keys.play, payload=json.dumps({"motion": "wave"}), timeout=2.0))
         assert refused == []  # dropped at the router: no daemon ever saw it
         mon.status()  # same link, in order: the goal put passed (or was dropped) before this query

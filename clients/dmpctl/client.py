@@ -47,6 +47,8 @@ from dmpd.bus.session import DEFAULT_ENDPOINT, Credentials, client_config
 
 PUT_CHECK_SECONDS = 0.3
 """How long a checked put listens for the daemon's error event (the round trip on loopback is ~1 ms)."""
+GOAL_CONFIRM_SECONDS = 1.0
+"""How long :meth:`Client.goal` waits for the daemon's status to show the goal it put."""
 
 
 END_MODES = ("IDLE", "HOLD", "FAULT")
@@ -372,9 +374,21 @@ class Client:
         return GoalStream(self)
 
     def goal(self, xyz: Sequence[float]) -> None:
-        """One retarget, checked: waits up to PUT_CHECK_SECONDS for a rejection (a person's command). To
-        stream goals use :meth:`goal_stream`."""
-        self.put_checked(self.keys.goal, [float(v) for v in xyz])
+        """One retarget, checked (a person's command): waits up to PUT_CHECK_SECONDS for a rejection, then
+        until the daemon's status shows the goal (the running goal, or the one the next play takes). A put
+        has no reply, and a router's access policy drops a forbidden put without a word: without this a
+        refused goal would look taken. To stream goals use :meth:`goal_stream`."""
+        goal = [float(v) for v in xyz]
+        self.put_checked(self.keys.goal, goal)
+        deadline = time.monotonic() + GOAL_CONFIRM_SECONDS
+        while (shown := self.status().get("goal")) != goal:
+            if time.monotonic() >= deadline:
+                raise DmpdError(
+                    f"{self.keys.goal}: the daemon does not show the goal {goal} (its goal: {shown}): the "
+                    "put was dropped on the way (an access policy?) or another client retargeted",
+                    self.keys.goal,
+                )
+            time.sleep(0.05)  # the daemon's status follows the generator's a few times a second
 
     def tau(self, seconds: float) -> None:
         self.put_checked(self.keys.tau, float(seconds))
