@@ -12,27 +12,32 @@ from dmpd.dmp import Basis, alpha_for_final_phase, make_basis
 from dmpd.learn import learn, synthetic_demonstration
 from dmpd.motion import SCHEMA_VERSION, Motion
 
+from dmpd.motion import ALPHA_MAX, ALPHA_MIN, K_MAX, K_MIN, MAX_EXTENT, MAX_WIDTH, TAU_MAX, TAU_MIN
+
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
-positive = st.floats(min_value=1e-300, max_value=1e300, allow_nan=False)
+extent = st.floats(min_value=-MAX_EXTENT, max_value=MAX_EXTENT)
+"""Any double the validation accepts (it bounds weights, x0, g, gains, alpha and tau; see dmpd.motion)."""
 
 
 @st.composite
 def motions(draw):
     n = draw(st.integers(1, 3))
     m = draw(st.integers(1, 6))
-    vec = st.lists(finite, min_size=n, max_size=n)
+    vec = st.lists(extent, min_size=n, max_size=n)
     centres = draw(st.lists(st.floats(min_value=1e-12, max_value=1.0), min_size=m, max_size=m))
-    widths = draw(st.lists(positive, min_size=m, max_size=m))
+    widths = draw(st.lists(st.floats(min_value=1e-300, max_value=MAX_WIDTH), min_size=m, max_size=m))
+    K = draw(st.lists(st.floats(min_value=K_MIN, max_value=K_MAX), min_size=n, max_size=n))
+    zeta = draw(st.floats(min_value=0.5, max_value=10.0))
     return Motion(
         name=draw(st.text(min_size=1, max_size=20)),
-        weights=draw(st.lists(st.lists(finite, min_size=m, max_size=m), min_size=n, max_size=n)),
-        K=draw(st.lists(positive, min_size=n, max_size=n)),
-        D=draw(st.lists(st.floats(min_value=0.0, max_value=1e300), min_size=n, max_size=n)),
-        alpha=draw(positive),
+        weights=draw(st.lists(st.lists(extent, min_size=m, max_size=m), min_size=n, max_size=n)),
+        K=K,
+        D=[min(2 * zeta * np.sqrt(k), 20 * np.sqrt(k)) for k in K],
+        alpha=draw(st.floats(min_value=ALPHA_MIN, max_value=ALPHA_MAX)),
         basis=Basis(np.array(centres), np.array(widths), draw(st.sampled_from(["time", "phase"]))),
         x0=draw(vec),
         g=draw(vec),
-        tau=draw(positive),
+        tau=draw(st.floats(min_value=TAU_MIN, max_value=TAU_MAX)),
         fit={"rmse": draw(finite), "n_bases": m, "tolerance_met": draw(st.booleans())},
         source=draw(st.text(max_size=30)),
     )

@@ -8,6 +8,30 @@ UTC); ``source`` (free text: where the demonstration came from); ``schema_versio
 
 JSON and YAML keep every float exactly (both write ``repr(float)``, the shortest string that reads back to
 the same double), so ``Motion.from_json(m.to_json()) == m`` bit for bit.
+
+Validation. A Motion is checked once, when it is made (``__post_init__``): every place a motion enters (an
+import over the bus, the library at load, a teach, the generator's play message and its ``--play`` file)
+builds one, so one check guards them all. Types are exact (numbers are JSON numbers, never strings or
+booleans), and the values lie in the ranges the online integrator is proven to handle for any sequence of
+goal and tau changes and late wake-ups (tests/test_generator_robust.py):
+
+* ``tau`` in [TAU_MIN, TAU_MAX] = [0.05, 3600] s, the range a play may ask for as well;
+* ``alpha`` in [ALPHA_MIN, ALPHA_MAX] = [0.5, 50]: the phase at tau, ``exp(-alpha)``, stays between 0.61
+  and 2e-22, far above the phase floor of the integrator, and the per-cycle decay ``exp(-alpha dt / tau)``
+  is a normal float for every tau and cycle;
+* ``K`` in [K_MIN, K_MAX] = [1, 1e4] and the damping ratio ``D / (2 sqrt K)`` in [ZETA_MIN, ZETA_MAX] =
+  [0.5, 10]. The discretisation is exact (a matrix exponential), so it is stable for any K, D > 0; the bounds
+  keep ``h K / tau^2`` (at most 4e6 h) well inside the floats for any cycle length h a late wake-up gives,
+  and the damping makes every run settle within a few tau (an undamped motion would never finish);
+* ``|weights|``, ``|x0|``, ``|g|`` at most MAX_EXTENT = 10 m: the forcing term is a convex mixture of the
+  weights times s, so ``|f| <= max |w|``; the DMP's target then stays within metres of the box the limiter
+  clips to, and the tracking error that slows the phase stays finite;
+* at most MAX_BASES = 500 basis functions with widths in (0, MAX_WIDTH = 1e100], so the exponent of the
+  activations ``-h (s - c)^2`` is finite for every phase;
+* ``fit`` a JSON object of finite numbers, strings, booleans and nulls (so it always serialises);
+  ``source`` and ``created`` strings of at most MAX_TEXT characters.
+
+`check_playable` adds what a play needs besides: three dimensions (x, y, z).
 """
 
 from __future__ import annotations
@@ -25,6 +49,23 @@ from numpy.typing import NDArray
 from dmpd.dmp.basis import Basis
 
 SCHEMA_VERSION = 1
+TAU_MIN = 0.05
+TAU_MAX = 3600.0
+ALPHA_MIN = 0.5
+ALPHA_MAX = 50.0
+K_MIN = 1.0
+K_MAX = 1.0e4
+ZETA_MIN = 0.5
+ZETA_MAX = 10.0
+MAX_EXTENT = 10.0
+"""metres: bound of |weights|, |x0| and |g|."""
+MAX_BASES = 500
+MAX_WIDTH = 1.0e100
+MAX_TEXT = 1000
+"""characters of ``source`` and ``created``."""
+MAX_NAME = 64
+MAX_FIT_BYTES = 16384
+PLAYABLE_DIMS = 3
 _FIELDS = ("name", "weights", "K", "D", "alpha", "basis", "x0", "g", "tau", "fit", "created", "source")
 
 
@@ -32,17 +73,93 @@ def _utc_now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
+def _fmt(v: Any) -> str:
+    """A value for an error message, never longer than a few dozen characters (1e308 has 309 digits)."""
+    if isinstance(v, float | np.floating):
+        return f"{float(v):.6g}"
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _is_number(v: Any) -> bool:
+    return not isinstance(v, bool | np.bool_) and isinstance(v, int | float | np.integer | np.floating)
+
+
+def _check_numbers(value: Any, name: str, depth: int) -> None:
+    """``value`` is nested lists of plain numbers (no strings, no booleans) of nesting ``depth``."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "iuf":
+            raise ValueError(f"{name}: must be numbers, got an array of {value.dtype}")
+        return
+    if depth == 0:
+        if not _is_number(value):
+            raise ValueError(f"{name}: must be numbers, got {_fmt(value)}")
+        return
+    if not isinstance(value, list | tuple):
+        raise ValueError(f"{name}: must be a list of numbers, got {_fmt(value)}")
+    for item in value:
+        _check_numbers(item, name, depth - 1)
+
+
 def _array(value: Any, name: str, ndim: int) -> NDArray[np.float64]:
+    _check_numbers(value, name, ndim)
     try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be numbers, got {value!r}") from None
+        with np.errstate(over="ignore"):
+            arr = np.array(value, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name}: must be numbers of one shape, got {_fmt(value)}") from None
     if arr.ndim != ndim:
         raise ValueError(f"{name}: expected {ndim} dimension(s), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: must be finite (no NaN or inf)")
     arr.setflags(write=False)
     return arr
+
+
+def _scalar(value: Any, name: str, lo: float, hi: float, unit: str = "") -> float:
+    if not _is_number(value):
+        raise ValueError(f"{name}: must be a number, got {_fmt(value)}")
+    try:
+        out = float(value)
+    except OverflowError:
+        raise ValueError(f"{name}: must be finite (the number is beyond the float range)") from None
+    if not (math.isfinite(out) and lo <= out <= hi):
+        raise ValueError(f"{name}: {_fmt(out)}{unit} is outside {lo:g}..{hi:g}{unit}")
+    return out
+
+
+def _check_within(arr: NDArray[np.float64], name: str, lo: float, hi: float, what: str = "") -> None:
+    bad = np.flatnonzero(~((arr >= lo) & (arr <= hi)))
+    if bad.size:
+        v = float(arr.reshape(-1)[bad[0]])
+        raise ValueError(f"{name}: {what}{_fmt(v)} is outside {lo:g}..{hi:g}")
+
+
+def _check_fit(fit: Any) -> dict[str, Any]:
+    """Statistics of the learning: a JSON object of finite numbers, strings, booleans, nulls (and lists or
+    objects of them), so that a listing can always serialise it."""
+    if not isinstance(fit, dict):
+        raise ValueError("fit: must be a mapping of statistics")
+    plain = _plain(fit)
+
+    def walk(v: Any, where: str, depth: int) -> None:
+        if depth > 4:
+            raise ValueError(f"{where}: nested too deeply")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError(f"{where}: must be finite (no NaN or inf)")
+        if isinstance(v, dict):
+            for k, x in v.items():
+                walk(x, f"{where}.{k}", depth + 1)
+        elif isinstance(v, list):
+            for i, x in enumerate(v):
+                walk(x, f"{where}[{i}]", depth + 1)
+        elif not (v is None or isinstance(v, str | bool | int | float)):
+            raise ValueError(f"{where}: not a JSON value ({type(v).__name__})")
+
+    walk(plain, "fit", 0)
+    if len(json.dumps(plain, allow_nan=False)) > MAX_FIT_BYTES:
+        raise ValueError(f"fit: more than {MAX_FIT_BYTES} bytes of statistics")
+    return plain
 
 
 def _plain(value: Any) -> Any:
@@ -81,40 +198,41 @@ class Motion:
     schema_version: int = SCHEMA_VERSION
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise ValueError(f"name: must be a non-empty string, got {self.name!r}")
+        """The one validation of a motion (see the module docstring); ValueError naming the field."""
+        if not isinstance(self.name, str) or not self.name or len(self.name) > MAX_NAME:
+            raise ValueError(f"name: must be a string of 1-{MAX_NAME} characters, got {_fmt(self.name)}")
+        if isinstance(self.schema_version, bool) or self.schema_version != SCHEMA_VERSION:
+            raise ValueError(f"schema_version: this dmpd reads {SCHEMA_VERSION}, got {_fmt(self.schema_version)}")
         w = _array(self.weights, "weights", 2)
         n, m = w.shape
         if n < 1 or m < 1:
             raise ValueError(f"weights: expected (n_dims, n_bases) with both >= 1, got {w.shape}")
+        if m > MAX_BASES:
+            raise ValueError(f"weights: {m} basis functions, at most {MAX_BASES}")
+        _check_within(w, "weights", -MAX_EXTENT, MAX_EXTENT, "a weight of ")
         values: dict[str, Any] = {"weights": w}
         for key in ("K", "D", "x0", "g"):
             arr = _array(getattr(self, key), key, 1)
             if arr.shape != (n,):
                 raise ValueError(f"{key}: expected shape ({n},) to match weights, got {arr.shape}")
             values[key] = arr
-        if np.any(values["K"] <= 0.0):
-            raise ValueError("K: spring constants must be > 0")
-        if np.any(values["D"] < 0.0):
-            raise ValueError("D: damping must be >= 0")
-        for key in ("alpha", "tau"):
-            val = getattr(self, key)
-            if isinstance(val, bool) or not isinstance(val, (int, float, np.floating, np.integer)):
-                raise ValueError(f"{key}: must be a number, got {val!r}")
-            if not (math.isfinite(float(val)) and float(val) > 0.0):
-                raise ValueError(f"{key}: must be finite and > 0, got {val!r}")
-            values[key] = float(val)
+        _check_within(values["K"], "K", K_MIN, K_MAX)
+        zeta = values["D"] / (2.0 * np.sqrt(values["K"]))
+        _check_within(zeta, "D", ZETA_MIN, ZETA_MAX, "a damping ratio D / (2 sqrt K) of ")
+        for key in ("x0", "g"):
+            _check_within(values[key], key, -MAX_EXTENT, MAX_EXTENT)
+        values["alpha"] = _scalar(self.alpha, "alpha", ALPHA_MIN, ALPHA_MAX)
+        values["tau"] = _scalar(self.tau, "tau", TAU_MIN, TAU_MAX, " s")
         if not isinstance(self.basis, Basis):
             raise ValueError(f"basis: expected a Basis, got {type(self.basis).__name__}")
         if self.basis.size != m:
             raise ValueError(f"basis: {self.basis.size} basis functions for {m} weights per dimension")
-        if not isinstance(self.fit, dict):
-            raise ValueError("fit: must be a mapping of statistics")
-        if not isinstance(self.created, str) or not isinstance(self.source, str):
-            raise ValueError("created, source: must be strings")
-        if self.schema_version != SCHEMA_VERSION:
-            raise ValueError(f"schema_version: this dmpd reads {SCHEMA_VERSION}, got {self.schema_version!r}")
-        values["fit"] = _plain(self.fit)
+        _check_within(self.basis.widths, "basis.widths", 0.0, MAX_WIDTH)
+        values["fit"] = _check_fit(self.fit)
+        for key in ("created", "source"):
+            text = getattr(self, key)
+            if not isinstance(text, str) or len(text) > MAX_TEXT:
+                raise ValueError(f"{key}: must be a string of at most {MAX_TEXT} characters")
         for key, val in values.items():
             object.__setattr__(self, key, val)
 
@@ -164,8 +282,8 @@ class Motion:
         if not isinstance(data, dict):
             raise ValueError(f"motion: expected a mapping, got {type(data).__name__}")
         version = data.get("schema_version")
-        if version != SCHEMA_VERSION:
-            raise ValueError(f"schema_version: this dmpd reads {SCHEMA_VERSION}, got {version!r}")
+        if isinstance(version, bool) or version != SCHEMA_VERSION:
+            raise ValueError(f"schema_version: this dmpd reads {SCHEMA_VERSION}, got {_fmt(version)}")
         missing = [k for k in _FIELDS if k not in data and k not in ("fit", "created", "source")]
         if missing:
             raise ValueError(f"motion: missing field(s) {', '.join(missing)}")
@@ -174,12 +292,13 @@ class Motion:
             raise ValueError("basis: expected a mapping with centres, widths and spacing")
         try:
             b = Basis(
-                np.array(basis["centres"], dtype=float),
-                np.array(basis["widths"], dtype=float),
+                _array(basis["centres"], "basis.centres", 1),
+                _array(basis["widths"], "basis.widths", 1),
                 basis["spacing"],
             )
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"basis: {exc}") from None
+            text = str(exc)
+            raise ValueError(text if text.startswith("basis") else f"basis: {text}") from None
         return cls(
             name=data["name"],
             weights=data["weights"],
@@ -190,7 +309,7 @@ class Motion:
             x0=data["x0"],
             g=data["g"],
             tau=data["tau"],
-            fit=data.get("fit") or {},
+            fit={} if data.get("fit") is None else data["fit"],
             created=data.get("created", ""),
             source=data.get("source", ""),
             schema_version=version,
@@ -221,3 +340,14 @@ class Motion:
         except yaml.YAMLError as exc:
             raise ValueError(f"motion YAML: {exc}") from None
         return cls.from_dict(data)
+
+
+def check_playable(motion: Motion) -> Motion:
+    """``motion`` if the generator can play it (three dimensions, x, y, z); ValueError otherwise.
+
+    Everything else a play needs is guaranteed by the Motion itself (see the module docstring)."""
+    if motion.n_dims != PLAYABLE_DIMS:
+        raise ValueError(
+            f"weights: a playable motion has {PLAYABLE_DIMS} dimensions (x, y, z), this one has {motion.n_dims}"
+        )
+    return motion
