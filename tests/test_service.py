@@ -64,7 +64,8 @@ def test_check_validates_without_starting(tmp_path: Path) -> None:
 def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     tmp = tmp_path_factory.mktemp("dmpd")
     port = free_port()
-    d = DaemonProcess(write_config(tmp, port), port)
+    roots = {"recording_roots": [str(tmp_path_factory.getbasetemp())]}  # the failed-teach test's recordings
+    d = DaemonProcess(write_config(tmp, port, teach=roots), port)
     try:
         d.connect()
         yield d

@@ -31,10 +31,25 @@ def test_save_load_round_trip_is_exact(tmp_path: Path, wave) -> None:
     assert len(demos) == 2
     np.testing.assert_array_equal(demos[0].t, demo.t)
     np.testing.assert_array_equal(demos[0].x, demo.x)
-    # human-readable: indented JSON and a CSV table
+    # human-readable: one indented JSON document holding the motion and its demonstrations
     text = (tmp_path / "lib" / "wave.json").read_text()
-    assert json.loads(text)["name"] == "wave" and "\n  " in text
-    assert (tmp_path / "lib" / "wave.demo.csv").read_text().startswith("demo,t,x,y,z\n")
+    doc = json.loads(text)
+    assert doc["motion"]["name"] == "wave" and len(doc["demonstrations"]) == 2 and "\n  " in text
+    assert sorted(p.name for p in (tmp_path / "lib").iterdir()) == ["wave.json"]
+
+
+def test_a_library_of_the_earlier_layout_is_read_and_rewritten_as_one_file(tmp_path: Path, wave) -> None:
+    m, demo = wave
+    (tmp_path / "wave.json").write_text(json.dumps(m.to_dict(), indent=2))
+    rows = "".join(f"0,{t!r},{x[0]!r},{x[1]!r},{x[2]!r}\n" for t, x in zip(demo.t.tolist(), demo.x.tolist(), strict=True))
+    (tmp_path / "wave.demo.csv").write_text("demo,t,x,y,z\n" + rows)
+    store = MotionStore(tmp_path)
+    assert store.load("wave") == m
+    [back] = store.demonstrations("wave")
+    np.testing.assert_array_equal(back.x, demo.x)
+    store.save(m, [demo, demo], overwrite=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["wave.json"]
+    assert len(store.demonstrations("wave")) == 2
 
 
 def test_overwrite_must_be_asked_for(tmp_path: Path, wave) -> None:
@@ -192,7 +207,7 @@ def test_concurrent_writers_and_readers_never_see_a_partial_motion(tmp_path: Pat
     for t in readers:
         t.join()
     assert errors == []
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["wave.demo.csv", "wave.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["wave.json"]
 
 
 def test_an_unwritable_library_is_a_clear_error(tmp_path: Path) -> None:

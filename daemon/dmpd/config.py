@@ -155,6 +155,11 @@ class TeachConfig:
     K: float = _opt(150.0, "spring constant of the transformation system", _positive)
     D: float | None = _opt(None, "damping; null: 2 sqrt(K) (critically damped)", _positive)
     spacing: Literal["time", "phase"] = _opt("time", "basis centres equally spaced in time or in phase")
+    recording_roots: tuple[str, ...] = _opt(
+        (),
+        "directories a teach or recognize may read recordings from (and below them); the shipped demo "
+        "recording, camera.source and the live recordings next to the library are always allowed",
+    )
 
 
 @dataclass(frozen=True)

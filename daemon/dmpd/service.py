@@ -34,6 +34,7 @@ import dataclasses
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -59,7 +60,7 @@ from dmpd.bus.payloads import (
 from dmpd.bus.session import daemon_config
 from dmpd.config import Config, ConfigError, load_config
 from dmpd.notify import Notifier
-from dmpd.store import MotionStore, StoreError, UnknownMotion
+from dmpd.store import MotionExists, MotionStore, StoreError, UnknownMotion
 
 log = logging.getLogger("dmpd")
 
@@ -164,6 +165,8 @@ class Daemon:
         self._state: dict[str, Any] = {}
         self._live_seconds = config.teach.seconds  # of the teach running (one at a time)
         self._pending_plays: dict[str, asyncio.Future[dict[str, Any]]] = {}
+        # puts and deletes on motions/<name>, applied one at a time in the order they arrived
+        self._library_ops: asyncio.Queue[zenoh.Sample] | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------------------
     def request_stop(self) -> None:
@@ -182,8 +185,17 @@ class Daemon:
                 endpoints = ", ".join(self.config.zenoh.listen)
                 log.error("cannot open the Zenoh session on %s: %s (is another dmpd running?)", endpoints, e)
                 return 1
+            self._library_ops = asyncio.Queue()
+            self._spawn(self._apply_library_ops())
             declared = self._declare(self._session)
             self._events_pub = declared[0]
+            if self.store.read_only is not None:
+                self._event(
+                    "warning",
+                    "store",
+                    f"the motion library {self.store.path} is read-only ({self.store.read_only}): "
+                    "listing and playing work, teach, import and delete are refused",
+                )
             self._set_status("starting the generator")
             supervisor = self._spawn(self._supervise())
             await self._first_generator_attempt()
@@ -451,8 +463,12 @@ class Daemon:
         if any(c in name for c in "*$"):
             for entry in await asyncio.to_thread(self.store.entries):
                 if zenoh.KeyExpr(self.keys.motion(entry["name"])).intersects(query.key_expr):
+                    try:
+                        text = json.dumps(entry, allow_nan=False)
+                    except (TypeError, ValueError) as e:  # never hide the rest of the library
+                        text = json.dumps({"name": entry["name"], "ok": False, "error": f"cannot list it ({e})"})
                     with contextlib.suppress(zenoh.ZError):
-                        query.reply(self.keys.motion(entry["name"]), json.dumps(entry, allow_nan=False))
+                        query.reply(self.keys.motion(entry["name"]), text)
             return None
         check_motion_name(selector, name)
         try:
@@ -470,6 +486,11 @@ class Daemon:
         req: TeachRequest = parse_teach(key, decode_json(key, _payload(query)))
         if self._teaching is not None:
             raise RequestError(f"{key}: already teaching {self._teaching['name']!r}; wait for it to finish")
+        if self.store.read_only is not None:
+            raise RequestError(
+                f"{key}: the motion library {self.store.path} is read-only ({self.store.read_only}); "
+                "nothing can be taught until it is writable"
+            )
         if not req.overwrite and req.name in self.store:
             raise RequestError(
                 f"{key}: a motion named {req.name!r} exists; pass overwrite (dmpctl teach --overwrite)"
@@ -515,7 +536,18 @@ class Daemon:
             self._teaching = None
         return {"source": str(source), "ranking": ranking}
 
+    def recording_roots(self) -> list[Path]:
+        """Where teach and recognize may read recordings: ``teach.recording_roots``, the shipped demo
+        recording, a directory ``camera.source`` and the live recordings next to the library."""
+        roots = [Path(r).expanduser() for r in self.config.teach.recording_roots]
+        roots += [shipped_recording(), self.store.path.parent / "recordings"]
+        if self.config.camera.source not in ("demo", "live"):
+            roots.append(Path(self.config.camera.source).expanduser())
+        return [Path(os.path.realpath(r)) for r in roots]
+
     def _resolve_source(self, key: str, source: Any) -> Path | str:
+        """The recording directory of a request. A path outside the recording roots is refused before the
+        file system is looked at, so the answer tells nothing about directories elsewhere."""
         if not isinstance(source, str) or not source or "\x00" in source:
             raise PayloadError(key, "source", 'expected "camera" or a recording directory')
         if source == "camera":
@@ -524,11 +556,18 @@ class Daemon:
                 return "live"
             source = str(shipped_recording()) if cam == "demo" else cam
         path = Path(source).expanduser()
-        if not path.is_dir():
+        real = Path(os.path.realpath(path)) if path.is_absolute() else None
+        if real is None or not any(real == r or r in real.parents for r in self.recording_roots()):
+            shown = source if len(source) <= 80 else source[:77] + "..."
+            raise RequestError(
+                f"{key}: source {shown!r} is not inside a recording root; recordings are read only from "
+                "teach.recording_roots (and the shipped demo recording); give an absolute path there"
+            )
+        if not real.is_dir():
             raise RequestError(
                 f"{key}: source {source!r} is not a recording directory on the daemon's machine"
             )
-        if not (path / "frames.csv").is_file():
+        if not (real / "frames.csv").is_file():
             raise RequestError(f"{key}: source {source!r} has no frames.csv; not a recording directory")
         return path
 
@@ -550,9 +589,20 @@ class Daemon:
             self._event("error", "bus", f"{key}: not applied, the generator is not running ({why})", key=key)
 
     def _on_motions_sample(self, sample: zenoh.Sample) -> None:
-        self._spawn(self._motions_sample(sample))
+        """Queue a put or delete on ``motions/<name>``: one worker applies them in the order received, so
+        that a put followed by a delete of the same motion never ends with the motion stored."""
+        if self._library_ops is not None:
+            self._library_ops.put_nowait(sample)
+
+    async def _apply_library_ops(self) -> None:
+        assert self._library_ops is not None
+        while True:
+            sample = await self._library_ops.get()
+            await self._motions_sample(sample)
 
     async def _motions_sample(self, sample: zenoh.Sample) -> None:
+        """Apply one put (import) or delete; the client gets an info event naming the key, or an error event
+        naming the key and the reason (invalid document, exists without overwrite, disk full, read-only)."""
         key = str(sample.key_expr)
         try:
             name = check_motion_name(key, self.keys.motion_name(key))
@@ -561,10 +611,15 @@ class Daemon:
                 self._event("info", "store", f"removed motion {name}", key=key, name=name)
             else:
                 doc = decode_json(key, sample.payload.to_bytes())
-                await asyncio.to_thread(self.store.import_document, doc, name, True)
+                await asyncio.to_thread(self.store.import_document, doc, name)
                 self._event("info", "store", f"imported motion {name}", key=key, name=name)
+        except MotionExists as e:
+            self._event("error", "store", f"{key}: rejected: {e} (dmpctl import --overwrite)", key=key)
         except (PayloadError, StoreError, ValueError) as e:
             self._event("error", "store", f"{key}: rejected: {e}", key=key)
+        except Exception as e:  # never a silent failure: the client waits for a word on its key
+            log.exception("library operation on %s failed", key)
+            self._event("error", "store", f"{key}: failed: internal error ({type(e).__name__}: {e})", key=key)
 
     # -- teaching (worker thread) --------------------------------------------------------------------------
     def _progress(self, name: str, stage: str, fraction: float, message: str) -> None:

@@ -1,35 +1,49 @@
-"""The motion library on disk: one directory, one human-readable file per motion plus its demonstrations.
+"""The motion library on disk: one directory, one human-readable file per motion, its demonstrations inside.
 
 Layout of ``path``::
 
-    <name>.json       the Motion (``Motion.to_dict``) as indented JSON; its presence is what makes a motion
-    <name>.demo.csv   the demonstrations it was learned from: header ``demo,t,x,y,z`` (s, m), one row a sample
+    <name>.json       the export document of the motion (below): its parameters and the demonstrations it was
+                      learned from, as one unit, so that no fault can pair one motion's parameters with another
+                      version's demonstrations
+
+Libraries written by earlier versions hold a bare ``Motion.to_dict`` in ``<name>.json`` and the demonstrations
+in ``<name>.demo.csv`` (header ``demo,t,x,y,z``); they are read as before and become one document at the
+next write of that motion.
 
 Names pass :func:`dmpd.bus.payloads.check_motion_name` (no separators, no dots, 1-64 safe characters), so a
-name can never reach outside the directory and ``<name>.demo.csv`` never collides with another motion.
+name can never reach outside the directory.
 
 Every write is atomic: a temporary dot-file in the same directory is written, flushed and fsync'd, renamed
 over the target (rename(2) is atomic within a file system) and the directory is fsync'd so the rename itself
-survives a power cut. The demonstrations are written before the motion file, which commits the pair; a crash
-in between leaves the previous motion (or none) plus an unused demonstration file, never a half file.
-Temporary files left by a crash are removed when the store is opened. A lock serialises writers and keeps a
-reader from seeing a new demonstration file with the old motion.
+survives a power cut. A write that fails (ENOSPC, EROFS, EACCES, ...) raises :class:`StoreWriteError` with
+the reason and leaves the previous motion and its demonstrations exactly as they were. Temporary files left
+by a crash are removed when the store is opened. A lock serialises writers.
+
+Reading never blocks on a file that is not a regular file (a FIFO named ``x.json``): it is opened
+non-blocking, checked with fstat and listed as broken. A library directory that is not writable (a read-only
+mount, no permission) opens read-only: listing, export and playing work, every write is refused with the
+reason (:class:`StoreReadOnly`).
+
+All calls that change the disk go through :data:`FS`, the one boundary with the operating system.
 
 Export documents (``export``/``import_document``, and the payload of a put on ``dmp/motions/<name>``)::
 
     {"format": "dmpd-motion", "version": 1, "motion": {...Motion.to_dict()...},
-     "demonstrations": [{"t": [...], "x": [[x, y, z], ...]}, ...]}
+     "demonstrations": [{"t": [...], "x": [[x, y, z], ...]}, ...], "overwrite"?: true}
 
-A bare ``Motion.to_dict()`` is accepted on import as well (no demonstrations).
+A bare ``Motion.to_dict()`` is accepted on import as well (no demonstrations). ``overwrite`` (import only)
+allows replacing a stored motion of that name; without it the import is refused.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import io
 import json
 import os
+import stat
 import tempfile
 import threading
 from collections.abc import Iterable, Sequence
@@ -40,13 +54,15 @@ import numpy as np
 
 from dmpd.bus.payloads import PayloadError, check_motion_name
 from dmpd.learn import Demonstration
-from dmpd.motion import Motion
+from dmpd.motion import Motion, check_playable
 
 FORMAT = "dmpd-motion"
 VERSION = 1
 MOTION_SUFFIX = ".json"
 DEMO_SUFFIX = ".demo.csv"
 _TMP_PREFIX = ".tmp-"
+MAX_FILE_BYTES = 64 << 20
+"""Largest motion file read (a document of many long demonstrations is a few MB)."""
 
 
 class StoreError(ValueError):
@@ -68,6 +84,39 @@ class BrokenMotion(StoreError):
     """A motion file exists but cannot be read back (edited by hand, wrong version, ...)."""
 
 
+class StoreWriteError(StoreError):
+    """The operating system refused a write (``errno``: ENOSPC, EROFS, EACCES, ...); nothing changed."""
+
+    def __init__(self, message: str, code: int | None = None) -> None:
+        super().__init__(message)
+        self.errno = code
+
+
+class StoreReadOnly(StoreWriteError):
+    """The library directory cannot be written: it serves reading and playing only."""
+
+
+class FileSystem:
+    """The store's calls that change the disk, in one place: what a full or read-only disk refuses
+    (tests replace these to inject ENOSPC, EROFS or EACCES exactly as the kernel returns them)."""
+
+    mkstemp = staticmethod(tempfile.mkstemp)
+    write = staticmethod(os.write)
+    fsync = staticmethod(os.fsync)
+    replace = staticmethod(os.replace)
+    unlink = staticmethod(os.unlink)
+    chmod = staticmethod(os.chmod)
+
+
+FS = FileSystem()
+
+
+def _os_reason(e: OSError) -> str:
+    name = errno.errorcode.get(e.errno, "") if e.errno is not None else ""
+    text = e.strerror or str(e)
+    return f"{text} ({name})" if name else text
+
+
 def _check_name(name: Any) -> str:
     try:
         return check_motion_name("store", name, "name")
@@ -84,12 +133,34 @@ class MotionStore:
             self.path.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise StoreError(f"motion library {self.path}: cannot create it ({e.strerror})") from None
-        if not os.access(self.path, os.W_OK | os.X_OK):
-            raise StoreError(f"motion library {self.path}: not writable by this user")
+        if not self.path.is_dir():
+            raise StoreError(f"motion library {self.path}: not a directory")
         self._lock = threading.RLock()
-        for stale in self.path.glob(f"{_TMP_PREFIX}*"):
-            with contextlib.suppress(OSError):
-                stale.unlink()
+        self.read_only: str | None = self._probe_writable()
+        """None, or why the library cannot be written (then only reading and playing work)."""
+        if self.read_only is None:
+            for stale in self.path.glob(f"{_TMP_PREFIX}*"):
+                with contextlib.suppress(OSError):
+                    FS.unlink(stale)
+
+    def _probe_writable(self) -> str | None:
+        """Why a file cannot be created in the library (read-only mount, permissions), or None."""
+        try:
+            fd, tmp = FS.mkstemp(prefix=f"{_TMP_PREFIX}probe.", dir=self.path)
+        except OSError as e:
+            return _os_reason(e)
+        os.close(fd)
+        with contextlib.suppress(OSError):
+            FS.unlink(tmp)
+        return None
+
+    def _require_writable(self, name: str) -> None:
+        if self.read_only is not None:
+            raise StoreReadOnly(
+                f"cannot change motion {name!r}: the motion library {self.path} is read-only "
+                f"({self.read_only}); listing and playing work, teach, import and delete do not",
+                errno.EROFS,
+            )
 
     # -- reading -------------------------------------------------------------------------------------------
     def names(self) -> list[str]:
@@ -102,7 +173,7 @@ class MotionStore:
         return sorted(out)
 
     def __contains__(self, name: object) -> bool:
-        return isinstance(name, str) and _valid(name) and self._motion_file(name).is_file()
+        return isinstance(name, str) and _valid(name) and os.path.lexists(self._motion_file(name))
 
     def load(self, name: str) -> Motion:
         """The stored motion; UnknownMotion or BrokenMotion otherwise."""
@@ -112,10 +183,7 @@ class MotionStore:
     def demonstrations(self, name: str) -> list[Demonstration]:
         """The demonstrations stored with a motion (possibly none)."""
         with self._lock:
-            _check_name(name)
-            if not self._motion_file(name).is_file():
-                raise UnknownMotion(f"no motion named {name!r} in {self.path}")
-            return self._load_demos(name)
+            return self._read(_check_name(name))[1]
 
     def entries(self) -> list[dict[str, Any]]:
         """A summary of every motion. A broken file gives ``{"name", "ok": False, "error"}`` and the listing
@@ -124,8 +192,7 @@ class MotionStore:
         for name in self.names():
             try:
                 with self._lock:
-                    motion = self._load(name)
-                    demos = self._load_demos(name)
+                    motion, demos = self._read(name)
             except UnknownMotion:
                 continue  # removed since names() looked
             except StoreError as e:
@@ -137,65 +204,85 @@ class MotionStore:
     def export(self, name: str) -> dict[str, Any]:
         """The export document of one motion (JSON-ready)."""
         with self._lock:
-            motion = self.load(name)
-            demos = self._load_demos(name)
-        return {
-            "format": FORMAT,
-            "version": VERSION,
-            "motion": motion.to_dict(),
-            "demonstrations": [{"t": d.t.tolist(), "x": d.x.tolist()} for d in demos],
-        }
+            motion, demos = self._read(_check_name(name))
+        return _document(motion, demos)
 
     # -- writing -------------------------------------------------------------------------------------------
     def save(
         self, motion: Motion, demonstrations: Sequence[Demonstration] = (), overwrite: bool = False
     ) -> None:
-        """Store a motion under ``motion.name`` with its demonstrations, atomically."""
+        """Store a motion under ``motion.name`` with its demonstrations, atomically (one file).
+
+        MotionExists if one is stored and not ``overwrite``; StoreReadOnly or StoreWriteError (the reason
+        from the operating system) if the disk refuses, in which case the library is as it was."""
         name = _check_name(motion.name)
-        text = json.dumps(motion.to_dict(), indent=2, allow_nan=False) + "\n"
-        demos = _demo_csv(demonstrations)
+        try:
+            check_playable(motion)
+        except ValueError as e:
+            raise StoreError(f"motion {name!r}: {e}") from None
+        text = json.dumps(_document(motion, demonstrations), indent=1, allow_nan=False) + "\n"
         with self._lock:
-            if not overwrite and self._motion_file(name).exists():
+            self._require_writable(name)
+            if not overwrite and os.path.lexists(self._motion_file(name)):
                 raise MotionExists(f"a motion named {name!r} exists; pass overwrite to replace it")
-            if demos is None:
-                with contextlib.suppress(FileNotFoundError):
-                    self._demo_file(name).unlink()
-            else:
-                _atomic_write(self._demo_file(name), demos)
-            _atomic_write(self._motion_file(name), text)
+            try:
+                _atomic_write(self._motion_file(name), text)
+            except OSError as e:
+                raise StoreWriteError(
+                    f"cannot store motion {name!r} in {self.path}: {_os_reason(e)}; "
+                    "the library is unchanged",
+                    e.errno,
+                ) from None
+            with contextlib.suppress(OSError):  # the layout of earlier versions: now inside the document
+                FS.unlink(self._demo_file(name))
 
     def delete(self, name: str) -> None:
         """Remove a motion and its demonstrations; UnknownMotion if there is none."""
         with self._lock:
             _check_name(name)
+            if not os.path.lexists(self._motion_file(name)):
+                raise UnknownMotion(f"no motion named {name!r} in {self.path}")
+            self._require_writable(name)
             try:
-                self._motion_file(name).unlink()
+                FS.unlink(self._motion_file(name))
+                _fsync_dir(self.path)
             except FileNotFoundError:
                 raise UnknownMotion(f"no motion named {name!r} in {self.path}") from None
-            with contextlib.suppress(FileNotFoundError):
-                self._demo_file(name).unlink()
-            _fsync_dir(self.path)
+            except OSError as e:
+                raise StoreWriteError(
+                    f"cannot remove motion {name!r} from {self.path}: {_os_reason(e)}", e.errno
+                ) from None
+            with contextlib.suppress(OSError):
+                FS.unlink(self._demo_file(name))
 
-    def import_document(self, doc: Any, name: str | None = None, overwrite: bool = False) -> Motion:
+    def import_document(self, doc: Any, name: str | None = None, overwrite: bool | None = None) -> Motion:
         """Store an export document (or a bare motion dict). ``name`` renames the motion (the bus key wins
-        over the name inside the document). Nothing is written when anything in it is invalid."""
+        over the name inside the document). ``overwrite`` None takes the document's ``overwrite`` field
+        (default false). Nothing is written when anything in it is invalid."""
         if not isinstance(doc, dict):
             raise StoreError("motion document: expected a JSON object")
+        doc = dict(doc)
+        flag = doc.pop("overwrite", False)
+        if not isinstance(flag, bool):
+            raise StoreError(f"motion document: overwrite: expected true or false, got {_short(flag)}")
+        if overwrite is None:
+            overwrite = flag
         if "motion" in doc and isinstance(doc.get("motion"), dict):
             if doc.get("format", FORMAT) != FORMAT:
-                raise StoreError(f"motion document: format {doc.get('format')!r}, expected {FORMAT!r}")
-            if doc.get("version", VERSION) != VERSION:
+                raise StoreError(f"motion document: format {_short(doc.get('format'))}, expected {FORMAT!r}")
+            if doc.get("version", VERSION) != VERSION or isinstance(doc.get("version"), bool):
                 raise StoreError(
-                    f"motion document: version {doc.get('version')!r}, this dmpd reads {VERSION}"
+                    f"motion document: version {_short(doc.get('version'))}, this dmpd reads {VERSION}"
                 )
             unknown = sorted(set(doc) - {"format", "version", "motion", "demonstrations"})
             if unknown:
-                raise StoreError(f"motion document: unknown field {unknown[0]!r}")
+                raise StoreError(f"motion document: unknown field {_short(unknown[0])}")
             motion_data, demo_data = doc["motion"], doc.get("demonstrations", [])
         else:
             motion_data, demo_data = doc, []
         try:
             motion = Motion.from_dict(motion_data)
+            check_playable(motion)
         except (ValueError, TypeError, KeyError) as e:
             raise StoreError(f"motion document: not a valid motion ({_reason(e)})") from None
         if name is not None and name != motion.name:
@@ -212,31 +299,38 @@ class MotionStore:
         return self.path / f"{name}{DEMO_SUFFIX}"
 
     def _load(self, name: str) -> Motion:
+        return self._read(name)[0]
+
+    def _read(self, name: str) -> tuple[Motion, list[Demonstration]]:
+        """The motion and its demonstrations; UnknownMotion or BrokenMotion."""
         path = self._motion_file(name)
+        text = _read_regular(path, lambda: UnknownMotion(f"no motion named {name!r} in {self.path}"))
         try:
-            text = path.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise UnknownMotion(f"no motion named {name!r} in {self.path}") from None
-        except (OSError, UnicodeDecodeError) as e:
-            raise BrokenMotion(f"{path.name}: cannot be read ({_reason(e)})") from None
-        try:
-            motion = Motion.from_dict(json.loads(text))
+            data = json.loads(text, parse_constant=_reject_constant)
+            if isinstance(data, dict) and "format" in data:
+                if data.get("format") != FORMAT or data.get("version") != VERSION:
+                    raise ValueError(f"format/version: expected {FORMAT!r} version {VERSION}")
+                motion = check_playable(Motion.from_dict(data.get("motion")))
+                demos: list[Demonstration] | None = _parse_demos(data.get("demonstrations", []))
+            else:
+                motion, demos = check_playable(Motion.from_dict(data)), None
+            json.dumps(motion.to_dict(), allow_nan=False)  # a listing and an export must serialise it
         except (ValueError, TypeError, KeyError, RecursionError) as e:
             raise BrokenMotion(
                 f"{path.name}: not a valid motion ({_reason(e)}); fix or remove the file"
             ) from None
         if motion.name != name:
             raise BrokenMotion(f"{path.name}: holds motion {motion.name!r}; the file name must match")
-        return motion
+        if demos is None:
+            demos = self._load_legacy_demos(name)
+        return motion, demos
 
-    def _load_demos(self, name: str) -> list[Demonstration]:
+    def _load_legacy_demos(self, name: str) -> list[Demonstration]:
         path = self._demo_file(name)
         try:
-            text = path.read_text(encoding="utf-8")
+            text = _read_regular(path, lambda: FileNotFoundError())
         except FileNotFoundError:
             return []
-        except (OSError, UnicodeDecodeError) as e:
-            raise BrokenMotion(f"{path.name}: cannot be read ({_reason(e)})") from None
         try:
             rows = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
             if rows.size == 0:
@@ -247,6 +341,54 @@ class MotionStore:
             return [Demonstration(rows[ids == i, 1], rows[ids == i, 2:]) for i in np.unique(ids)]
         except ValueError as e:
             raise BrokenMotion(f"{path.name}: not a demonstration table ({_reason(e)})") from None
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a finite number")
+
+
+def _read_regular(path: Path, missing: Any) -> str:
+    """The text of a regular file, without ever blocking: a FIFO or a device is refused, not opened for a
+    blocking read. ``missing()`` gives the exception for a file that does not exist."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except FileNotFoundError:
+        raise missing() from None
+    except OSError as e:
+        raise BrokenMotion(f"{path.name}: cannot be read ({_os_reason(e)})") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise BrokenMotion(f"{path.name}: not a regular file; remove it from the library")
+        if st.st_size > MAX_FILE_BYTES:
+            raise BrokenMotion(f"{path.name}: {st.st_size} bytes, more than a motion file holds")
+        chunks = []
+        while chunk := os.read(fd, 1 << 20):
+            chunks.append(chunk)
+        return b"".join(chunks).decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise BrokenMotion(f"{path.name}: cannot be read ({_reason(e)})") from None
+    except OSError as e:
+        raise BrokenMotion(f"{path.name}: cannot be read ({_os_reason(e)})") from None
+    finally:
+        os.close(fd)
+
+
+def _document(motion: Motion, demonstrations: Iterable[Demonstration]) -> dict[str, Any]:
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "motion": motion.to_dict(),
+        "demonstrations": [
+            {"t": np.asarray(d.t, dtype=float).tolist(), "x": np.asarray(d.x, dtype=float).tolist()}
+            for d in demonstrations
+        ],
+    }
+
+
+def _short(v: Any) -> str:
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def summary(motion: Motion) -> dict[str, Any]:
@@ -276,17 +418,6 @@ def _reason(e: BaseException) -> str:
     return text if len(text) <= 200 else text[:197] + "..."
 
 
-def _demo_csv(demonstrations: Iterable[Demonstration]) -> str | None:
-    lines = ["demo,t,x,y,z"]
-    for i, d in enumerate(demonstrations):
-        t = np.asarray(d.t, dtype=float)
-        x = np.asarray(d.x, dtype=float)
-        lines.extend(
-            f"{i},{ti!r},{xi[0]!r},{xi[1]!r},{xi[2]!r}" for ti, xi in zip(t.tolist(), x.tolist(), strict=True)
-        )
-    return "\n".join(lines) + "\n" if len(lines) > 1 else None
-
-
 def _parse_demos(data: Any) -> list[Demonstration]:
     if not isinstance(data, list):
         raise StoreError("motion document: demonstrations: expected a list")
@@ -312,17 +443,22 @@ def _parse_demos(data: Any) -> list[Demonstration]:
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f"{_TMP_PREFIX}{path.name}.", dir=path.parent)
+    """Write ``text`` to a temporary file, fsync, rename over ``path``, fsync the directory (see the module
+    docstring). On any error the temporary file is removed and ``path`` is untouched."""
+    data = memoryview(text.encode("utf-8"))
+    fd, tmp = FS.mkstemp(prefix=f"{_TMP_PREFIX}{path.name}.", dir=path.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
+        try:
+            while data:
+                data = data[FS.write(fd, data) :]
+            FS.fsync(fd)
+        finally:
+            os.close(fd)
+        FS.chmod(tmp, 0o644)
+        FS.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
-            os.unlink(tmp)
+            FS.unlink(tmp)
         raise
     _fsync_dir(path.parent)
 
@@ -330,6 +466,6 @@ def _atomic_write(path: Path, text: str) -> None:
 def _fsync_dir(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
     try:
-        os.fsync(fd)
+        FS.fsync(fd)
     finally:
         os.close(fd)

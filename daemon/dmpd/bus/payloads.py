@@ -18,12 +18,13 @@ from typing import Any
 import numpy as np
 
 from dmpd.config import WorkspaceConfig
+from dmpd.motion import TAU_MAX, TAU_MIN
 
 MAX_PAYLOAD_BYTES = 1 << 20
 """Largest payload accepted (an imported motion with its demonstration fits comfortably)."""
 MAX_OBSTACLES = 64
-TAU_MIN = 0.05
-TAU_MAX = 3600.0
+MAX_REASON = 300
+"""Characters of an error message's reason: whatever a client sends, the answer stays a line or two."""
 MAX_COORDINATE = 100.0
 """Obstacles may lie outside the workspace, but not absurdly far (|x| <= 100 m)."""
 
@@ -36,10 +37,21 @@ class PayloadError(ValueError):
     """A payload was rejected. ``key`` is the bus key, ``field`` the offending part, ``reason`` why."""
 
     def __init__(self, key: str, field: str, reason: str) -> None:
-        self.key = key
-        self.field = field
-        self.reason = reason
-        super().__init__(f"{key}: {field}: {reason}" if field else f"{key}: {reason}")
+        self.key = _clip(key, 120)
+        self.field = _clip(field, 80)
+        self.reason = _clip(reason, MAX_REASON)
+        text = f"{self.key}: {self.field}: {self.reason}" if field else f"{self.key}: {self.reason}"
+        super().__init__(text)
+
+
+def _clip(text: str, limit: int) -> str:
+    text = str(text)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def show_number(v: float) -> str:
+    """A number for a message: 6 significant digits, so 1e308 reads "1e+308", not 309 digits."""
+    return f"{v:.6g}"
 
 
 def _reject_constant(name: str) -> float:
@@ -63,7 +75,7 @@ def decode_json(key: str, payload: bytes | bytearray | memoryview | str) -> Any:
     try:
         return json.loads(text, parse_constant=_reject_constant)
     except (ValueError, RecursionError) as e:
-        raise PayloadError(key, "payload", f"not valid JSON ({e})") from None
+        raise PayloadError(key, "payload", f"not valid JSON ({_clip(str(e), 120)})") from None
 
 
 def _number(key: str, field: str, v: Any) -> float:
@@ -105,7 +117,7 @@ def check_in_workspace(key: str, field: str, p: np.ndarray, ws: WorkspaceConfig)
             raise PayloadError(
                 key,
                 field,
-                f"{axis} = {p[i]:.4f} m is outside the workspace [{ws.min[i]}, {ws.max[i]}]",
+                f"{axis} = {show_number(p[i])} m is outside the workspace [{ws.min[i]}, {ws.max[i]}]",
             )
     return p
 
@@ -119,7 +131,7 @@ def parse_tau(key: str, v: Any, field: str = "tau") -> float:
     """A duration in seconds, TAU_MIN..TAU_MAX."""
     tau = _number(key, field, v)
     if not TAU_MIN <= tau <= TAU_MAX:
-        raise PayloadError(key, field, f"{tau:g} s is outside {TAU_MIN}..{TAU_MAX} s")
+        raise PayloadError(key, field, f"{show_number(tau)} s is outside {TAU_MIN}..{TAU_MAX} s")
     return tau
 
 
@@ -233,7 +245,7 @@ def parse_teach(key: str, v: Any) -> TeachRequest:
     if d.get("seconds") is not None:
         seconds = _number(key, "seconds", d["seconds"])
         if not 0.5 <= seconds <= 600:
-            raise PayloadError(key, "seconds", f"{seconds:g} s is outside 0.5..600 s")
+            raise PayloadError(key, "seconds", f"{show_number(seconds)} s is outside 0.5..600 s")
     overwrite = d.get("overwrite", False)
     if not isinstance(overwrite, bool):
         raise PayloadError(key, "overwrite", f"expected true or false, got {_show(overwrite)}")

@@ -37,6 +37,10 @@ from dmpd.dmp.forcing import EXPONENT_CUT
 
 DEFAULT_DT = 0.0071  # MELFA CRn-500 real-time cycle, seconds
 DISCRETISATION_CACHE = 16  # (tau, dt) pairs whose discretisation is kept
+PHASE_FLOOR = 1e-300
+"""The phase never goes below this. Held in SETTLING by goal puts, or after a long late wake-up, the decay
+``exp(-alpha h / tau)`` would otherwise underflow s to exactly 0 (then ``ln s`` raises); at 1e-300 the forcing
+term ``s f`` is already zero to any precision, so the floor changes nothing else."""
 
 
 def _expm(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -346,6 +350,8 @@ class Integrator:
             s1 = self._s * math.exp(-self._alpha * self._dt / (self._tau * factor))
         else:
             s1 = self._s * self._decay
+        if s1 < PHASE_FLOOR:
+            s1 = PHASE_FLOOR
         v = self._v
         np.multiply(v.e, self._goal_decay, out=v.e)
         self._inputs(v, s1)
