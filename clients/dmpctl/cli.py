@@ -195,6 +195,15 @@ def _source(source: str | None) -> str | None:
     return str(p.resolve()) if p.exists() else source
 
 
+def _safe(value: Any) -> str:
+    """Text from the library or the daemon, safe on a terminal: control and format characters (escape
+    sequences, carriage returns, bidirectional overrides) are shown escaped, never sent raw."""
+    return "".join(
+        c if c.isprintable() or c == " " else c.encode("unicode_escape").decode("ascii")
+        for c in str(value)
+    )
+
+
 def _fmt_vec(v: Any) -> str:
     return "-" if v is None else "[" + ", ".join(f"{x:.4f}" for x in v) + "]"
 
@@ -225,13 +234,14 @@ def _list_text(entries: list[dict[str, Any]]) -> str:
         return "no motions; teach one: dmpctl teach NAME"
     rows = [f"{'name':<20} {'tau s':>6} {'bases':>5} {'rmse mm':>8} {'demos':>5}  created"]
     for e in entries:
+        name = _safe(e.get("name"))
         if not e.get("ok"):
-            rows.append(f"{e['name']:<20} BROKEN: {e.get('error')}")
+            rows.append(f"{name:<20} BROKEN: {_safe(e.get('error'))}")
             continue
         rmse = f"{1000 * e['rmse']:.2f}" if isinstance(e.get("rmse"), int | float) else "-"
         rows.append(
-            f"{e['name']:<20} {e['tau']:>6.2f} {e['n_bases']:>5} {rmse:>8} "
-            f"{e.get('demonstrations', 0):>5}  {e.get('created', '')}"
+            f"{name:<20} {e['tau']:>6.2f} {e['n_bases']:>5} {rmse:>8} "
+            f"{e.get('demonstrations', 0):>5}  {_safe(e.get('created', ''))}"
         )
     return "\n".join(rows)
 
@@ -240,13 +250,13 @@ def _show_text(doc: dict[str, Any]) -> str:
     m = doc["motion"]
     fit = m.get("fit", {})
     lines = [
-        f"{m['name']}  (schema {m['schema_version']}, created {m.get('created', '-')})",
-        f"source    {m.get('source') or '-'}",
+        f"{_safe(m['name'])}  (schema {m['schema_version']}, created {_safe(m.get('created') or '-')})",
+        f"source    {_safe(m.get('source') or '-')}",
         f"tau       {m['tau']:.3f} s   alpha {m['alpha']:.3f}",
         f"x0        {_fmt_vec(m['x0'])}",
         f"g         {_fmt_vec(m['g'])}",
         f"K         {_fmt_gains(m['K'])}   D {_fmt_gains(m['D'])}",
-        f"bases     {len(m['basis']['centres'])} ({m['basis']['spacing']} spacing)",
+        f"bases     {len(m['basis']['centres'])} ({_safe(m['basis']['spacing'])} spacing)",
         f"demos     {len(doc.get('demonstrations', []))}",
     ]
     if fit:
@@ -254,9 +264,9 @@ def _show_text(doc: dict[str, Any]) -> str:
         lines.append(
             "fit       "
             + ", ".join(
-                f"{k} {1000 * v:.3f} mm"
+                f"{_safe(k)} {1000 * v:.3f} mm"
                 if k in mm and isinstance(v, float)
-                else (f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}")
+                else (f"{_safe(k)} {v:.4g}" if isinstance(v, float) else f"{_safe(k)} {_safe(v)}")
                 for k, v in fit.items()
             )
         )
@@ -469,11 +479,14 @@ def _watch(c: Client, args: argparse.Namespace) -> int:
 def _plot(c: Client, args: argparse.Namespace) -> int:
     from dmpctl.plot import plot_motion
     from dmpd.learn import Demonstration
-    from dmpd.motion import Motion
+    from dmpd.motion import Motion, check_playable
 
     doc = c.export(args.name)
-    motion = Motion.from_dict(doc["motion"])
-    demos = [Demonstration(d["t"], d["x"]) for d in doc.get("demonstrations", [])]
+    try:
+        motion = check_playable(Motion.from_dict(doc.get("motion")))
+        demos = [Demonstration(d["t"], d["x"]) for d in doc.get("demonstrations", [])]
+    except (ValueError, TypeError, KeyError) as e:
+        raise DmpdError(f"{args.name}: cannot plot this motion: {e}") from None
     out = plot_motion(motion, demos, args.output or f"{args.name}.png", goal=args.goal, tau=args.tau)
     _print(args, {"plot": str(out), "motion": args.name}, f"wrote {out}")
     return 0
@@ -486,9 +499,7 @@ def _import(c: Client, args: argparse.Namespace, doc: Any) -> int:
     name = args.name or (inner.get("name") if isinstance(inner, dict) else None)
     if not isinstance(name, str) or not name:
         raise DmpdError(f"{args.file}: the document names no motion; pass --name")
-    if not args.overwrite and any(e["name"] == name for e in c.motions()):
-        raise DmpdError(f"a motion named {name!r} exists; pass --overwrite to replace it")
-    c.import_(doc, name)
+    c.import_(doc, name, overwrite=args.overwrite)  # the daemon refuses to replace a motion without it
     _print(args, {"imported": name}, f"imported {name}")
     return 0
 
@@ -501,9 +512,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as e:
         parser.error(str(e))  # exits 2
     except DmpdError as e:
-        print(f"dmpctl: {e}", file=sys.stderr)
+        print(f"dmpctl: {_safe(e)}", file=sys.stderr)
     except OSError as e:
-        print(f"dmpctl: {e}", file=sys.stderr)
+        print(f"dmpctl: {_safe(e)}", file=sys.stderr)
     except KeyboardInterrupt:
         print("dmpctl: interrupted", file=sys.stderr)
         return 130

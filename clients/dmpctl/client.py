@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import queue
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -35,6 +36,8 @@ PUT_CHECK_SECONDS = 0.3
 
 
 END_MODES = ("IDLE", "HOLD", "FAULT")
+MAX_FOLLOW_SECONDS = 4 * 3600.0
+"""Longest a client follows one run (tau is at most an hour)."""
 
 
 class DmpdError(RuntimeError):
@@ -157,8 +160,10 @@ class Client:
         """The export document of a motion (the motion and its demonstrations)."""
         return self.get(self.keys.motion(_name(name)))
 
-    def import_(self, doc: dict[str, Any], name: str) -> dict[str, Any]:
-        return self.put_checked(self.keys.motion(_name(name)), doc, confirm=True) or {}
+    def import_(self, doc: dict[str, Any], name: str, overwrite: bool = False) -> dict[str, Any]:
+        """Import an export document under ``name``; replacing a stored motion needs ``overwrite``."""
+        body = {**doc, "overwrite": True} if overwrite else {k: v for k, v in doc.items() if k != "overwrite"}
+        return self.put_checked(self.keys.motion(_name(name)), body, confirm=True) or {}
 
     def remove(self, name: str) -> dict[str, Any]:
         self.export(name)  # an unknown name fails here with the daemon's message
@@ -218,7 +223,11 @@ class Client:
             with self.events() as q:
                 reply = self.play(motion, **play_args)
                 run_id = reply["run_id"]
-                timeout = float(reply.get("expected_duration") or 0.0) * 3 + margin
+                expected = reply.get("expected_duration")
+                if not isinstance(expected, int | float) or not math.isfinite(expected) or expected < 0:
+                    expected = 0.0
+                # bounded: a queue wait beyond a few hours is an error (and beyond ~1e9 s one that raises)
+                timeout = min(3.0 * expected + margin, MAX_FOLLOW_SECONDS)
                 deadline = time.monotonic() + timeout
                 while (left := deadline - time.monotonic()) > 0:
                     try:

@@ -66,10 +66,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     motion = None
     if args.play is not None:
-        from dmpd.motion import Motion
+        from dmpd.motion import Motion, check_playable
 
-        try:
-            motion = Motion.from_json(args.play.read_text())
+        try:  # the Motion validation, as for a motion arriving from the daemon
+            motion = check_playable(Motion.from_json(args.play.read_text()))
         except (OSError, ValueError) as e:
             print(f"error: --play {args.play}: {e}", file=sys.stderr)
             return 2

@@ -54,7 +54,7 @@ from dmpd.dmp import Integrator
 from dmpd.generator.limiter import Limiter
 from dmpd.generator.stats import CycleStats
 from dmpd.generator.timing import Clock, RealClock
-from dmpd.motion import Motion
+from dmpd.motion import Motion, check_playable
 from dmpd.robot import Backend, RobotError, RobotState
 
 log = logging.getLogger("dmpd.generator")
@@ -99,13 +99,11 @@ def parse_plan(msg: dict[str, Any], config: Config) -> Plan:
     if not isinstance(run_id, str):
         raise PayloadError(key, "run_id", f"expected a string, got {type(run_id).__name__}")
     try:
-        motion = Motion.from_dict(msg["motion"])
+        motion = check_playable(Motion.from_dict(msg["motion"]))  # the one validation of a motion
     except KeyError:
         raise PayloadError(key, "motion", "missing") from None
     except (TypeError, ValueError) as e:
         raise PayloadError(key, "motion", str(e)) from None
-    if motion.weights.shape[0] != 3:
-        raise PayloadError(key, "motion", f"needs 3 dimensions (x, y, z), has {motion.weights.shape[0]}")
     ws = config.workspace
     goal = None if msg.get("goal") is None else parse_goal(key, msg["goal"], ws)
     tau = None if msg.get("tau") is None else parse_tau(key, msg["tau"])
