@@ -78,7 +78,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from dmpd.generator.loop import GeneratorLoop
     from dmpd.generator.process import connect_endpoints, make_backend_for
     from dmpd.generator.timing import RealClock, VirtualClock, configure_realtime
-    from dmpd.robot import RobotError
+    from dmpd.robot import InProcessSim, RobotError
 
     configure_realtime(config.generator.priority, config.generator.cpu)
     session = None
@@ -104,7 +104,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps(msg), flush=True)
 
     clock = VirtualClock() if args.virtual else RealClock()
-    loop = GeneratorLoop(config, make_backend_for(config), session, clock, on_message=show)
+    backend = make_backend_for(config)
+    if isinstance(backend, InProcessSim):  # no record of every command: it grows with every play
+        backend.controller.record = False
+    loop = GeneratorLoop(config, backend, session, clock, on_message=show)
     signal.signal(signal.SIGTERM, lambda *_: loop.request_shutdown())
     signal.signal(signal.SIGINT, lambda *_: loop.request_shutdown())
     try:

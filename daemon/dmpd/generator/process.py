@@ -73,6 +73,8 @@ def run_generator(config: Config, conn: Any, connect: Sequence[str] | None = Non
     loop = None
     try:
         backend = make_backend_for(config)
+        if isinstance(backend, InProcessSim):  # no record of every command: it grew with every play
+            backend.controller.record = False
         loop = GeneratorLoop(config, backend, session, RealClock(), conn)
         shutdown["loop"] = loop
         for w in warnings:

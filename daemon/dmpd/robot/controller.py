@@ -101,6 +101,9 @@ class SimController:
         self.k_servo = 1.0 if cfg.servo_lag == 0 else 1.0 - math.exp(-cfg.cycle / cfg.servo_lag)
         self._qd_limit = np.asarray(cfg.arm.qd_max) * cfg.speed_margin
         self._received: list[tuple[float, float, float]] = []
+        self.record = True
+        """Keep every MOVE position (``received``, for tests); off in a long-running generator, where the
+        record would grow by every cycle of every play."""
         self._reply_buf = bytearray(codec.PACKET_SIZE)
         self.dropped_foreign = 0
         self.dropped_malformed = 0
@@ -271,7 +274,8 @@ class SimController:
         if packet.send_type != Monitor.POSE or not isinstance(pose, Pose):
             log.warning("MOVE with SendType %d ignored: Mxt 1,0 takes XYZ poses", packet.send_type)
             return
-        self._received.append((pose.x, pose.y, pose.z))
+        if self.record:
+            self._received.append((pose.x, pose.y, pose.z))
         if not self.moving:
             log.info("first MOVE: the arm follows the commands")
             self.moving = True
