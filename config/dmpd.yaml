@@ -83,9 +83,11 @@ teach:
   seconds: 6.0
   # basis functions; null: chosen from the demonstration
   n_bases: null
-  # spring constant of the transformation system
+  # spring constant of the transformation system (a motion's K is 1..1e4)
   K: 150.0
   # damping; null: 2 sqrt(K) (critically damped)
   D: null
   # basis centres equally spaced in time or in phase
   spacing: time
+  # directories a teach or recognize may read recordings from (and below them); the shipped demo recording, camera.source and the live recordings next to the library are always allowed
+  recording_roots: []

@@ -1,6 +1,6 @@
 """A disk that refuses writes the way the kernel does, at the store's boundary with the operating system
-(``dmpd.store.FS``): ENOSPC once its free bytes are used up (a short write, then the error), EROFS or EACCES on
-every call that creates, renames, removes or writes a file. Real files are written until then.
+(``dmpd.store.FS``): ENOSPC once its free bytes are used up (a short write, then the error), EROFS or EACCES
+on every call that creates, renames, removes or writes a file. Real files are written until then.
 
 No unprivileged test can fill a real disk or mount one read-only (and root ignores permissions), so the
 errors are injected where the kernel would return them, with the kernel's errno and message."""
@@ -17,7 +17,8 @@ from dmpd import store
 
 
 class Disk:
-    """``free``: bytes that can still be written (None: unlimited); ``refuse``: errno name every change gets."""
+    """``free``: bytes that can still be written (None: unlimited); ``refuse``: the errno name (EROFS,
+    EACCES) every change gets."""
 
     def __init__(self, free: int | None = None, refuse: str | None = None) -> None:
         self.free = free

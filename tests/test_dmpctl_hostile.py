@@ -28,11 +28,15 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     m, demo = motion("wave")
     store.save(m, [demo])
     doc = m.to_dict()
-    (lib / "ctrl.json").write_text(json.dumps({**doc, "name": "ctrl", "source": HOSTILE_TEXT, "created": "\r\x1b[K"}))
+    (lib / "ctrl.json").write_text(
+        json.dumps({**doc, "name": "ctrl", "source": HOSTILE_TEXT, "created": "\r\x1b[K"})
+    )
     (lib / "odd.json").write_text(json.dumps({**doc, "name": "odd", "tau": 1e300}))
     flat = {**doc, "name": "flat", "weights": doc["weights"][:2], "K": doc["K"][:2], "D": doc["D"][:2]}
     (lib / "flat.json").write_text(json.dumps({**flat, "x0": doc["x0"][:2], "g": doc["g"][:2]}))
-    (lib / "nanfit.json").write_text(json.dumps({**doc, "name": "nanfit"}).replace('"rmse": ', '"rmse": NaN, "x": '))
+    (lib / "nanfit.json").write_text(
+        json.dumps({**doc, "name": "nanfit"}).replace('"rmse": ', '"rmse": NaN, "x": ')
+    )
     os.mkfifo(lib / "pipe.json")
     with running_daemon(tmp, free_port()) as d:
         d.wait_generator()
@@ -50,7 +54,7 @@ def _raw_controls(text: str) -> list[str]:
 
 
 def test_list_shows_every_motion_and_escapes_control_characters(daemon, capsys) -> None:
-    code, out, err = ctl(daemon, capsys, "list")
+    code, out, _ = ctl(daemon, capsys, "list")
     assert code == 1  # broken files make list exit 1, but every motion is listed
     names = [line.split()[0] for line in out.splitlines()[1:]]
     assert names == ["ctrl", "flat", "nanfit", "odd", "pipe", "wave"], out

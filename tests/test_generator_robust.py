@@ -13,9 +13,10 @@ Goals are drawn 5 mm inside the box: a goal on the box itself is the landing's c
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from test_generator_limits import CFG, WS, check_stream
 
@@ -34,8 +35,6 @@ from dmpd.motion import (
     Motion,
 )
 
-import os
-from hypothesis import Phase
 PHASES = [Phase.explicit, Phase.generate] if os.environ.get("NOSHRINK") else list(Phase)
 DT = CFG.robot.cycle
 MARGIN = 0.005
@@ -141,7 +140,9 @@ def test_any_valid_motion_and_any_put_sequence_never_crash_the_generator(motion,
 @given(
     motion=motions(),
     steps=st.lists(
-        st.tuples(st.sampled_from([DT, 2 * DT, 1.0, 60.0, 3600.0]), st.floats(0.0, 20.0)), min_size=1, max_size=50
+        st.tuples(st.sampled_from([DT, 2 * DT, 1.0, 60.0, 3600.0]), st.floats(0.0, 20.0)),
+        min_size=1,
+        max_size=50,
     ),
     goals=st.lists(inner.map(list), max_size=5),
     taus=st.lists(taus, max_size=5),

@@ -10,9 +10,18 @@ from hypothesis import strategies as st
 
 from dmpd.dmp import Basis, alpha_for_final_phase, make_basis
 from dmpd.learn import learn, synthetic_demonstration
-from dmpd.motion import SCHEMA_VERSION, Motion
-
-from dmpd.motion import ALPHA_MAX, ALPHA_MIN, K_MAX, K_MIN, MAX_EXTENT, MAX_WIDTH, TAU_MAX, TAU_MIN
+from dmpd.motion import (
+    ALPHA_MAX,
+    ALPHA_MIN,
+    K_MAX,
+    K_MIN,
+    MAX_EXTENT,
+    MAX_WIDTH,
+    SCHEMA_VERSION,
+    TAU_MAX,
+    TAU_MIN,
+    Motion,
+)
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 extent = st.floats(min_value=-MAX_EXTENT, max_value=MAX_EXTENT)

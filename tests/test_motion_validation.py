@@ -1,6 +1,6 @@
-"""One validation of a Motion (finding 1): shape, exact types and the ranges the integrator is proven to handle,
-applied wherever a motion enters: import over the store, the store at load, the generator's play message and
-its ``--play`` file. Each value below used to pass and then crash the generator or a client."""
+"""One validation of a Motion (finding 1): shape, exact types and the ranges the integrator is proven to
+handle, applied wherever a motion enters: import over the store, the store at load, the generator's play
+message and its ``--play`` file. Each value below used to pass and then crash the generator or a client."""
 
 from __future__ import annotations
 
@@ -142,7 +142,17 @@ def test_generator_play_file_is_validated(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(_with(tau=1e300)))
     r = subprocess.run(
-        [sys.executable, "-m", "dmpd.generator", "--no-bus", "--virtual", "--play", str(bad), "--seconds", "1"],
+        [
+            sys.executable,
+            "-m",
+            "dmpd.generator",
+            "--no-bus",
+            "--virtual",
+            "--play",
+            str(bad),
+            "--seconds",
+            "1",
+        ],
         capture_output=True,
         text=True,
         timeout=120,

@@ -89,7 +89,7 @@ def test_an_import_on_a_full_disk_answers_with_the_reason_and_keeps_the_motion(d
 def test_a_put_without_overwrite_does_not_replace_a_motion(daemon, wave):
     other = motion("wave", bend=0.01)[0]
     with _client(daemon) as c:
-        with pytest.raises(DmpdError, match="exists.*overwrite"):
+        with pytest.raises(DmpdError, match=r"exists.*overwrite"):
             c.put_checked(c.keys.motion("wave"), other.to_dict(), confirm=True)
         assert c.export("wave") == wave
         c.import_({"motion": other.to_dict()}, "wave", overwrite=True)
@@ -126,9 +126,9 @@ def test_a_read_only_library_starts_lists_and_plays_but_refuses_teach_and_import
             assert c.export("wave") == wave
             assert c.play("wave")["motion"] == "wave"
             c.stop()
-            with pytest.raises(DmpdError, match="read-only.*EROFS"):
+            with pytest.raises(DmpdError, match=r"read-only.*EROFS"):
                 c.import_({"motion": wave["motion"]}, "copy")
-            with pytest.raises(DmpdError, match="read-only.*EROFS"):
+            with pytest.raises(DmpdError, match=r"read-only.*EROFS"):
                 c.teach("taught")
     finally:
         d.stop()

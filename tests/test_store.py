@@ -41,7 +41,9 @@ def test_save_load_round_trip_is_exact(tmp_path: Path, wave) -> None:
 def test_a_library_of_the_earlier_layout_is_read_and_rewritten_as_one_file(tmp_path: Path, wave) -> None:
     m, demo = wave
     (tmp_path / "wave.json").write_text(json.dumps(m.to_dict(), indent=2))
-    rows = "".join(f"0,{t!r},{x[0]!r},{x[1]!r},{x[2]!r}\n" for t, x in zip(demo.t.tolist(), demo.x.tolist(), strict=True))
+    rows = "".join(
+        f"0,{t!r},{x[0]!r},{x[1]!r},{x[2]!r}\n" for t, x in zip(demo.t.tolist(), demo.x.tolist(), strict=True)
+    )
     (tmp_path / "wave.demo.csv").write_text("demo,t,x,y,z\n" + rows)
     store = MotionStore(tmp_path)
     assert store.load("wave") == m

@@ -1,4 +1,5 @@
-"""The motion library under faults (findings 4, 6 and the read-only part of 9), in-process on a real directory.
+"""The motion library under faults (findings 4, 6 and the read-only part of 9), in-process on a real
+directory.
 
 A full disk (ENOSPC: a short write, then the error), a read-only one (EROFS) and a refused permission (EACCES)
 are injected where the kernel returns them, at the store's boundary with the operating system (see
@@ -77,7 +78,7 @@ def test_a_read_only_library_opens_for_reading_and_refuses_writes_with_the_reaso
     assert lib.read_only is not None and "EROFS" in lib.read_only
     assert lib.load("wave") == m and lib.entries()[0]["ok"]
     assert lib.export("wave")["motion"]["name"] == "wave"
-    with pytest.raises(StoreReadOnly, match="read-only.*EROFS"):
+    with pytest.raises(StoreReadOnly, match=r"read-only.*EROFS"):
         lib.save(motion("other")[0])
     with pytest.raises(StoreReadOnly, match="read-only"):
         lib.delete("wave")
@@ -138,7 +139,7 @@ def test_overwrite_is_needed_in_the_document_to_replace_a_motion(tmp_path):
 
 
 def test_the_earlier_layout_is_still_read_without_blocking(tmp_path):
-    m, demo = motion("wave")
+    m, _ = motion("wave")
     (tmp_path / "wave.json").write_text(json.dumps(m.to_dict()))
     os.mkfifo(tmp_path / "wave.demo.csv")
     lib = MotionStore(tmp_path)

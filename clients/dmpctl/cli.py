@@ -199,8 +199,7 @@ def _safe(value: Any) -> str:
     """Text from the library or the daemon, safe on a terminal: control and format characters (escape
     sequences, carriage returns, bidirectional overrides) are shown escaped, never sent raw."""
     return "".join(
-        c if c.isprintable() or c == " " else c.encode("unicode_escape").decode("ascii")
-        for c in str(value)
+        c if c.isprintable() or c == " " else c.encode("unicode_escape").decode("ascii") for c in str(value)
     )
 
 

@@ -152,7 +152,9 @@ class CameraConfig:
 class TeachConfig:
     seconds: float = _opt(6.0, "live recording length for a teach, s", _range(0.5, 600.0))
     n_bases: int | None = _opt(None, "basis functions; null: chosen from the demonstration", _range(2, 500))
-    K: float = _opt(150.0, "spring constant of the transformation system", _positive)
+    K: float = _opt(
+        150.0, "spring constant of the transformation system (a motion's K is 1..1e4)", _range(1.0, 1e4)
+    )
     D: float | None = _opt(None, "damping; null: 2 sqrt(K) (critically damped)", _positive)
     spacing: Literal["time", "phase"] = _opt("time", "basis centres equally spaced in time or in phase")
     recording_roots: tuple[str, ...] = _opt(

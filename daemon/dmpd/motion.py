@@ -202,7 +202,9 @@ class Motion:
         if not isinstance(self.name, str) or not self.name or len(self.name) > MAX_NAME:
             raise ValueError(f"name: must be a string of 1-{MAX_NAME} characters, got {_fmt(self.name)}")
         if isinstance(self.schema_version, bool) or self.schema_version != SCHEMA_VERSION:
-            raise ValueError(f"schema_version: this dmpd reads {SCHEMA_VERSION}, got {_fmt(self.schema_version)}")
+            raise ValueError(
+                f"schema_version: this dmpd reads {SCHEMA_VERSION}, got {_fmt(self.schema_version)}"
+            )
         w = _array(self.weights, "weights", 2)
         n, m = w.shape
         if n < 1 or m < 1:
@@ -348,6 +350,7 @@ def check_playable(motion: Motion) -> Motion:
     Everything else a play needs is guaranteed by the Motion itself (see the module docstring)."""
     if motion.n_dims != PLAYABLE_DIMS:
         raise ValueError(
-            f"weights: a playable motion has {PLAYABLE_DIMS} dimensions (x, y, z), this one has {motion.n_dims}"
+            f"weights: a playable motion has {PLAYABLE_DIMS} dimensions (x, y, z), "
+            f"this one has {motion.n_dims}"
         )
     return motion

@@ -466,7 +466,9 @@ class Daemon:
                     try:
                         text = json.dumps(entry, allow_nan=False)
                     except (TypeError, ValueError) as e:  # never hide the rest of the library
-                        text = json.dumps({"name": entry["name"], "ok": False, "error": f"cannot list it ({e})"})
+                        text = json.dumps(
+                            {"name": entry["name"], "ok": False, "error": f"cannot list it ({e})"}
+                        )
                     with contextlib.suppress(zenoh.ZError):
                         query.reply(self.keys.motion(entry["name"]), text)
             return None

@@ -2,9 +2,9 @@
 
 Layout of ``path``::
 
-    <name>.json       the export document of the motion (below): its parameters and the demonstrations it was
-                      learned from, as one unit, so that no fault can pair one motion's parameters with another
-                      version's demonstrations
+    <name>.json       the export document of the motion (below): its parameters and the demonstrations
+                      it was learned from, as one unit, so that no fault can pair one motion's parameters
+                      with another version's demonstrations
 
 Libraries written by earlier versions hold a bare ``Motion.to_dict`` in ``<name>.json`` and the demonstrations
 in ``<name>.demo.csv`` (header ``demo,t,x,y,z``); they are read as before and become one document at the
@@ -229,8 +229,7 @@ class MotionStore:
                 _atomic_write(self._motion_file(name), text)
             except OSError as e:
                 raise StoreWriteError(
-                    f"cannot store motion {name!r} in {self.path}: {_os_reason(e)}; "
-                    "the library is unchanged",
+                    f"cannot store motion {name!r} in {self.path}: {_os_reason(e)}; the library is unchanged",
                     e.errno,
                 ) from None
             with contextlib.suppress(OSError):  # the layout of earlier versions: now inside the document

@@ -50,8 +50,9 @@ def _clip(text: str, limit: int) -> str:
 
 
 def show_number(v: float) -> str:
-    """A number for a message: 6 significant digits, so 1e308 reads "1e+308", not 309 digits."""
-    return f"{v:.6g}"
+    """A coordinate for a message: 0.1 um below 10 km, else 6 significant digits (1e308 reads "1e+308",
+    not 309 digits)."""
+    return f"{v:.4f}" if abs(v) < 1e4 else f"{v:.6g}"
 
 
 def _reject_constant(name: str) -> float:
@@ -131,7 +132,7 @@ def parse_tau(key: str, v: Any, field: str = "tau") -> float:
     """A duration in seconds, TAU_MIN..TAU_MAX."""
     tau = _number(key, field, v)
     if not TAU_MIN <= tau <= TAU_MAX:
-        raise PayloadError(key, field, f"{show_number(tau)} s is outside {TAU_MIN}..{TAU_MAX} s")
+        raise PayloadError(key, field, f"{tau:g} s is outside {TAU_MIN}..{TAU_MAX} s")
     return tau
 
 
@@ -245,7 +246,7 @@ def parse_teach(key: str, v: Any) -> TeachRequest:
     if d.get("seconds") is not None:
         seconds = _number(key, "seconds", d["seconds"])
         if not 0.5 <= seconds <= 600:
-            raise PayloadError(key, "seconds", f"{show_number(seconds)} s is outside 0.5..600 s")
+            raise PayloadError(key, "seconds", f"{seconds:g} s is outside 0.5..600 s")
     overwrite = d.get("overwrite", False)
     if not isinstance(overwrite, bool):
         raise PayloadError(key, "overwrite", f"expected true or false, got {_show(overwrite)}")
