@@ -20,6 +20,8 @@ from dmpd.motion import (
     SCHEMA_VERSION,
     TAU_MAX,
     TAU_MIN,
+    ZETA_MAX,
+    ZETA_MIN,
     Motion,
 )
 
@@ -36,12 +38,12 @@ def motions(draw):
     centres = draw(st.lists(st.floats(min_value=1e-12, max_value=1.0), min_size=m, max_size=m))
     widths = draw(st.lists(st.floats(min_value=1e-300, max_value=MAX_WIDTH), min_size=m, max_size=m))
     K = draw(st.lists(st.floats(min_value=K_MIN, max_value=K_MAX), min_size=n, max_size=n))
-    zeta = draw(st.floats(min_value=0.5, max_value=10.0))
+    zeta = draw(st.floats(min_value=1.001 * ZETA_MIN, max_value=0.999 * ZETA_MAX))  # D rounds
     return Motion(
         name=draw(st.text(min_size=1, max_size=20)),
         weights=draw(st.lists(st.lists(extent, min_size=m, max_size=m), min_size=n, max_size=n)),
         K=K,
-        D=[min(2 * zeta * np.sqrt(k), 20 * np.sqrt(k)) for k in K],
+        D=[2 * zeta * np.sqrt(k) for k in K],
         alpha=draw(st.floats(min_value=ALPHA_MIN, max_value=ALPHA_MAX)),
         basis=Basis(np.array(centres), np.array(widths), draw(st.sampled_from(["time", "phase"]))),
         x0=draw(vec),

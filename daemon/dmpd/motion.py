@@ -17,12 +17,12 @@ goal and tau changes and late wake-ups (tests/test_generator_robust.py):
 
 * ``tau`` in [TAU_MIN, TAU_MAX] = [0.05, 3600] s, the range a play may ask for as well;
 * ``alpha`` in [ALPHA_MIN, ALPHA_MAX] = [0.5, 50]: the phase at tau, ``exp(-alpha)``, stays between 0.61
-  and 2e-22, far above the phase floor of the integrator, and the per-cycle decay ``exp(-alpha dt / tau)``
-  is a normal float for every tau and cycle;
+  and 2e-22, far above the phase floor of the integrator (which keeps the phase positive however long a
+  late wake-up makes one step), and the last basis centre of a time-spaced basis stays a normal float;
 * ``K`` in [K_MIN, K_MAX] = [1, 1e4] and the damping ratio ``D / (2 sqrt K)`` in [ZETA_MIN, ZETA_MAX] =
-  [0.5, 10]. The discretisation is exact (a matrix exponential), so it is stable for any K, D > 0; the bounds
+  [0.25, 10]. The discretisation is exact (a matrix exponential), so it is stable for any K, D > 0; the bounds
   keep ``h K / tau^2`` (at most 4e6 h) well inside the floats for any cycle length h a late wake-up gives,
-  and the damping makes every run settle within a few tau (an undamped motion would never finish);
+  and the damping makes every run settle, at the rate ``zeta sqrt(K) / tau`` (an undamped one never would);
 * ``|weights|``, ``|x0|``, ``|g|`` at most MAX_EXTENT = 10 m: the forcing term is a convex mixture of the
   weights times s, so ``|f| <= max |w|``; the DMP's target then stays within metres of the box the limiter
   clips to, and the tracking error that slows the phase stays finite;
@@ -55,7 +55,7 @@ ALPHA_MIN = 0.5
 ALPHA_MAX = 50.0
 K_MIN = 1.0
 K_MAX = 1.0e4
-ZETA_MIN = 0.5
+ZETA_MIN = 0.25
 ZETA_MAX = 10.0
 MAX_EXTENT = 10.0
 """metres: bound of |weights|, |x0| and |g|."""

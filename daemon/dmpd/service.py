@@ -391,7 +391,11 @@ class Daemon:
             },
             "limits": dataclasses.asdict(cfg.limits),
             "workspace": dataclasses.asdict(cfg.workspace),
-            "store": {"path": str(self.store.path), "motions": len(self.store.names())},
+            "store": {
+                "path": str(self.store.path),
+                "motions": len(self.store.names()),
+                "read_only": self.store.read_only,
+            },
             "teaching": self._teaching,
             "status": self._status_text,
         }
