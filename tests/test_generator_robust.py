@@ -13,10 +13,9 @@ Goals are drawn 5 mm inside the box: a goal on the box itself is the landing's c
 from __future__ import annotations
 
 import json
-import os
 
 import numpy as np
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_generator_limits import CFG, WS, check_stream
 
@@ -35,7 +34,6 @@ from dmpd.motion import (
     Motion,
 )
 
-PHASES = [Phase.explicit, Phase.generate] if os.environ.get("NOSHRINK") else list(Phase)
 DT = CFG.robot.cycle
 MARGIN = 0.005
 inner = st.tuples(*(st.floats(lo + MARGIN, hi - MARGIN) for lo, hi in zip(WS.min, WS.max, strict=True)))
@@ -90,7 +88,7 @@ actions = st.lists(
 )
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow], phases=PHASES)
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(motion=motions(), tau=st.one_of(st.none(), taus), start=inner, actions=actions)
 def test_any_valid_motion_and_any_put_sequence_never_crash_the_generator(motion, tau, start, actions):
     sim = make_backend_for(CFG)
