@@ -26,12 +26,12 @@ from dmpd.motion import (
     ALPHA_MIN,
     K_MAX,
     K_MIN,
-    MAX_EXTENT,
     TAU_MAX,
     TAU_MIN,
     ZETA_MAX,
     ZETA_MIN,
     Motion,
+    weight_bounds,
 )
 
 DT = CFG.robot.cycle
@@ -50,14 +50,16 @@ def motions(draw):
     alpha = draw(edge(ALPHA_MIN, ALPHA_MAX, 4.605))
     K = draw(edge(K_MIN, K_MAX, 150.0))
     zeta = draw(edge(ZETA_MIN, ZETA_MAX, 1.0))
+    basis = make_basis(n_bases, alpha, draw(st.sampled_from(["time", "phase"])))
+    bound = weight_bounds(basis)  # the largest weights the validation allows, basis by basis
     w = draw(st.sampled_from(["zero", "max", "min", "alternating", "random"]))
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     weights = {
         "zero": np.zeros((3, n_bases)),
-        "max": np.full((3, n_bases), MAX_EXTENT),
-        "min": np.full((3, n_bases), -MAX_EXTENT),
-        "alternating": MAX_EXTENT * (-1.0) ** np.arange(3 * n_bases).reshape(3, n_bases),
-        "random": rng.uniform(-MAX_EXTENT, MAX_EXTENT, (3, n_bases)),
+        "max": np.tile(bound, (3, 1)),
+        "min": -np.tile(bound, (3, 1)),
+        "alternating": bound * (-1.0) ** np.arange(3 * n_bases).reshape(3, n_bases),
+        "random": rng.uniform(-1.0, 1.0, (3, n_bases)) * bound,
     }[w]
     x0, g = draw(inner), draw(inner)
     return Motion(
@@ -66,7 +68,7 @@ def motions(draw):
         [K] * 3,
         [2.0 * zeta * np.sqrt(K)] * 3,
         alpha,
-        make_basis(n_bases, alpha, draw(st.sampled_from(["time", "phase"]))),
+        basis,
         list(x0),
         list(g),
         draw(edge(TAU_MIN, TAU_MAX, 2.0)),

@@ -81,6 +81,12 @@ def test_the_edges_of_the_ranges_are_accepted():
     Motion.from_dict(_with(tau=0.05, alpha=0.5, K=[1.0] * 3, D=[1.0] * 3))
     Motion.from_dict(_with(tau=3600.0, alpha=50.0, K=[1e4] * 3, D=[2000.0] * 3))
     Motion.from_dict(_with(weights=[[10.0] * 4, [-10.0] * 4, [0.0] * 4], x0=[10.0, -10.0, 0.0]))
+    last = make_basis(4, ALPHA).centres[-1]  # 0.01: the forcing at that centre is about 0.01 w
+    Motion.from_dict(_with(weights=[[0.0, 0.0, 0.0, 10.0 / last]] * 3))
+    with pytest.raises(ValueError, match="weights: weight 3 of dimension 0"):
+        Motion.from_dict(_with(weights=[[0.0, 0.0, 0.0, 10.5 / last]] * 3))
+    with pytest.raises(ValueError, match="weights: weight 0 of dimension 0"):
+        Motion.from_dict(_with(weights=[[10.5, 0.0, 0.0, 0.0]] * 3))
 
 
 def test_a_two_dimensional_motion_is_not_playable():

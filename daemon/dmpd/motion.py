@@ -23,9 +23,12 @@ goal and tau changes and late wake-ups (tests/test_generator_robust.py):
   [0.25, 10]. The discretisation is exact (a matrix exponential), so it is stable for any K, D > 0; the bounds
   keep ``h K / tau^2`` (at most 4e6 h) well inside the floats for any cycle length h a late wake-up gives,
   and the damping makes every run settle, at the rate ``zeta sqrt(K) / tau`` (an undamped one never would);
-* ``|weights|``, ``|x0|``, ``|g|`` at most MAX_EXTENT = 10 m: the forcing term is a convex mixture of the
-  weights times s, so ``|f| <= max |w|``; the DMP's target then stays within metres of the box the limiter
-  clips to, and the tracking error that slows the phase stays finite;
+* ``|x0|``, ``|g|`` at most MAX_EXTENT = 10 m; each weight ``|w_i| <= min(MAX_EXTENT / c_i, MAX_WEIGHT)``
+  with MAX_WEIGHT = 1e4 m: near its centre, where s is about c_i, basis i adds about ``c_i w_i`` to the
+  forcing term, so that stays within 10 m (learned weights grow like 1 / c_i towards the end of the motion, where
+  s is small), and since the forcing is s times a convex mixture of the weights, ``|f| <= 1e4 m`` at any
+  phase. The limiter clips the command to the box whatever the DMP does, and the tracking error that
+  slows the phase stays finite;
 * at most MAX_BASES = 500 basis functions with widths in (0, MAX_WIDTH = 1e100], so the exponent of the
   activations ``-h (s - c)^2`` is finite for every phase;
 * ``fit`` a JSON object of finite numbers, strings, booleans and nulls (so it always serialises);
@@ -58,7 +61,9 @@ K_MAX = 1.0e4
 ZETA_MIN = 0.25
 ZETA_MAX = 10.0
 MAX_EXTENT = 10.0
-"""metres: bound of |weights|, |x0| and |g|."""
+"""metres: bound of |x0|, |g| and of the forcing a basis function adds at its centre, |w_i| c_i."""
+MAX_WEIGHT = 1.0e4
+"""metres: bound of every |w_i|, hence of the forcing term at any phase."""
 MAX_BASES = 500
 MAX_WIDTH = 1.0e100
 MAX_TEXT = 1000
@@ -211,7 +216,6 @@ class Motion:
             raise ValueError(f"weights: expected (n_dims, n_bases) with both >= 1, got {w.shape}")
         if m > MAX_BASES:
             raise ValueError(f"weights: {m} basis functions, at most {MAX_BASES}")
-        _check_within(w, "weights", -MAX_EXTENT, MAX_EXTENT, "a weight of ")
         values: dict[str, Any] = {"weights": w}
         for key in ("K", "D", "x0", "g"):
             arr = _array(getattr(self, key), key, 1)
@@ -230,6 +234,15 @@ class Motion:
         if self.basis.size != m:
             raise ValueError(f"basis: {self.basis.size} basis functions for {m} weights per dimension")
         _check_within(self.basis.widths, "basis.widths", 0.0, MAX_WIDTH)
+        bound = weight_bounds(self.basis)
+        bad = np.argwhere(np.abs(w) > bound)
+        if bad.size:
+            d, i = (int(v) for v in bad[0])
+            raise ValueError(
+                f"weights: weight {i} of dimension {d}, {_fmt(float(w[d, i]))} m, exceeds "
+                f"{_fmt(float(bound[i]))} m (at most {MAX_EXTENT:g} m of forcing at its centre "
+                f"{_fmt(float(self.basis.centres[i]))}, at most {MAX_WEIGHT:g} m)"
+            )
         values["fit"] = _check_fit(self.fit)
         for key in ("created", "source"):
             text = getattr(self, key)
@@ -342,6 +355,11 @@ class Motion:
         except yaml.YAMLError as exc:
             raise ValueError(f"motion YAML: {exc}") from None
         return cls.from_dict(data)
+
+
+def weight_bounds(basis: Basis) -> NDArray[np.float64]:
+    """The largest |w_i| a motion may have for each basis function: ``min(MAX_EXTENT / c_i, MAX_WEIGHT)``."""
+    return np.minimum(MAX_EXTENT / basis.centres, MAX_WEIGHT)
 
 
 def check_playable(motion: Motion) -> Motion:
