@@ -23,12 +23,12 @@ goal and tau changes and late wake-ups (tests/test_generator_robust.py):
   [0.25, 10]. The discretisation is exact (a matrix exponential), so it is stable for any K, D > 0; the bounds
   keep ``h K / tau^2`` (at most 4e6 h) well inside the floats for any cycle length h a late wake-up gives,
   and the damping makes every run settle, at the rate ``zeta sqrt(K) / tau`` (an undamped one never would);
-* ``|x0|``, ``|g|`` at most MAX_EXTENT = 10 m; each weight ``|w_i| <= min(MAX_EXTENT / c_i, MAX_WEIGHT)``
-  with MAX_WEIGHT = 1e4 m: near its centre, where s is about c_i, basis i adds about ``c_i w_i`` to the
-  forcing term, so that stays within 10 m (learned weights grow like 1 / c_i towards the end of the motion, where
-  s is small), and since the forcing is s times a convex mixture of the weights, ``|f| <= 1e4 m`` at any
-  phase. The limiter clips the command to the box whatever the DMP does, and the tracking error that
-  slows the phase stays finite;
+* ``|x0|``, ``|g|`` at most MAX_EXTENT = 10 m; each weight ``|w_i| <= min(MAX_EXTENT / c_i,
+  MAX_WEIGHT)`` with MAX_WEIGHT = 1e4 m: near its centre, where s is about c_i, basis i adds about
+  ``c_i w_i`` to the forcing term, so that stays within 10 m (learned weights grow like 1 / c_i towards the
+  end of the motion, where s is small); the forcing is s times a convex mixture of the weights, so
+  ``|f| <= 1e4 m`` at any phase. The limiter clips the command to the box whatever the DMP does, and the
+  tracking error that slows the phase stays finite;
 * at most MAX_BASES = 500 basis functions with widths in (0, MAX_WIDTH = 1e100], so the exponent of the
   activations ``-h (s - c)^2`` is finite for every phase;
 * ``fit`` a JSON object of finite numbers, strings, booleans and nulls (so it always serialises);
