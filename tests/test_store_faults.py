@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
 import threading
 from pathlib import Path
 
@@ -146,3 +147,27 @@ def test_the_earlier_layout_is_still_read_without_blocking(tmp_path):
     with pytest.raises(BrokenMotion, match="not a regular file"):
         lib.demonstrations("wave")
     assert demonstration().t.size == 60
+
+
+def test_a_real_full_file_system_keeps_the_old_motion(tmp_path):
+    """The same on a real, tiny tmpfs where this machine allows mounting one (root with CAP_SYS_ADMIN):
+    the kernel's own ENOSPC, no injection."""
+    lib_dir = tmp_path / "lib"
+    lib_dir.mkdir()
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(lib_dir)], capture_output=True, check=False
+    )
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here ({mounted.stderr.decode().strip()}); injected above")
+    try:
+        lib = MotionStore(lib_dir)
+        old, old_demo = motion("wave")
+        lib.save(old, [old_demo])
+        before = _snapshot(lib_dir)
+        new, new_demo = motion("wave", bend=0.01, n=3000)  # ~200 KB of JSON: more than the 64 KB disk
+        with pytest.raises(StoreWriteError, match=r"No space left on device \(ENOSPC\)"):
+            lib.save(new, [new_demo], overwrite=True)
+        assert _snapshot(lib_dir) == before
+        assert lib.load("wave") == old and len(lib.demonstrations("wave")[0].t) == 60
+    finally:
+        subprocess.run(["umount", str(lib_dir)], check=False)
