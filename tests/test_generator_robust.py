@@ -90,7 +90,7 @@ actions = st.lists(
 )
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(motion=motions(), tau=st.one_of(st.none(), taus), start=inner, actions=actions)
 def test_any_valid_motion_and_any_put_sequence_never_crash_the_generator(motion, tau, start, actions):
     sim = make_backend_for(CFG)
