@@ -215,9 +215,16 @@ class TeachConfig:
         20, "live recordings kept (the newest); older ones are deleted after a teach", _range(0, 10000)
     )
     n_bases: int | None = _opt(None, "basis functions; null: chosen from the demonstration", _range(2, 500))
-    K: float = _opt(150.0, "spring constant of the transformation system", _positive)
+    K: float = _opt(
+        150.0, "spring constant of the transformation system (a motion's K is 1..1e4)", _range(1.0, 1e4)
+    )
     D: float | None = _opt(None, "damping; null: 2 sqrt(K) (critically damped)", _positive)
     spacing: Literal["time", "phase"] = _opt("time", "basis centres equally spaced in time or in phase")
+    recording_roots: tuple[str, ...] = _opt(
+        (),
+        "directories a teach or recognize may read recordings from (and below them); the shipped demo "
+        "recording, camera.source and the live recordings next to the library are always allowed",
+    )
 
 
 @dataclass(frozen=True)

@@ -18,12 +18,13 @@ from typing import Any
 import numpy as np
 
 from dmpd.config import WorkspaceConfig
+from dmpd.motion import TAU_MAX, TAU_MIN
 
 MAX_PAYLOAD_BYTES = 1 << 20
 """Largest payload accepted (an imported motion with its demonstration fits comfortably)."""
 MAX_OBSTACLES = 64
-TAU_MIN = 0.05
-TAU_MAX = 3600.0
+MAX_REASON = 300
+"""Characters of an error message's reason: whatever a client sends, the answer stays a line or two."""
 MAX_COORDINATE = 100.0
 """Obstacles may lie outside the workspace, but not absurdly far (|x| <= 100 m)."""
 
@@ -36,10 +37,22 @@ class PayloadError(ValueError):
     """A payload was rejected. ``key`` is the bus key, ``field`` the offending part, ``reason`` why."""
 
     def __init__(self, key: str, field: str, reason: str) -> None:
-        self.key = key
-        self.field = field
-        self.reason = reason
-        super().__init__(f"{key}: {field}: {reason}" if field else f"{key}: {reason}")
+        self.key = _clip(key, 120)
+        self.field = _clip(field, 80)
+        self.reason = _clip(reason, MAX_REASON)
+        text = f"{self.key}: {self.field}: {self.reason}" if field else f"{self.key}: {self.reason}"
+        super().__init__(text)
+
+
+def _clip(text: str, limit: int) -> str:
+    text = str(text)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def show_number(v: float) -> str:
+    """A coordinate for a message: 0.1 um below 10 km, else 6 significant digits (1e308 reads "1e+308",
+    not 309 digits)."""
+    return f"{v:.4f}" if abs(v) < 1e4 else f"{v:.6g}"
 
 
 def _reject_constant(name: str) -> float:
@@ -63,7 +76,7 @@ def decode_json(key: str, payload: bytes | bytearray | memoryview | str) -> Any:
     try:
         return json.loads(text, parse_constant=_reject_constant)
     except (ValueError, RecursionError) as e:
-        raise PayloadError(key, "payload", f"not valid JSON ({e})") from None
+        raise PayloadError(key, "payload", f"not valid JSON ({_clip(str(e), 120)})") from None
 
 
 def _number(key: str, field: str, v: Any) -> float:
@@ -105,7 +118,7 @@ def check_in_workspace(key: str, field: str, p: np.ndarray, ws: WorkspaceConfig)
             raise PayloadError(
                 key,
                 field,
-                f"{axis} = {p[i]:.4f} m is outside the workspace [{ws.min[i]}, {ws.max[i]}]",
+                f"{axis} = {show_number(p[i])} m is outside the workspace [{ws.min[i]}, {ws.max[i]}]",
             )
     return p
 

@@ -67,7 +67,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     motion = None
     if args.play is not None:
-        from dmpd.motion import Motion
+        from dmpd.motion import Motion, check_playable
 
         try:
             data = json.loads(args.play.read_text())
@@ -75,7 +75,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 data = data.get("motion")  # what `dmpctl export` writes: the motion and its demonstrations
             if not isinstance(data, dict):
                 raise ValueError("not a motion (a JSON object, or an export document holding one)")
-            motion = Motion.from_dict(data)
+            motion = check_playable(Motion.from_dict(data))  # as for a motion from the daemon
         except (OSError, ValueError) as e:
             print(f"error: --play {args.play}: {e}", file=sys.stderr)
             return 2
@@ -84,7 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from dmpd.generator.loop import GeneratorLoop
     from dmpd.generator.process import connect_endpoints, make_backend_for
     from dmpd.generator.timing import RealClock, VirtualClock, configure_realtime
-    from dmpd.robot import RobotError
+    from dmpd.robot import InProcessSim, RobotError
 
     session = None
     if not args.no_bus:
@@ -110,7 +110,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     configure_realtime(config.generator.priority, config.generator.cpu)  # after Zenoh: this thread only
     clock = VirtualClock() if args.virtual else RealClock()
-    loop = GeneratorLoop(config, make_backend_for(config), session, clock, on_message=show)
+    backend = make_backend_for(config)
+    if isinstance(backend, InProcessSim):  # no record of every command: it grows with every play
+        backend.controller.record = False
+    loop = GeneratorLoop(config, backend, session, clock, on_message=show)
     signal.signal(signal.SIGTERM, lambda *_: loop.request_shutdown())
     signal.signal(signal.SIGINT, lambda *_: loop.request_shutdown())
     try:

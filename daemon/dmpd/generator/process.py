@@ -23,7 +23,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from dmpd.config import Config
-from dmpd.robot import Backend, RobotError, make_backend
+from dmpd.robot import Backend, InProcessSim, RobotError, make_backend
 
 log = logging.getLogger("dmpd.generator")
 
@@ -74,6 +74,8 @@ def run_generator(config: Config, conn: Any, connect: Sequence[str] | None = Non
     loop = None
     try:
         backend = make_backend_for(config)
+        if isinstance(backend, InProcessSim):  # no record of every command: it grew with every play
+            backend.controller.record = False
         loop = GeneratorLoop(config, backend, session, RealClock(), conn)
         shutdown["loop"] = loop
         for w in warnings:
