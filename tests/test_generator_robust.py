@@ -111,7 +111,9 @@ def test_any_valid_motion_and_any_put_sequence_never_crash_the_generator(motion,
         elif what == "play":
             assert loop.play({"op": "play", "run_id": f"p{i + 1}", "motion": motion.to_dict(), "tau": value})
         else:
-            assert loop.apply_put(what, json.dumps(value).encode())
+            running = loop.mode in (Mode.APPROACH, Mode.PLAYING, Mode.SETTLING)
+            # a tau with nothing running is refused (with an error event) and changes nothing
+            assert loop.apply_put(what, json.dumps(value).encode()) or (what == "tau" and not running)
         assert loop.mode != Mode.FAULT, loop.fault
         if loop.integ is not None:  # the read-outs that raised before (progress = -ln s / alpha)
             assert 0.0 < loop.integ.s <= 1.0 and 0.0 <= loop.integ.progress <= 1.0

@@ -46,7 +46,8 @@ def videos(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory: pytest.TempPathFactory, videos) -> Iterator[DaemonProcess]:
     tmp = tmp_path_factory.mktemp("teach")
-    with running_daemon(tmp, free_port()) as d:
+    # the videos are a recording root: the daemon reads recordings only there (and the shipped demo)
+    with running_daemon(tmp, free_port(), teach={"recording_roots": [str(videos[0].parent)]}) as d:
         yield d
 
 
