@@ -354,6 +354,22 @@ class Integrator:
         self._s = s1
         self._t += self._dt
 
+    def copy_state_from(self, other: Integrator) -> None:
+        """Take over the whole state of ``other`` (an integrator of the same motion): position, velocity,
+        phase, time, tau, goal filter, start and obstacles; this one's own dt stays. Temporal coupling's
+        look-ahead runs such a copy ahead of the running integrator."""
+        if other._v.buf.shape != self._v.buf.shape:
+            raise ValueError("other: an integrator of a motion with other dimensions or bases")
+        np.copyto(self._v.buf, other._v.buf)
+        np.copyto(self._g_target, other._g_target)
+        np.copyto(self._x0, other._x0)
+        np.copyto(self._x0_minus_gt, other._x0_minus_gt)
+        self._field = other._field
+        self._s, self._t = other._s, other._t
+        if self._tau != other._tau:
+            self._tau = other._tau
+            self._discretise()
+
     # -- read-outs -----------------------------------------------------------------------------------------
     @property
     def s(self) -> float:

@@ -430,9 +430,23 @@ class Limiter:
             if (
                 result not in (Result.Working, Result.Finished)
                 or not lo <= p[i] <= hi
-                or traj.get_first_time_at_position(i, lo) is not None
-                or traj.get_first_time_at_position(i, hi) is not None
+                or self._crosses(traj, i, lo, -1.0)
+                or self._crosses(traj, i, hi, 1.0)
             ):
                 self._bad_axes[i] = True
                 bad = True
         return bad
+
+    @staticmethod
+    def _crosses(traj: Trajectory, axis: int, level: float, side: float) -> bool:
+        """True when the stop trajectory passes ``level`` (a wall widened by WALL_EPS) on axis ``axis``.
+
+        ruckig's root finder also reports a stop that ends at rest exactly on the wall (a tangency within
+        its own tolerance, below WALL_EPS) as reaching the widened level; a goal on the box's face then never
+        landed (the last micrometres were braked away every cycle). A reported time therefore counts only
+        when the position there is really beyond the wall by more than half of WALL_EPS."""
+        t = traj.get_first_time_at_position(axis, level)
+        if t is None:
+            return False
+        beyond = (traj.at_time(t)[0][axis] - (level - side * WALL_EPS)) * side
+        return beyond > 0.5 * WALL_EPS

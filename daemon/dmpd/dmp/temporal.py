@@ -1,0 +1,369 @@
+"""Temporal coupling: slow the DMP's own time so that its velocity and acceleration stay within the limits
+while its path stays the one it would take unconstrained.
+
+Notation. The integrator runs the DMP in its *nominal* time sigma (seconds of the requested tau, phase and
+transformation system together): x(sigma), x' = dx/dsigma, x'' = d^2x/dsigma^2, per axis i. The arm plays
+it in real time t with
+
+    dsigma/dt = r(t),   0 < r <= 1,      tau_eff = tau / r >= tau
+
+so the played path is x(sigma) itself (the same points in the same order), only slower:
+
+    dx/dt     = r x'
+    d^2x/dt^2 = r^2 x'' + rdot x',        rdot = dr/dt = (1/2) db/dsigma with b = r^2
+
+This is the time scaling of a path (Bobrow; Pham's TOPP), here with the path the DMP's own reproduction.
+The same effective tau_eff(t) acts on phase and transformation system, as in Dahlin and Karayiannidis,
+"Temporal coupling of dynamical movement primitives for constrained velocities and accelerations", IEEE
+RA-L 6(2), 2021; instead of their reactive law with a look-ahead, the reproduction ahead is computed (the
+DMP is deterministic given its state, goal, tau and obstacles) and the largest admissible b(sigma) on it.
+
+The profile (:func:`max_time_scaling`), on a grid of nominal time with spacing H, per-axis limits V, A, J:
+
+    b_max  = min(1,  min_i (m V_i / |x'_i|)^2,  min_i alpha A_i / |x''_i|,  min_i (beta J_i / |x'''_i|)^(2/3))
+    |db/dsigma| <= 2 c,    c = (1 - alpha) min_i A_i / |x'_i|
+
+The first bounds keep the velocity, the centripetal part r^2 x'' of the acceleration and the leading term
+r^3 x''' of the jerk within the limits; the slope bound keeps the tangential part rdot x' within the rest of
+the acceleration (alpha = 1/2: half each). The backward pass ``b_k = min(b_max_k, b_{k+1} + 2 c_k H)``
+(one reverse cumulative minimum, vectorised) brakes in time before a curve, a slow stretch or the end of
+what is known: while the reproduction ahead is still being computed its last point gets b = 0, so the
+play can always stop where the knowledge ends. The forward pass (speeding up again at most at 2 c) is
+done online, cycle by cycle, from the realised b; it also makes every change of r continuous (a new
+profile after a goal put, a queued play handed over at speed, phase stopping).
+
+Per cycle (:meth:`TemporalCoupling.advance`): look b up at the current sigma (linear in the grid), limit
+its change to the slope bound, multiply r by the phase-stopping factor ``1 / (1 + a_e e^2)`` (so a lagging
+arm slows the whole DMP, not only its phase), advance sigma by r dt, step the integrator at its fixed
+nominal cycle until it is at or past sigma, and evaluate x, x', x'' at sigma by quintic Hermite
+interpolation between the last two integrator states (position, velocity and acceleration continuous;
+exact to ~h^6 for the smooth DMP). The reproduction ahead is computed by a second integrator (the
+*scout*) started from the running one's state with a coarse step (``SCOUT_STRIDE`` cycles), a few steps
+per cycle (``SCOUT_STEPS``), the profile recomputed every ``PROFILE_EVERY`` cycles: the expensive part is
+amortised, each cycle's cost is bounded (measured in bench/bench_played.py).
+
+A requested tau is a lower bound on the duration (r <= 1); ``time_scale`` is r and ``tau_eff`` = tau / r.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dmpd.dmp.integrator import Integrator
+
+SCOUT_STRIDE = 4
+"""Nominal cycles per step of the scout (the reproduction ahead): coarse, it only shapes the speed."""
+SCOUT_STEPS = 4
+"""Scout steps per cycle: 4 x 4 = 16 nominal cycles computed per real cycle."""
+SCOUT_FIRST = 24
+"""Scout steps done at once when a profile is (re)started (bounded work, ~0.1 ms)."""
+PROFILE_EVERY = 8
+"""Cycles between recomputations of the profile while the scout is still running."""
+VELOCITY_MARGIN = 0.97
+"""The profile keeps the DMP's velocity within this fraction of V (the limiter clips at 0.999 V)."""
+ACCEL_SPLIT = 0.5
+"""alpha: the share of A given to the centripetal term r^2 x''; the rest bounds rdot x'."""
+JERK_SHARE = 0.5
+"""beta: the share of J given to the leading jerk term r^3 x'''."""
+SMOOTH = 3
+"""Half-width (grid points) of the erosion-then-average that rounds the kinks of the profile."""
+MIN_SCALE = 1e-3
+"""r never goes below this outside a phase stop (a profile b = 0 only marks the end of the known path)."""
+
+
+def max_time_scaling(
+    d1: NDArray[np.float64],
+    d2: NDArray[np.float64],
+    spacing: float,
+    velocity: NDArray[np.float64],
+    acceleration: NDArray[np.float64],
+    jerk: NDArray[np.float64],
+    stop_at_end: bool,
+    cap: float = 1.0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The largest admissible b = r^2 on a grid of nominal time (module docstring) and its slope bound 2c.
+
+    ``d1``, ``d2``: (n, 3) x' and x'' at the grid points, ``spacing`` H (s of nominal time); ``stop_at_end``
+    gives the last point b = 0 (the path beyond it is not known yet). Returns (b, 2c), both (n,).
+    """
+    n = d1.shape[0]
+
+    def axis_min(q: NDArray[np.float64]) -> NDArray[np.float64]:  # three columns: faster than .min(axis=1)
+        return np.minimum(np.minimum(q[:, 0], q[:, 1]), q[:, 2])
+
+    speed = np.abs(d1)
+    np.maximum(speed, 1e-12, out=speed)
+    b = axis_min(VELOCITY_MARGIN * velocity / speed)
+    b *= b
+    np.minimum(b, cap, out=b)
+    np.minimum(b, axis_min(ACCEL_SPLIT * acceleration / np.maximum(np.abs(d2), 1e-12)), out=b)
+    if n > 2:
+        d3 = np.empty_like(d2)
+        d3[1:-1] = d2[2:] - d2[:-2]
+        d3[1:-1] /= 2.0 * spacing
+        d3[0], d3[-1] = d3[1], d3[-2]
+        np.abs(d3, out=d3)
+        np.maximum(d3, 1e-12, out=d3)
+        np.minimum(b, axis_min(JERK_SHARE * jerk / d3) ** (2.0 / 3.0), out=b)
+    slope = axis_min(acceleration / speed)
+    slope *= 2.0 * (1.0 - ACCEL_SPLIT)
+    if stop_at_end:
+        b[-1] = 0.0
+    if n > 2 * SMOOTH + 1:  # round the kinks (an acceleration step each) without exceeding b anywhere:
+        # the mean over a window of the window minimum is <= b at the window centre
+        padded = np.concatenate([np.full(SMOOTH, b[0]), b, np.full(SMOOTH, b[-1])])
+        eroded = padded[: n].copy()
+        for k in range(1, 2 * SMOOTH + 1):
+            np.minimum(eroded, padded[k : k + n], out=eroded)
+        padded = np.concatenate([np.full(SMOOTH, eroded[0]), eroded, np.full(SMOOTH, eroded[-1])])
+        mean = padded[:n].copy()
+        for k in range(1, 2 * SMOOTH + 1):
+            mean += padded[k : k + n]
+        mean /= 2 * SMOOTH + 1
+        np.minimum(b, mean, out=b)
+    # backward pass b_k = min(b_k, b_{k+1} + 2 c_k H) as one reverse cumulative minimum
+    rise = np.empty(n)
+    rise[0] = 0.0
+    np.cumsum(slope[:-1], out=rise[1:])
+    rise *= spacing
+    b += rise
+    b = np.minimum.accumulate(b[::-1])[::-1]
+    b -= rise
+    return np.maximum(b, 0.0), slope
+
+
+def _hermite5(w: NDArray[np.float64], lam: float, h: float) -> None:
+    """Fill ``w`` (3, 6) with the quintic Hermite weights at ``lam`` in [0, 1] over a segment of length h:
+    rows value, first and second derivative; columns x_a, x'_a, x''_a, x_b, x'_b, x''_b."""
+    l2 = lam * lam
+    l3 = l2 * lam
+    l4 = l3 * lam
+    l5 = l4 * lam
+    h2 = h * h
+    w[0, 0] = 1.0 - 10.0 * l3 + 15.0 * l4 - 6.0 * l5
+    w[0, 1] = h * (lam - 6.0 * l3 + 8.0 * l4 - 3.0 * l5)
+    w[0, 2] = h2 * (0.5 * l2 - 1.5 * l3 + 1.5 * l4 - 0.5 * l5)
+    w[0, 3] = 10.0 * l3 - 15.0 * l4 + 6.0 * l5
+    w[0, 4] = h * (-4.0 * l3 + 7.0 * l4 - 3.0 * l5)
+    w[0, 5] = h2 * (0.5 * l3 - l4 + 0.5 * l5)
+    w[1, 0] = (-30.0 * l2 + 60.0 * l3 - 30.0 * l4) / h
+    w[1, 1] = 1.0 - 18.0 * l2 + 32.0 * l3 - 15.0 * l4
+    w[1, 2] = h * (lam - 4.5 * l2 + 6.0 * l3 - 2.5 * l4)
+    w[1, 3] = (30.0 * l2 - 60.0 * l3 + 30.0 * l4) / h
+    w[1, 4] = -12.0 * l2 + 28.0 * l3 - 15.0 * l4
+    w[1, 5] = h * (1.5 * l2 - 4.0 * l3 + 2.5 * l4)
+    w[2, 0] = (-60.0 * lam + 180.0 * l2 - 120.0 * l3) / h2
+    w[2, 1] = (-36.0 * lam + 96.0 * l2 - 60.0 * l3) / h
+    w[2, 2] = 1.0 - 9.0 * lam + 18.0 * l2 - 10.0 * l3
+    w[2, 3] = (60.0 * lam - 180.0 * l2 + 120.0 * l3) / h2
+    w[2, 4] = (-24.0 * lam + 84.0 * l2 - 60.0 * l3) / h
+    w[2, 5] = 3.0 * lam - 12.0 * l2 + 10.0 * l3
+
+
+class TemporalCoupling:
+    """Plays an :class:`Integrator` in real time with the time scaling of the module docstring.
+
+    ``integ``: the running integrator (stepped here at its own cycle ``integ.dt``; do not step it
+    elsewhere); ``scout``: a second integrator of the same motion (any state; it is overwritten).
+    ``velocity``, ``acceleration``, ``jerk``: per-axis limits. ``horizon``: nominal seconds the scout
+    computes at most (the profile beyond is its last value).
+
+    After :meth:`restart` (a play started, its goal, tau or obstacles changed) each :meth:`advance`
+    returns nothing and updates ``x``, ``v`` (dx/dt), ``a`` (d^2x/dt^2) in place: the state to command.
+    """
+
+    def __init__(
+        self,
+        integ: Integrator,
+        scout: Integrator,
+        velocity: tuple[float, float, float],
+        acceleration: tuple[float, float, float],
+        jerk: tuple[float, float, float],
+        horizon: float,
+    ) -> None:
+        self.integ = integ
+        self.scout = scout
+        self._V = np.asarray(velocity, dtype=float)
+        self._A = np.asarray(acceleration, dtype=float)
+        self._J = np.asarray(jerk, dtype=float)
+        self._A_min = [float(c) for c in acceleration]
+        self._V_list = [float(c) for c in velocity]
+        self._h = integ.dt
+        self._H = SCOUT_STRIDE * self._h
+        cap = int(math.ceil(horizon / self._H)) + 2
+        self._d1 = np.zeros((cap, 3))
+        self._d2 = np.zeros((cap, 3))
+        self._n = 0  # scout points recorded
+        self._scout_done = False
+        self._origin = 0.0  # nominal time of scout point 0
+        self._b = np.ones(1)  # the profile in use
+        self._slope = np.zeros(1)
+        self._b_origin = 0.0
+        self._b_spacing = self._H
+        self._b_open = False  # the profile in use ends where the scout stopped (b = 0 there)
+        self._since_profile = 0
+        self._pending = False  # a restarted scout whose profile is not in use yet
+        # the last two integrator states (rows x, x', x'' each) and their nominal times
+        self._seg = np.zeros((6, 3))
+        self._w = np.zeros((3, 6))
+        self._out = np.zeros((3, 3))
+        self._sigma_a = 0.0
+        self._sigma = 0.0
+        self._b_now = 1.0
+        self.r = 1.0
+        self.x = self._out[0]
+        self.d1 = self._out[1]  # dx/dsigma
+        self.d2 = self._out[2]
+        self.v = np.zeros(3)
+        self.a = np.zeros(3)
+        self._rdot = 0.0
+
+    # -- (re)starting --------------------------------------------------------------------------------------
+    def begin(self, r0: float = 1.0) -> None:
+        """A new play on ``integ`` (just started, at nominal time 0): the segment, the scout, the profile.
+        ``r0``: the time scale it starts with (1 when the arm takes over at speed)."""
+        integ = self.integ
+        self._sigma = integ.t
+        self._sigma_a = integ.t
+        seg = self._seg
+        seg[0], seg[1], seg[2] = integ.x, integ.xd, integ.xdd
+        seg[3], seg[4], seg[5] = integ.x, integ.xd, integ.xdd
+        self._out[:] = seg[:3]
+        self.r = r0
+        self._b_now = r0 * r0
+        self._rdot = 0.0
+        self.restart(first=True)
+        np.multiply(self.d1, self.r, out=self.v)
+        self.a[:] = 0.0
+
+    def restart(self, first: bool = False) -> None:
+        """The reproduction ahead changed (goal, tau, obstacles): start the scout again from ``integ``.
+        The old profile stays in use until the new one has ``SCOUT_FIRST`` points."""
+        self.scout.copy_state_from(self.integ)
+        self._origin = self.integ.t
+        self._n = 0
+        self._scout_done = False
+        self._record()
+        self._scout(SCOUT_FIRST)
+        if first:
+            self._profile()
+        else:
+            self._pending = True
+            self._since_profile = PROFILE_EVERY  # take the new profile on the next work()
+
+    def _record(self) -> None:
+        s = self.scout
+        self._d1[self._n] = s.xd
+        self._d2[self._n] = s.xdd
+        self._n += 1
+
+    def _scout(self, steps: int) -> None:
+        s, cap = self.scout, self._d1.shape[0]
+        for _ in range(steps):
+            if self._scout_done:
+                return
+            s.step(0.0, self._H)
+            self._record()
+            if self._n >= cap or (s.progress >= 1.0 and s.finished):
+                self._scout_done = True
+
+    def _profile(self) -> None:
+        n = self._n
+        b, slope = max_time_scaling(
+            self._d1[:n], self._d2[:n], self._H, self._V, self._A, self._J, not self._scout_done
+        )
+        self._b, self._slope = b, slope
+        self._b_origin = self._origin
+        self._b_open = not self._scout_done
+        self._pending = False
+        self._since_profile = 0
+
+    def work(self) -> None:
+        """The amortised part of one cycle: a few scout steps, or (every ``PROFILE_EVERY`` cycles, and
+        once the scout is done) the profile."""
+        if self._scout_done and not (self._pending or self._b_open):
+            return
+        self._since_profile += 1
+        if self._since_profile >= PROFILE_EVERY or (self._scout_done and self._since_profile > 1):
+            self._profile()
+        else:
+            self._scout(SCOUT_STEPS)
+
+    # -- one cycle -----------------------------------------------------------------------------------------
+    def _lookup(self, sigma: float) -> tuple[float, float]:
+        """Profile b and its slope bound 2c at nominal time sigma."""
+        b = self._b
+        f = (sigma - self._b_origin) / self._b_spacing
+        last = b.shape[0] - 1
+        if f <= 0.0:
+            return float(b[0]), float(self._slope[0])
+        if f >= last:
+            return float(b[last]), float(self._slope[last])
+        k = int(f)
+        lam = f - k
+        b0 = float(b[k])
+        return b0 + lam * (float(b[k + 1]) - b0), float(self._slope[k])
+
+    def advance(self, elapsed: float, stop_factor: float = 1.0) -> None:
+        """Advance real time by ``elapsed`` s; ``stop_factor`` in (0, 1] is the phase-stopping slow-down."""
+        integ, seg = self.integ, self._seg
+        b_target, slope = self._lookup(self._sigma)
+        # the velocity right now must stay within V whatever the profile (a stale one after a change)
+        for i in range(3):
+            d = abs(float(self.d1[i]))
+            if d > 1e-12:
+                cap = self._V_list[i] * VELOCITY_MARGIN / d
+                if cap * cap < b_target:
+                    b_target = cap * cap
+        b_target *= stop_factor * stop_factor
+        # the online forward pass: b changes at most at the slope bound (also makes every change smooth)
+        r = self.r
+        step = slope * max(r, MIN_SCALE) * elapsed
+        b_prev = self._b_now
+        if b_target > b_prev + step:
+            b_new = b_prev + step
+        elif b_target < b_prev - 2.0 * step:
+            b_new = b_prev - 2.0 * step
+        else:
+            b_new = b_target
+        floor = MIN_SCALE * MIN_SCALE * stop_factor * stop_factor
+        if b_new < floor:
+            b_new = floor
+        self._b_now = b_new
+        r_new = math.sqrt(b_new)
+        self._rdot = (r_new - r) / elapsed
+        self.r = r_new
+        self._sigma += 0.5 * (r + r_new) * elapsed
+        h = self._h
+        while integ.t < self._sigma - 1e-12:
+            seg[0], seg[1], seg[2] = seg[3], seg[4], seg[5]
+            self._sigma_a = integ.t
+            integ.step(0.0)
+            seg[3], seg[4], seg[5] = integ.x, integ.xd, integ.xdd
+        lam = (self._sigma - self._sigma_a) / h
+        lam = 0.0 if lam < 0.0 else (1.0 if lam > 1.0 else lam)
+        _hermite5(self._w, lam, h)
+        np.dot(self._w, seg, out=self._out)
+        np.multiply(self.d1, r_new, out=self.v)
+        np.multiply(self.d2, b_new, out=self.a)
+        for i in range(3):
+            self.a[i] += self._rdot * float(self.d1[i])
+
+    # -- read-outs -----------------------------------------------------------------------------------------
+    @property
+    def sigma(self) -> float:
+        """Nominal time played so far (s of the integrator's own time)."""
+        return self._sigma
+
+    @property
+    def time_scale(self) -> float:
+        """r = dsigma/dt in (0, 1]: 1 plays at the requested tau."""
+        return self.r
+
+    @property
+    def ready(self) -> bool:
+        """The reproduction ahead is known to its end (the profile covers the whole play)."""
+        return self._scout_done and not self._b_open
