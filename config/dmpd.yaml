@@ -57,6 +57,10 @@ generator:
   phase_stop_gain: 10000.0
   # distance to the goal from which a direct jerk-limited move lands on it, m
   settle_tolerance: 0.0005
+  # slow the DMP's own time (phase and transformation together) so that its path stays within the velocity/acceleration/jerk limits; false: phase stopping alone
+  temporal_coupling: true
+  # SETTLING lasting longer than this many taus (and at least this many seconds) ends the run with an error event and a smooth stop
+  settle_timeout: 3.0
 camera:
   # demo (the shipped recording), a recording directory, or live
   source: demo

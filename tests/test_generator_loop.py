@@ -104,7 +104,9 @@ def test_play_approaches_the_start_then_converges_to_the_goal(motion) -> None:
     h.run_until(lambda: h.loop.mode == Mode.PLAYING)
     np.testing.assert_allclose(h.received[-1], START, atol=2e-6)
     playing = h.run_until(lambda: h.loop.mode != Mode.PLAYING)
-    assert playing * DT == pytest.approx(motion.tau, rel=0.02)  # the phase ran for tau (the trimmed demo)
+    # the phase ran for tau (the trimmed demo): a lower bound with temporal coupling, which from rest ramps
+    # the DMP's time up within the jerk budget (here ~0.1 s of it at half speed)
+    assert motion.tau * 0.98 <= playing * DT <= motion.tau * 1.05
     h.run_until(lambda: h.loop.mode == Mode.IDLE)
     (finished,) = h.ops("finished")
     assert finished["run_id"] == "r1" and not finished["stopped"]

@@ -130,6 +130,17 @@ class GeneratorConfig:
     settle_tolerance: float = _opt(
         0.0005, "distance to the goal from which a direct jerk-limited move lands on it, m", _positive
     )
+    temporal_coupling: bool = _opt(
+        True,
+        "slow the DMP's own time (phase and transformation together) so that its path stays within the "
+        "velocity/acceleration/jerk limits; false: phase stopping alone",
+    )
+    settle_timeout: float = _opt(
+        3.0,
+        "SETTLING lasting longer than this many taus (and at least this many seconds) ends the run with an "
+        "error event and a smooth stop",
+        _positive,
+    )
 
 
 @dataclass(frozen=True)

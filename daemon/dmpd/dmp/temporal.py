@@ -68,8 +68,13 @@ ACCEL_SPLIT = 0.5
 """alpha: the share of A given to the centripetal term r^2 x''; the rest bounds rdot x'."""
 JERK_SHARE = 0.5
 """beta: the share of J given to the leading jerk term r^3 x'''."""
-SMOOTH = 3
-"""Half-width (grid points) of the erosion-then-average that rounds the kinks of the profile."""
+RDDOT_JERK_SHARE = 0.1
+"""Share of J the online change of rdot may spend on the jerk ``rddot x'``."""
+RAMP_JERK_SHARE = 0.05
+"""Share of J the online change of b may spend on the jerk ``db/dt x''`` (a start from rest ramps r up)."""
+SMOOTH = 5
+"""Half-width (grid points, 0.14 s of nominal time) of the erosion-then-average that rounds the profile's
+kinks."""
 MIN_SCALE = 1e-3
 """r never goes below this outside a phase stop (a profile b = 0 only marks the end of the known path)."""
 
@@ -82,12 +87,14 @@ def max_time_scaling(
     acceleration: NDArray[np.float64],
     jerk: NDArray[np.float64],
     stop_at_end: bool,
+    b_start: float = 1.0,
     cap: float = 1.0,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The largest admissible b = r^2 on a grid of nominal time (module docstring) and its slope bound 2c.
+    """The admissible b = r^2 on a grid of nominal time (module docstring) and its slope bound 2c.
 
     ``d1``, ``d2``: (n, 3) x' and x'' at the grid points, ``spacing`` H (s of nominal time); ``stop_at_end``
-    gives the last point b = 0 (the path beyond it is not known yet). Returns (b, 2c), both (n,).
+    gives the last point b = 0 (the path beyond it is not known yet); ``b_start``: b at the first point (the
+    forward pass starts there). Returns (b, 2c), both (n,).
     """
     n = d1.shape[0]
 
@@ -112,10 +119,19 @@ def max_time_scaling(
     slope *= 2.0 * (1.0 - ACCEL_SPLIT)
     if stop_at_end:
         b[-1] = 0.0
-    if n > 2 * SMOOTH + 1:  # round the kinks (an acceleration step each) without exceeding b anywhere:
-        # the mean over a window of the window minimum is <= b at the window centre
+    rise = np.empty(n)
+    rise[0] = 0.0
+    np.cumsum(slope[:-1], out=rise[1:])
+    rise *= spacing
+    # backward pass b_k = min(b_k, b_{k+1} + 2 c_k H) as one reverse cumulative minimum
+    b += rise
+    b = np.minimum.accumulate(b[::-1])[::-1]
+    b -= rise
+    if n > 2 * SMOOTH + 1:
+        # Where braking meets speeding up, rdot (so the acceleration rdot x') would jump: round the kinks by
+        # the mean over a window of the window minimum, which is <= b at the window centre.
         padded = np.concatenate([np.full(SMOOTH, b[0]), b, np.full(SMOOTH, b[-1])])
-        eroded = padded[: n].copy()
+        eroded = padded[:n].copy()
         for k in range(1, 2 * SMOOTH + 1):
             np.minimum(eroded, padded[k : k + n], out=eroded)
         padded = np.concatenate([np.full(SMOOTH, eroded[0]), eroded, np.full(SMOOTH, eroded[-1])])
@@ -124,14 +140,12 @@ def max_time_scaling(
             mean += padded[k : k + n]
         mean /= 2 * SMOOTH + 1
         np.minimum(b, mean, out=b)
-    # backward pass b_k = min(b_k, b_{k+1} + 2 c_k H) as one reverse cumulative minimum
-    rise = np.empty(n)
-    rise[0] = 0.0
-    np.cumsum(slope[:-1], out=rise[1:])
-    rise *= spacing
-    b += rise
-    b = np.minimum.accumulate(b[::-1])[::-1]
+    # forward pass b_k = min(b_k, b_{k-1} + 2 c_{k-1} H) from b_start, a cumulative minimum (after the
+    # rounding, which would otherwise spread a start from rest over its window; the online step rounds it)
+    b[0] = min(b[0], b_start)
     b -= rise
+    np.minimum.accumulate(b, out=b)
+    b += rise
     return np.maximum(b, 0.0), slope
 
 
@@ -191,6 +205,8 @@ class TemporalCoupling:
         self._J = np.asarray(jerk, dtype=float)
         self._A_min = [float(c) for c in acceleration]
         self._V_list = [float(c) for c in velocity]
+        self._jerk_step = [RAMP_JERK_SHARE * float(c) for c in jerk]
+        self._jerk_min = RDDOT_JERK_SHARE * min(float(c) for c in jerk)
         self._h = integ.dt
         self._H = SCOUT_STRIDE * self._h
         cap = int(math.ceil(horizon / self._H)) + 2
@@ -205,6 +221,7 @@ class TemporalCoupling:
         self._b_spacing = self._H
         self._b_open = False  # the profile in use ends where the scout stopped (b = 0 there)
         self._since_profile = 0
+        self._b_start = 1.0
         self._pending = False  # a restarted scout whose profile is not in use yet
         # the last two integrator states (rows x, x', x'' each) and their nominal times
         self._seg = np.zeros((6, 3))
@@ -224,7 +241,8 @@ class TemporalCoupling:
     # -- (re)starting --------------------------------------------------------------------------------------
     def begin(self, r0: float = 1.0) -> None:
         """A new play on ``integ`` (just started, at nominal time 0): the segment, the scout, the profile.
-        ``r0``: the time scale it starts with (1 when the arm takes over at speed)."""
+        ``r0``: the time scale it starts with: 1 when the arm is taken over at speed (the velocity carries
+        on), 0 from rest (r then rises within the limits: the DMP's initial acceleration is no step)."""
         integ = self.integ
         self._sigma = integ.t
         self._sigma_a = integ.t
@@ -232,8 +250,8 @@ class TemporalCoupling:
         seg[0], seg[1], seg[2] = integ.x, integ.xd, integ.xdd
         seg[3], seg[4], seg[5] = integ.x, integ.xd, integ.xdd
         self._out[:] = seg[:3]
-        self.r = r0
-        self._b_now = r0 * r0
+        self.r = max(r0, MIN_SCALE)
+        self._b_now = self.r * self.r
         self._rdot = 0.0
         self.restart(first=True)
         np.multiply(self.d1, self.r, out=self.v)
@@ -244,6 +262,7 @@ class TemporalCoupling:
         The old profile stays in use until the new one has ``SCOUT_FIRST`` points."""
         self.scout.copy_state_from(self.integ)
         self._origin = self.integ.t
+        self._b_start = self._b_now  # the forward pass of the first profile starts from the play's b
         self._n = 0
         self._scout_done = False
         self._record()
@@ -273,8 +292,9 @@ class TemporalCoupling:
     def _profile(self) -> None:
         n = self._n
         b, slope = max_time_scaling(
-            self._d1[:n], self._d2[:n], self._H, self._V, self._A, self._J, not self._scout_done
+            self._d1[:n], self._d2[:n], self._H, self._V, self._A, self._J, not self._scout_done, self._b_start
         )
+        self._b_start = 1.0  # a later profile of the same look-ahead starts behind the play: no forward pass
         self._b, self._slope = b, slope
         self._b_origin = self._origin
         self._b_open = not self._scout_done
@@ -319,22 +339,35 @@ class TemporalCoupling:
                 if cap * cap < b_target:
                     b_target = cap * cap
         b_target *= stop_factor * stop_factor
-        # the online forward pass: b changes at most at the slope bound (also makes every change smooth)
+        # The online forward pass: r moves towards sqrt(b_target) with rdot = db/dsigma / 2 within the slope
+        # bound (the tangential acceleration), ``rdot x''`` changing the acceleration b x'' by at most
+        # RAMP_JERK_SHARE J, rddot within RDDOT_JERK_SHARE J / |x'| (the jerk term x' rddot), and rdot braked to
+        # 0 on arrival (rdot^2 <= 2 rddot_max |r_target - r|), so r has no kink and the command no jerk step.
         r = self.r
-        step = slope * max(r, MIN_SCALE) * elapsed
-        b_prev = self._b_now
-        if b_target > b_prev + step:
-            b_new = b_prev + step
-        elif b_target < b_prev - 2.0 * step:
-            b_new = b_prev - 2.0 * step
+        r_target = math.sqrt(b_target)
+        rdot_max = 0.5 * slope
+        for i in range(3):
+            d = abs(float(self.d2[i]))
+            if 2.0 * r * d * rdot_max > self._jerk_step[i]:
+                rdot_max = self._jerk_step[i] / (2.0 * r * d)
+        speed = max(abs(float(self.d1[0])), abs(float(self.d1[1])), abs(float(self.d1[2])), 1e-9)
+        rddot_max = self._jerk_min / speed
+        gap = r_target - r
+        arrive = math.sqrt(2.0 * rddot_max * abs(gap))
+        rdot = gap / elapsed
+        if gap >= 0.0:
+            rdot = min(rdot, rdot_max, arrive)
         else:
-            b_new = b_target
-        floor = MIN_SCALE * MIN_SCALE * stop_factor * stop_factor
-        if b_new < floor:
-            b_new = floor
+            rdot = max(rdot, -2.0 * rdot_max, -arrive)
+        lo, hi = self._rdot - rddot_max * elapsed, self._rdot + rddot_max * elapsed
+        rdot = lo if rdot < lo else (hi if rdot > hi else rdot)
+        r_new = r + rdot * elapsed
+        floor = MIN_SCALE * stop_factor
+        r_new = 1.0 if r_new > 1.0 else (floor if r_new < floor else r_new)
+        rdot = (r_new - r) / elapsed
+        b_new = r_new * r_new
         self._b_now = b_new
-        r_new = math.sqrt(b_new)
-        self._rdot = (r_new - r) / elapsed
+        self._rdot = rdot
         self.r = r_new
         self._sigma += 0.5 * (r + r_new) * elapsed
         h = self._h

@@ -49,7 +49,8 @@ acceleration both inwards: the stop from there is monotone inwards). So no posit
 the robot already was is ever commanded.
 
 Modes: FOLLOW (track the DMP, :meth:`Limiter.follow`), APPROACH (a straight, phase-synchronised trajectory to
-a point, at rest there), STOP (the jerk-limited stop; also the fallback when ruckig reports an error), HOLD
+a point, at rest there), LAND (from the moving command to rest on the goal within the bounds the caller
+gives, :meth:`Limiter.land`), STOP (the jerk-limited stop; also the fallback when ruckig reports an error), HOLD
 (at rest, the position repeated).
 
 The ruckig parameter objects, the trajectory used for the wall check and the state lists are allocated once;
@@ -96,6 +97,7 @@ class LimiterMode(str, Enum):
     APPROACH = "approach"
     STOP = "stop"
     HOLD = "hold"
+    LAND = "land"
 
 
 def _input(limits: LimitsConfig, interface: ControlInterface, sync: Synchronization) -> InputParameter:
@@ -138,11 +140,14 @@ class Limiter:
         self._otg_stop = Ruckig(DOF, dt)
         self._otg_brake = Ruckig(DOF, dt)
         self._otg_check = Ruckig(DOF)
+        self._otg_land = Ruckig(DOF, dt)
         self._in_follow = _input(limits, ControlInterface.Position, Synchronization.Time)
         self._in_approach = _input(limits, ControlInterface.Position, Synchronization.Phase)
         self._in_stop = _input(limits, ControlInterface.Velocity, Synchronization.No)
         self._in_brake = _input(limits, ControlInterface.Velocity, Synchronization.No)
         self._in_check = _input(limits, ControlInterface.Velocity, Synchronization.No)
+        self._in_land = _input(limits, ControlInterface.Position, Synchronization.Time)
+        self._out_land = OutputParameter(DOF)
         self._out_approach = OutputParameter(DOF)
         self._out_stop = OutputParameter(DOF)
         self._out_brake = OutputParameter(DOF)
@@ -151,6 +156,9 @@ class Limiter:
         self._x_target = [0.0] * DOF
         self._v_target = [0.0] * DOF
         self._a_target = [0.0] * DOF
+        self._last_xdd = [0.0] * DOF  # the previous cycle's target acceleration (for its jerk)
+        self._jerk = [0.0] * DOF
+        self._followed = False  # the previous cycle was FOLLOW (so _last_xdd is from the same target)
         self._bad_axes = [False] * DOF
         self._level = 0  # index into HORIZONS of the last plan taken
         self.position = [0.0] * DOF
@@ -203,6 +211,26 @@ class Limiter:
         inp.target_acceleration = [0.0] * DOF
         self.mode = LimiterMode.APPROACH
 
+    def land(
+        self, target: Sequence[float], velocity: Sequence[float], acceleration: Sequence[float]
+    ) -> None:
+        """Begin the landing: from the current (moving) state to rest at ``target`` (inside the box), with
+        the per-axis velocity and acceleration bounds given (each at most the configured limit), the
+        configured jerk, time-synchronised; then HOLD. Unlike :meth:`approach` the bounds are the caller's:
+        a landing is no faster and no harsher than the motion it ends."""
+        t = [float(c) for c in target]
+        if len(t) != DOF or not all(math.isfinite(c) for c in t):
+            raise ValueError(f"goal: expected 3 finite numbers, got {target!r}")
+        if not self.inside(t):
+            raise ValueError(f"goal: {t} is outside the workspace box {self._lo}..{self._hi}")
+        inp = self._in_land
+        inp.max_velocity = [min(V, max(float(v), 1e-6)) for V, v in zip(self._V, velocity, strict=True)]
+        inp.max_acceleration = [min(A, max(float(a), 1e-3)) for A, a in zip(self._A, acceleration, strict=True)]
+        inp.target_position = t
+        inp.target_velocity = [0.0] * DOF
+        inp.target_acceleration = [0.0] * DOF
+        self.mode = LimiterMode.LAND
+
     # -- one cycle ---------------------------------------------------------------------------------------
     def follow(self, x: Sequence[float], xd: Sequence[float], xdd: Sequence[float]) -> list[float]:
         """One cycle tracking the DMP state (x, xd, xdd); returns the commanded position.
@@ -211,8 +239,17 @@ class Limiter:
         """
         if self.error is not None:
             return self.step()
+        following = self.mode == LimiterMode.FOLLOW
         self.mode = LimiterMode.FOLLOW
         inp, traj, dt = self._in_follow, self._traj_follow, self.dt
+        for i in range(DOF):  # the target's jerk over the last cycle (0 when it was not followed then)
+            ai = float(xdd[i])
+            ji = (ai - self._last_xdd[i]) / dt if following else 0.0
+            if not math.isfinite(ji):
+                ji = 0.0
+            J = self._J[i]
+            self._jerk[i] = J if ji > J else (-J if ji < -J else ji)
+            self._last_xdd[i] = ai if math.isfinite(ai) else 0.0
         self._load(inp)
         limited = False
         first = max(0, self._level - 1)  # step back down one horizon per cycle, not all at once
@@ -237,6 +274,8 @@ class Limiter:
             return self.position
         if self.mode == LimiterMode.APPROACH:
             otg, inp, out = self._otg_approach, self._in_approach, self._out_approach
+        elif self.mode == LimiterMode.LAND:
+            otg, inp, out = self._otg_land, self._in_land, self._out_land
         else:
             self.mode = LimiterMode.STOP
             otg, inp, out = self._otg_stop, self._in_stop, self._out_stop
@@ -275,9 +314,11 @@ class Limiter:
         h = (horizon_cycles - 1) * self.dt
         inp.minimum_duration = horizon_cycles * self.dt
         for i in range(DOF):
+            ji = self._jerk[i]
             ai = float(xdd[i])
-            vi = float(xd[i]) + ai * h
-            xi = float(x[i]) + (float(xd[i]) + 0.5 * ai * h) * h
+            vi = float(xd[i]) + (ai + 0.5 * ji * h) * h
+            xi = float(x[i]) + (float(xd[i]) + (0.5 * ai + ji * h / 6.0) * h) * h
+            ai += ji * h
             if not with_acceleration:
                 ai = 0.0
             if not (math.isfinite(xi) and math.isfinite(vi) and math.isfinite(ai)):
@@ -346,7 +387,8 @@ class Limiter:
             self.position[:] = p
             self.velocity[:] = v
             self.acceleration[:] = a
-        if result == Result.Finished and self.mode in (LimiterMode.APPROACH, LimiterMode.STOP) and not walled:
+        resting = (LimiterMode.APPROACH, LimiterMode.STOP, LimiterMode.LAND)
+        if result == Result.Finished and self.mode in resting and not walled:
             self._rest()
         self._tighten_walls()
         return walled

@@ -51,6 +51,7 @@ from dmpd.bus.payloads import (
 )
 from dmpd.config import Config
 from dmpd.dmp import Integrator
+from dmpd.dmp.temporal import TemporalCoupling
 from dmpd.generator.limiter import Limiter
 from dmpd.generator.stats import CycleStats
 from dmpd.generator.timing import Clock, RealClock
@@ -68,6 +69,18 @@ REST_VELOCITY = 1e-3
 HANDOVER_PROGRESS = 0.9
 """Phase progress of the running motion at which a queued one takes over (thesis 2.7: before it ends, so the
 arm blends into the next motion instead of stopping at the first goal)."""
+LAND_PROGRESS = 0.9
+"""Phase progress from which the landing may begin."""
+LAND_SPEED = 0.049
+"""The landing begins when the command speed has fallen below this fraction of the play's peak: just after
+the 5 % point of the landing rule (from there the speed never exceeds 5 % of the peak again and the command
+is at rest on the goal within 0.5 s), while the DMP is still braking, not creeping."""
+LAND_SPEED_CAP = 0.048
+"""The landing's per-axis velocity bounds have a Euclidean norm of at most this fraction of the peak."""
+LAND_ACCELERATION = 0.5
+"""m/s^2: the landing brakes at most this hard per axis (or as hard as the command already does)."""
+SCOUT_HORIZON = 4.0
+"""Nominal seconds of look-ahead temporal coupling may compute, in taus (plus 2 s)."""
 
 
 class Mode(str, Enum):
@@ -161,7 +174,10 @@ class GeneratorLoop:
         self.queued: Plan | None = None
         self.robot: RobotState | None = None
         self.tracking_error = 0.0
-        self._landing = False  # SETTLING's last stretch: a ruckig move onto the goal (see _advance)
+        self._landing = False  # the last stretch: a ruckig move onto the goal (see _advance, _land)
+        self.coupling: TemporalCoupling | None = None  # temporal coupling of the running play, if on
+        self._peak_speed = 0.0  # the running play's peak command speed (m/s), for the landing rule
+        self._settle_since = 0  # cycle_index when SETTLING began (or a goal/tau put arrived in it)
         self.bus_goal: np.ndarray | None = None
         self.obstacles = np.zeros((0, 3))
         self.shutdown_requested = False
@@ -280,36 +296,8 @@ class GeneratorLoop:
         mode = self.mode
         if mode == Mode.FAULT:
             return None
-        if mode == Mode.SETTLING and self._landing:
-            integ = self.integ
-            assert integ is not None
-            integ.step(0.0, elapsed)  # the DMP goes on, so that a new goal is followed from its state
-            cmd = lim.step()
-            if lim.at_rest:
-                self._finished(stopped=False)
-                self._set_mode(Mode.IDLE)
-            return cmd
         if mode in (Mode.PLAYING, Mode.SETTLING):
-            integ = self.integ
-            assert integ is not None
-            integ.step(self.tracking_error, elapsed)
-            cmd = lim.follow(integ.x, integ.xd, integ.xdd)
-            self.tracking_error = _norm3(cmd, integ.x)
-            if lim.error is not None:
-                self.publish_event("error", f"limiter: {lim.error}; stopping")
-                self._set_mode(Mode.STOPPING)
-            elif self.queued is not None and integ.progress >= HANDOVER_PROGRESS:
-                queued, self.queued = self.queued, None
-                self._finished(stopped=False)  # handed over, not stopped
-                self._begin(queued)
-            elif mode == Mode.PLAYING and integ.progress >= 1.0:
-                self._set_mode(Mode.SETTLING)
-            elif mode == Mode.SETTLING and self._settled(integ):
-                # The DMP reaches g only asymptotically: the last fraction of a millimetre is a
-                # rest-to-rest ruckig move onto the goal itself, so the arm ends at g, not near it.
-                self._landing = True
-                lim.approach(integ.goal_target)
-            return cmd
+            return self._play_cycle(mode, elapsed)
         cmd = lim.step()
         if mode == Mode.APPROACH and lim.at_rest:
             plan = self.plan
@@ -318,6 +306,108 @@ class GeneratorLoop:
         elif mode == Mode.STOPPING and lim.at_rest:
             self._set_mode(Mode.HOLD)
         return cmd
+
+    def _play_cycle(self, mode: Mode, elapsed: float) -> list[float]:
+        """PLAYING / SETTLING: one DMP step (through temporal coupling when it is on), the limiter, then the
+        hand-over to a queued plan, the landing and the end of the run."""
+        lim, integ = self.limiter, self.integ
+        assert integ is not None
+        if self._landing:
+            self._step_dmp(elapsed, 0.0)  # the DMP goes on, so that a new goal is followed from its state
+            cmd = lim.step()
+        else:
+            x, v, a = self._step_dmp(elapsed, self.tracking_error)
+            cmd = lim.follow(x, v, a)
+            self.tracking_error = _norm3(cmd, x)
+        vel = lim.velocity
+        speed = math.sqrt(vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2])
+        if speed > self._peak_speed:
+            self._peak_speed = speed
+        progress = integ.progress
+        if lim.error is not None:
+            self.publish_event("error", f"limiter: {lim.error}; stopping")
+            self._set_mode(Mode.STOPPING)
+        elif self.queued is not None and progress >= HANDOVER_PROGRESS:
+            queued, self.queued = self.queued, None
+            self._finished(stopped=False)  # handed over, not stopped
+            self._begin(queued)
+        elif self._landing:
+            if lim.at_rest and progress >= 1.0:
+                self._finished(stopped=False)
+                self._set_mode(Mode.IDLE)
+            elif mode == Mode.PLAYING and progress >= 1.0:
+                self._enter_settling()
+            elif mode == Mode.SETTLING:
+                self._check_settle_time()
+        else:
+            if mode == Mode.PLAYING and progress >= 1.0:
+                self._enter_settling()
+            if self.queued is None and (
+                (progress >= LAND_PROGRESS and speed <= LAND_SPEED * self._peak_speed)
+                or (self.mode == Mode.SETTLING and self._settled(integ))
+            ):
+                self._land(integ)
+            elif self.mode == Mode.SETTLING:
+                self._check_settle_time()
+        return cmd
+
+    def _step_dmp(self, elapsed: float, tracking_error: float) -> tuple[Any, Any, Any]:
+        """Advance the DMP by ``elapsed`` real seconds; its (x, dx/dt, d^2x/dt^2) to command.
+
+        With temporal coupling the phase-stopping factor ``1 / (1 + a_e e^2)`` slows the DMP's whole time
+        (phase and transformation system), else only its phase (inside the integrator)."""
+        coupling = self.coupling
+        integ = self.integ
+        assert integ is not None
+        if coupling is None:
+            integ.step(tracking_error, elapsed)
+            return integ.x, integ.xd, integ.xdd
+        coupling.work()
+        a_e = self.config.generator.phase_stop_gain
+        coupling.advance(elapsed, 1.0 / (1.0 + a_e * tracking_error * tracking_error))
+        return coupling.x, coupling.v, coupling.a
+
+    def _enter_settling(self) -> None:
+        self._settle_since = self.cycle_index
+        self._set_mode(Mode.SETTLING)
+
+    def _check_settle_time(self) -> None:
+        """End a run that stays in SETTLING beyond its bound with an error event and a smooth stop."""
+        integ = self.integ
+        assert integ is not None
+        factor = self.config.generator.settle_timeout
+        bound = max(factor * integ.tau, factor)
+        if (self.cycle_index - self._settle_since) * self.dt > bound:
+            goal = integ.goal_target
+            error = _norm3(self.limiter.position, goal)
+            self.publish_event(
+                "error",
+                f"run did not land within {bound:.3g} s of SETTLING ({error * 1e3:.3f} mm from the goal); stopping",
+            )
+            self.stop("did not land")
+
+    def _land(self, integ: Integrator) -> None:
+        """Hand the last stretch to a ruckig move onto the goal itself (the DMP reaches g only
+        asymptotically): from the command's state, per axis about as fast as now or as the direction to the
+        goal needs, the bounds together below ``LAND_SPEED_CAP`` of the peak (so the speed stays under the
+        landing rule's 5 %), braking at most ``LAND_ACCELERATION`` (or as hard as it already does)."""
+        lim = self.limiter
+        goal = integ.goal_target
+        p, v, a = lim.position, lim.velocity, lim.acceleration
+        dist = _norm3(p, goal)
+        speed = _norm3(v, (0.0, 0.0, 0.0))
+        vmax, amax = [0.0] * 3, [0.0] * 3
+        for i in range(3):
+            share = abs(goal[i] - p[i]) / dist if dist > 0.0 else 0.0
+            vmax[i] = max(abs(v[i]), 0.9 * speed * share, 1e-4 * share)
+            amax[i] = max(1.01 * abs(a[i]), LAND_ACCELERATION)
+        norm = _norm3(vmax, (0.0, 0.0, 0.0))
+        cap = LAND_SPEED_CAP * self._peak_speed
+        if norm > cap > 0.0:
+            for i in range(3):
+                vmax[i] *= cap / norm
+        self._landing = True
+        lim.land(goal, vmax, amax)
 
     def _settled(self, integ: Integrator) -> bool:
         lim = self.limiter
@@ -377,13 +467,14 @@ class GeneratorLoop:
                 self.bus_goal = goal
                 if self.mode in (Mode.PLAYING, Mode.SETTLING) and self.integ is not None:
                     self.integ.set_goal(goal)
-                    self._landing = False  # retargeted while landing: follow the DMP again
+                    self._retargeted()
                 elif self.mode == Mode.APPROACH and self.plan is not None:
                     self.plan.goal = goal
             elif name == "tau":
                 tau = parse_tau(key, value)
                 if self.mode in (Mode.PLAYING, Mode.SETTLING) and self.integ is not None:
                     self.integ.set_tau(tau)
+                    self._retargeted()
                 elif self.mode == Mode.APPROACH and self.plan is not None:
                     self.plan.tau = tau
             elif name == "obstacles":
@@ -391,12 +482,22 @@ class GeneratorLoop:
                 self.obstacles = pts
                 if self.integ is not None:
                     self.integ.set_obstacles(pts)
+                    if self.coupling is not None:
+                        self.coupling.restart()
             else:
                 raise ValueError(f"{name}: not an input key of the generator")
         except PayloadError as e:
             self.publish_event("error", str(e), key=e.key, field=e.field, reason=e.reason)
             return False
         return True
+
+    def _retargeted(self) -> None:
+        """A goal or tau put in PLAYING/SETTLING: follow the DMP again (also while landing), look ahead anew,
+        and give SETTLING its full bound again."""
+        self._landing = False
+        self._settle_since = self.cycle_index
+        if self.coupling is not None:
+            self.coupling.restart()
 
     def handle(self, msg: Any) -> None:
         """One message from the daemon (play, stop, ack, shutdown); bad messages are reported, not raised."""
@@ -475,8 +576,23 @@ class GeneratorLoop:
         if self.obstacles.shape[0]:
             integ.set_obstacles(self.obstacles)
         self.integ = integ
+        self.coupling = None
+        if gen.temporal_coupling:
+            scout = Integrator(
+                plan.motion,
+                self.dt,
+                goal_rate=tau / gen.goal_filter,
+                a_e=gen.phase_stop_gain,
+                position_tolerance=gen.settle_tolerance,
+            )
+            lim = self.config.limits
+            self.coupling = TemporalCoupling(
+                integ, scout, lim.velocity, lim.acceleration, lim.jerk, SCOUT_HORIZON * tau + 2.0
+            )
+            self.coupling.begin(0.0 if v0 is None else 1.0)
         self.tracking_error = 0.0
         self._landing = False
+        self._peak_speed = 0.0
         self._set_mode(Mode.PLAYING)
 
     def stop(self, why: str = "stop") -> None:
@@ -535,6 +651,7 @@ class GeneratorLoop:
         old, self.mode = self.mode, mode
         if mode in (Mode.IDLE, Mode.HOLD, Mode.FAULT):
             self.integ = None
+            self.coupling = None
         self.publish_event("info", f"mode {old.value} -> {mode.value}" + (f": {why}" if why else ""))
         self._emit_status()
 
@@ -550,10 +667,20 @@ class GeneratorLoop:
             "x": list(self.limiter.position),
             "goal": integ.goal_target.tolist() if integ is not None else None,
             "tau": integ.tau if integ is not None else None,
+            **self._time_scaling(),
             "link": not self.backend.link_lost and self.mode != Mode.FAULT,
             "fault": self.fault,
             "stats": self._summary,
         }
+
+    def _time_scaling(self) -> dict[str, float | None]:
+        """``time_scale`` r in (0, 1] (the DMP's time runs at r times the requested rate; 1 without temporal
+        coupling) and ``tau_eff`` = tau / r, s; both None when no DMP runs."""
+        integ, coupling = self.integ, self.coupling
+        if integ is None or self.mode not in (Mode.PLAYING, Mode.SETTLING):
+            return {"time_scale": None, "tau_eff": None}
+        r = coupling.time_scale if coupling is not None else 1.0
+        return {"time_scale": r, "tau_eff": integ.tau / r}
 
     def _emit_status(self) -> None:
         self._emit(self.status())
@@ -592,6 +719,7 @@ class GeneratorLoop:
             "v": list(lim.velocity),
             "goal": integ.goal_target.tolist() if integ is not None else None,
             "tau": integ.tau if integ is not None else None,
+            **self._time_scaling(),
             "limited": lim.limited,
             "pose": robot.feedback_pose.tolist() if robot is not None else None,
             "t": self.clock.now_ns() / 1e9,
