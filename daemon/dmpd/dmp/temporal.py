@@ -209,7 +209,7 @@ class TemporalCoupling:
         self._jerk_min = RDDOT_JERK_SHARE * min(float(c) for c in jerk)
         self._h = integ.dt
         self._H = SCOUT_STRIDE * self._h
-        cap = int(math.ceil(horizon / self._H)) + 2
+        cap = math.ceil(horizon / self._H) + 2
         self._d1 = np.zeros((cap, 3))
         self._d2 = np.zeros((cap, 3))
         self._n = 0  # scout points recorded
@@ -292,7 +292,14 @@ class TemporalCoupling:
     def _profile(self) -> None:
         n = self._n
         b, slope = max_time_scaling(
-            self._d1[:n], self._d2[:n], self._H, self._V, self._A, self._J, not self._scout_done, self._b_start
+            self._d1[:n],
+            self._d2[:n],
+            self._H,
+            self._V,
+            self._A,
+            self._J,
+            not self._scout_done,
+            self._b_start,
         )
         self._b_start = 1.0  # a later profile of the same look-ahead starts behind the play: no forward pass
         self._b, self._slope = b, slope
@@ -339,10 +346,10 @@ class TemporalCoupling:
                 if cap * cap < b_target:
                     b_target = cap * cap
         b_target *= stop_factor * stop_factor
-        # The online forward pass: r moves towards sqrt(b_target) with rdot = db/dsigma / 2 within the slope
-        # bound (the tangential acceleration), ``rdot x''`` changing the acceleration b x'' by at most
-        # RAMP_JERK_SHARE J, rddot within RDDOT_JERK_SHARE J / |x'| (the jerk term x' rddot), and rdot braked to
-        # 0 on arrival (rdot^2 <= 2 rddot_max |r_target - r|), so r has no kink and the command no jerk step.
+        # The online forward pass: r moves towards sqrt(b_target) with rdot = db/dsigma / 2 within the
+        # slope bound (the tangential acceleration), db/dt x'' (the change of the acceleration b x'') within
+        # RAMP_JERK_SHARE J, rddot within RDDOT_JERK_SHARE J / |x'| (the jerk term x' rddot), and rdot braked
+        # to 0 on arrival (rdot^2 <= 2 rddot_max |r_target - r|): r has no kink, the command no jerk step.
         r = self.r
         r_target = math.sqrt(b_target)
         rdot_max = 0.5 * slope
@@ -355,10 +362,7 @@ class TemporalCoupling:
         gap = r_target - r
         arrive = math.sqrt(2.0 * rddot_max * abs(gap))
         rdot = gap / elapsed
-        if gap >= 0.0:
-            rdot = min(rdot, rdot_max, arrive)
-        else:
-            rdot = max(rdot, -2.0 * rdot_max, -arrive)
+        rdot = min(rdot, rdot_max, arrive) if gap >= 0.0 else max(rdot, -2.0 * rdot_max, -arrive)
         lo, hi = self._rdot - rddot_max * elapsed, self._rdot + rddot_max * elapsed
         rdot = lo if rdot < lo else (hi if rdot > hi else rdot)
         r_new = r + rdot * elapsed

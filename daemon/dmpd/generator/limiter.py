@@ -50,8 +50,8 @@ the robot already was is ever commanded.
 
 Modes: FOLLOW (track the DMP, :meth:`Limiter.follow`), APPROACH (a straight, phase-synchronised trajectory to
 a point, at rest there), LAND (from the moving command to rest on the goal within the bounds the caller
-gives, :meth:`Limiter.land`), STOP (the jerk-limited stop; also the fallback when ruckig reports an error), HOLD
-(at rest, the position repeated).
+gives, :meth:`Limiter.land`), STOP (the jerk-limited stop; also the fallback when ruckig reports an error),
+HOLD (at rest, the position repeated).
 
 The ruckig parameter objects, the trajectory used for the wall check and the state lists are allocated once;
 a cycle creates only the short lists the ruckig binding returns and Python floats.
@@ -211,9 +211,7 @@ class Limiter:
         inp.target_acceleration = [0.0] * DOF
         self.mode = LimiterMode.APPROACH
 
-    def land(
-        self, target: Sequence[float], velocity: Sequence[float], acceleration: Sequence[float]
-    ) -> None:
+    def land(self, target: Sequence[float], velocity: Sequence[float], acceleration: Sequence[float]) -> None:
         """Begin the landing: from the current (moving) state to rest at ``target`` (inside the box), with
         the per-axis velocity and acceleration bounds given (each at most the configured limit), the
         configured jerk, time-synchronised; then HOLD. Unlike :meth:`approach` the bounds are the caller's:
@@ -225,7 +223,9 @@ class Limiter:
             raise ValueError(f"goal: {t} is outside the workspace box {self._lo}..{self._hi}")
         inp = self._in_land
         inp.max_velocity = [min(V, max(float(v), 1e-6)) for V, v in zip(self._V, velocity, strict=True)]
-        inp.max_acceleration = [min(A, max(float(a), 1e-3)) for A, a in zip(self._A, acceleration, strict=True)]
+        inp.max_acceleration = [
+            min(A, max(float(a), 1e-3)) for A, a in zip(self._A, acceleration, strict=True)
+        ]
         inp.target_position = t
         inp.target_velocity = [0.0] * DOF
         inp.target_acceleration = [0.0] * DOF

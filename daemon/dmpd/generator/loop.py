@@ -382,7 +382,8 @@ class GeneratorLoop:
             error = _norm3(self.limiter.position, goal)
             self.publish_event(
                 "error",
-                f"run did not land within {bound:.3g} s of SETTLING ({error * 1e3:.3f} mm from the goal); stopping",
+                f"run did not land within {bound:.3g} s of SETTLING ({error * 1e3:.3f} mm from the goal); "
+                "stopping",
             )
             self.stop("did not land")
 
