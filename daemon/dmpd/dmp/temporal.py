@@ -54,6 +54,8 @@ from numpy.typing import NDArray
 
 from dmpd.dmp.integrator import Integrator
 
+NOMINAL_STEPS = 100
+"""A motion is integrated in at least this many nominal steps (see `nominal_step`)."""
 SCOUT_STRIDE = 4
 """Nominal cycles per step of the scout (the reproduction ahead): coarse, it only shapes the speed."""
 SCOUT_STEPS = 4
@@ -77,6 +79,12 @@ SMOOTH = 5
 kinks."""
 MIN_SCALE = 1e-3
 """r never goes below this outside a phase stop (a profile b = 0 only marks the end of the known path)."""
+
+
+def nominal_step(dt: float, tau: float) -> float:
+    """The integrator's step in nominal time: the control cycle, or ``tau / NOMINAL_STEPS`` for a short
+    motion (down to dt / 8), so that the interpolation and the look-ahead resolve it."""
+    return min(dt, max(dt / 8.0, tau / NOMINAL_STEPS))
 
 
 def max_time_scaling(

@@ -51,7 +51,7 @@ from dmpd.bus.payloads import (
 )
 from dmpd.config import Config
 from dmpd.dmp import Integrator
-from dmpd.dmp.temporal import TemporalCoupling
+from dmpd.dmp.temporal import TemporalCoupling, nominal_step
 from dmpd.generator.limiter import Limiter
 from dmpd.generator.stats import CycleStats
 from dmpd.generator.timing import Clock, RealClock
@@ -77,6 +77,9 @@ the 5 % point of the landing rule (from there the speed never exceeds 5 % of the
 is at rest on the goal within 0.5 s), while the DMP is still braking, not creeping."""
 LAND_SPEED_CAP = 0.048
 """The landing's per-axis velocity bounds have a Euclidean norm of at most this fraction of the peak."""
+LAND_REACH = 0.4
+"""s: a slow command (below LAND_SPEED) this close to the goal in time at the landing's speed lands even
+before LAND_PROGRESS (a time-scaled DMP may be slow well before its phase ends)."""
 LAND_ACCELERATION = 0.5
 """m/s^2: the landing brakes at most this hard per axis (or as hard as the command already does)."""
 SCOUT_HORIZON = 4.0
@@ -342,8 +345,10 @@ class GeneratorLoop:
         else:
             if mode == Mode.PLAYING and progress >= 1.0:
                 self._enter_settling()
+            slow = speed <= LAND_SPEED * self._peak_speed
+            near = _norm3(lim.position, integ.goal_target) <= LAND_REACH * LAND_SPEED_CAP * self._peak_speed
             if self.queued is None and (
-                (progress >= LAND_PROGRESS and speed <= LAND_SPEED * self._peak_speed)
+                (slow and (progress >= LAND_PROGRESS or near))
                 or (self.mode == Mode.SETTLING and self._settled(integ))
             ):
                 self._land(integ)
@@ -566,9 +571,11 @@ class GeneratorLoop:
     def _start_integrator(self, plan: Plan, x0: list[float], v0: list[float] | None) -> None:
         gen = self.config.generator
         tau = plan.tau if plan.tau is not None else float(plan.motion.tau)
+        # with temporal coupling the DMP is stepped in its own (nominal) time, finely enough for a short tau
+        step = nominal_step(self.dt, tau) if gen.temporal_coupling else self.dt
         integ = Integrator(
             plan.motion,
-            self.dt,
+            step,
             goal_rate=tau / gen.goal_filter,
             a_e=gen.phase_stop_gain,
             position_tolerance=gen.settle_tolerance,
@@ -581,7 +588,7 @@ class GeneratorLoop:
         if gen.temporal_coupling:
             scout = Integrator(
                 plan.motion,
-                self.dt,
+                step,
                 goal_rate=tau / gen.goal_filter,
                 a_e=gen.phase_stop_gain,
                 position_tolerance=gen.settle_tolerance,

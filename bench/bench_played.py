@@ -1,0 +1,263 @@
+"""Played vs taught: does the arm play the path that was taught, within the limits, and how fast?
+
+Each case is a demonstration rendered with the project's renderer (``dmpd.vision.render``: the stereo rig,
+the red ball, 60 Hz with jitter), tracked, reconstructed and learned exactly as ``dmpctl teach`` does, and
+played through the UDP simulated controller (``SimServer``, the MXT protocol over loopback, in a thread) by
+the generator loop on the virtual clock; what is measured is the stream of positions the controller
+received. Cases: a lifted arc whose peak axis speed is 0.8x, 1.2x, 2x and 4x the velocity limit, and two
+small loops taught under the velocity limit whose curvature needs 1.3x and 2.2x the acceleration limit.
+
+Columns (per case, with temporal coupling on, and the baseline with it off in the same process):
+- path: the largest distance of a received position from the motion's own unconstrained reproduction
+  (``dmpd.learn.reproduce`` at 0.5 ms, as a polyline), mm. Goal: <= 1 mm.
+- stalls: times the speed fell below 1 % of the play's peak between the start of motion and the landing.
+- play: seconds from the start of the DMP to the landing point (the command speed below 5 % of its peak).
+- TOPP-RA: the fastest play of the reproduction's path (from rest to its own 5 % point) with the same
+  per-axis velocity and acceleration limits and nowhere faster than taught (path velocity <= 1 in the
+  reproduction's own time), by ``toppra``; play / TOPP-RA has the goal <= 1.05. Beside it the pure
+  time-optimal duration (no taught-speed bound), for reference.
+- limited: the fraction of cycles in which the ruckig limiter changed its target.
+- landing: seconds from the 5 % point to the command at rest within 0.01 mm of the goal (rule: <= 0.5 s,
+  and the speed never above 5 % again: "rises" counts the cycles where it was).
+- v, a, j: the largest per-axis finite differences of the received positions (stride 4 cycles) over the
+  limits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from dmpd import vision
+from dmpd.config import Config, GeneratorConfig, RobotConfig, WorkspaceConfig
+from dmpd.generator import GeneratorLoop, Mode, VirtualClock
+from dmpd.learn import Demonstration, learn, reproduce
+from dmpd.robot import MelfaDriver
+from dmpd.robot.simserver import SimServer
+from dmpd.vision.render import Scene, demo_rig, irregular_times, render_recording
+
+WS = WorkspaceConfig(min=(0.30, -0.22, 0.25), max=(0.47, 0.22, 0.52))
+REST = 0.4  # s of rest before and after each demonstration
+RED = ((170, 100, 60), (10, 255, 255))  # the daemon's default red (hue wrapping through 0)
+
+
+def _arc(s: np.ndarray) -> np.ndarray:
+    p = np.array([0.33, -0.15, 0.30]) + np.outer(s, [0.10, 0.30, 0.05])
+    p[:, 2] += 0.12 * np.sin(np.pi * s)
+    return p
+
+
+def _loop(radius: float):
+    def path(s: np.ndarray) -> np.ndarray:
+        th = 2 * np.pi * s
+        p = np.array([0.38, -0.10, 0.38]) + np.outer(s, [0.0, 0.20, 0.0])
+        p[:, 1] += radius * np.sin(th)
+        p[:, 2] += radius * (1 - np.cos(th))
+        return p
+
+    return path
+
+
+def _timed(shape, peak: float, kind: str):
+    """A path function of time: minimum-jerk timing whose peak axis speed (``kind`` "v") or peak axis
+    acceleration ("a") is ``peak``, with REST s of rest at both ends; returns (path(t), move seconds)."""
+    u = np.linspace(0.0, 1.0, 4001)
+    s = 10 * u**3 - 15 * u**4 + 6 * u**5
+    p = shape(s)
+    d1 = np.gradient(p, u, axis=0)
+    if kind == "v":
+        move = float(np.abs(d1).max() / peak)
+    else:
+        move = float(np.sqrt(np.abs(np.gradient(d1, u, axis=0)).max() / peak))
+
+    def path(t: np.ndarray) -> np.ndarray:
+        tau = np.clip((np.asarray(t, dtype=float) - REST) / move, 0.0, 1.0)
+        return shape(tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2))
+
+    return path, move
+
+
+def _teach(path, move: float, seed: int) -> object:
+    """Render, track, reconstruct and learn (the teach pipeline on a rendered recording)."""
+    rng = np.random.default_rng(seed)
+    times = irregular_times(2 * REST + move, rng, rate=60.0, gaps=())
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = Path(tmp) / "rec"
+        scene = Scene(distractor_centre=None)
+        render_recording(rec, demo_rig(320, 240), path, times, scene, seed=seed, png_compression=1)
+        with vision.open_source(rec) as src:
+            tracker = vision.BallTracker(vision.HsvThresholds(*RED))
+            t, x, _ = vision.track_recording(src, None, tracker)
+    return learn(Demonstration(t, x), f"case{seed}")
+
+
+def _seg_dist(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance of each point from the polyline ``line``."""
+    a = line[:-1]
+    d = line[1:] - a
+    length2 = np.maximum((d * d).sum(axis=1), 1e-30)
+    out = np.empty(len(points))
+    for k, p in enumerate(points):
+        u = np.clip(((p - a) * d).sum(axis=1) / length2, 0.0, 1.0)
+        out[k] = np.sqrt(((a + u[:, None] * d - p) ** 2).sum(axis=1)).min()
+    return out
+
+
+def _play(motion, coupling: bool, server: SimServer) -> dict:
+    cfg = dataclasses.replace(
+        Config(),
+        workspace=WS,
+        robot=RobotConfig(backend="melfa", port=server.port),
+        generator=GeneratorConfig(temporal_coupling=coupling),
+    )
+    driver = MelfaDriver("127.0.0.1", server.port, cycle=cfg.robot.cycle, lost_after=cfg.robot.lost_after)
+    loop = GeneratorLoop(cfg, driver, None, VirtualClock())
+    loop.open()
+    ctl = server.controller
+    assert loop.play({"op": "play", "run_id": "b", "motion": motion.to_dict(), "start": list(motion.x0)})
+    for _ in range(5000):
+        if loop.mode == Mode.PLAYING:
+            break
+        loop.cycle()
+    first = len(ctl.received) - 1
+    limited = cycles = 0
+    while loop.mode in (Mode.PLAYING, Mode.SETTLING) and cycles < 20000:
+        loop.cycle()
+        cycles += 1
+        limited += bool(loop.limiter.limited)
+    for _ in range(30):
+        loop.cycle()
+    loop.finish()
+    received = np.array(ctl.received[first:], dtype=float)
+    return {"p": received, "limited": limited / max(cycles, 1), "mode": loop.mode.value}
+
+
+def _metrics(motion, p: np.ndarray, dt: float, limits) -> dict:
+    roll = reproduce(motion, dt=0.0005, duration=4 * motion.tau)
+    dist = _seg_dist(p, roll.x)
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / dt
+    peak = float(speed.max())
+    k_peak = int(speed.argmax())
+    k5 = k_peak + int(np.nonzero(speed[k_peak:] < 0.05 * peak)[0][0])
+    start = int(np.nonzero(speed > 0.01 * peak)[0][0])
+    slow = speed[start:k5] < 0.01 * peak
+    stalls = int((slow[1:] & ~slow[:-1]).sum())
+    err = np.linalg.norm(p - motion.g, axis=1)
+    rest = np.nonzero((err < 1e-5) & (np.arange(len(p)) > k5))[0]
+    landing = (rest[0] - k5) * dt if len(rest) else float("inf")
+    fd = []
+    for k, lim in ((1, limits.velocity), (2, limits.acceleration), (3, limits.jerk)):
+        d = np.abs(np.diff(p[::4], k, axis=0)).max(axis=0) / (4 * dt) ** k
+        fd.append(float((d / np.asarray(lim)).max()))
+    return {
+        "path_mm": float(dist.max() * 1e3),
+        "stalls": stalls,
+        "play": (k5 + 1) * dt,
+        "landing": landing,
+        "rises": int((speed[k5:] > 0.05 * peak).sum()),
+        "fd": fd,
+        "roll": roll,
+    }
+
+
+def _topp(roll, limits, bound: bool) -> float:
+    """TOPP-RA duration of the reproduction's path from rest to its 5 % point (path velocity <= 1 in the
+    reproduction's own time when ``bound``)."""
+    import toppra
+    import toppra.algorithm
+    import toppra.constraint
+
+    speed = np.linalg.norm(roll.xd, axis=1)
+    k_peak = int(speed.argmax())
+    k5 = k_peak + int(np.nonzero(speed[k_peak:] < 0.05 * speed.max())[0][0])
+    idx = np.arange(0, k5 + 1, 20)
+    ss = roll.t[idx]
+    ways = roll.x[idx]
+    vlim = np.array([[-v, v] for v in limits.velocity])
+    alim = np.array([[-a, a] for a in limits.acceleration])
+    if bound:  # a fourth "joint" q4(s) = s with |dq4/dt| <= 1: the path velocity is the taught one at most
+        ways = np.hstack([ways, ss[:, None]])
+        vlim = np.vstack([vlim, [-1.0, 1.0]])
+        alim = np.vstack([alim, [-1e6, 1e6]])
+    path = toppra.SplineInterpolator(ss, ways)
+    cons = [
+        toppra.constraint.JointVelocityConstraint(vlim),
+        toppra.constraint.JointAccelerationConstraint(alim),
+    ]
+    algo = toppra.algorithm.TOPPRA(cons, path, gridpoints=np.linspace(ss[0], ss[-1], 400))
+    traj = algo.compute_trajectory(0.0, 0.0)
+    return float(traj.duration)
+
+
+CASES = [
+    ("arc, 0.8x V", _arc, 0.8, "v"),
+    ("arc, 1.2x V", _arc, 1.2, "v"),
+    ("arc, 2x V", _arc, 2.0, "v"),
+    ("arc, 4x V", _arc, 4.0, "v"),
+    ("loop r 3 cm, 1.3x A", _loop(0.03), 1.3, "a"),
+    ("loop r 2 cm, 2.2x A", _loop(0.02), 2.2, "a"),
+]
+
+
+def run(quick: bool = False) -> list[dict]:
+    cfg = Config()
+    limits = cfg.limits
+    dt = cfg.robot.cycle
+    rows = []
+    cases = CASES[1:4:2] if quick else CASES
+    for seed, (name, shape, ratio, kind) in enumerate(cases):
+        peak = ratio * (limits.velocity[0] if kind == "v" else limits.acceleration[0])
+        path, move = _timed(shape, peak, kind)
+        motion = _teach(path, move, seed)
+        taught_v = float(np.abs(reproduce(motion, dt=0.001).xd).max() / limits.velocity[0])
+        topp_bound = topp_free = None
+        for coupling in (True, False):
+            with SimServer(port=0, cycle=dt) as server:
+                played = _play(motion, coupling, server)
+            m = _metrics(motion, played["p"], dt, limits)
+            if topp_bound is None:
+                topp_bound = _topp(m["roll"], limits, True)
+                topp_free = _topp(m["roll"], limits, False)
+            rows.append(
+                [
+                    name,
+                    "on" if coupling else "off (phase stopping)",
+                    f"{taught_v:.2f}",
+                    f"{m['path_mm']:.2f}",
+                    m["stalls"],
+                    f"{m['play']:.2f}",
+                    f"{topp_bound:.2f}",
+                    f"{m['play'] / topp_bound:.3f}",
+                    f"{topp_free:.2f}",
+                    f"{played['limited']:.3f}",
+                    f"{m['landing']:.3f}",
+                    m["rises"],
+                    " / ".join(f"{f:.2f}" for f in m["fd"]),
+                ]
+            )
+            print(" | ".join(str(c) for c in rows[-1]), flush=True)
+    return [
+        {
+            "title": "Played vs taught (temporal coupling)",
+            "note": __doc__.split("\n\n", 1)[1].strip(),
+            "columns": [
+                "demonstration",
+                "temporal coupling",
+                "taught peak axis speed / V",
+                "path vs reproduction, max mm",
+                "stalls",
+                "play s",
+                "TOPP-RA (<= taught speed) s",
+                "play / TOPP-RA",
+                "TOPP-RA time-optimal s",
+                "limited",
+                "landing s",
+                "rises",
+                "v / a / j (of limits)",
+            ],
+            "rows": rows,
+        }
+    ]
