@@ -207,6 +207,10 @@ def _status_text(st: dict[str, Any]) -> str:
     ]
     if st.get("progress") is not None:
         lines.append(f"progress  {100 * st['progress']:.0f}%")
+    if st.get("time_scale") is not None:
+        lines.append(
+            f"timing    tau {st['tau']:.2f} s  played at {st['time_scale']:.2f} (tau_eff {st['tau_eff']:.2f} s)"
+        )
     lines += [
         f"position  {_fmt_vec(st.get('x'))}  goal {_fmt_vec(st.get('goal'))}",
         f"robot     {st['robot']['backend']} {st['robot']['host']}:{st['robot']['port']}"

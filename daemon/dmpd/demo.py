@@ -4,8 +4,12 @@
    the melfa backend pointing at it, a temporary motion library and config, as subprocesses;
 2. teach a motion from the recording shipped with the package (tracker -> stereo -> learner -> store);
 3. play it from the demonstration's start (approached first), retargeted halfway by a put on ``dmp/goal``;
-4. print a summary from the state stream: fit error, duration, final error to the new goal, limits kept;
-5. write the plot (demonstration, reproduction, what the arm was commanded) to ``out/demo.png``;
+   then once more FAST_FACTOR times faster than taught, its peak speed beyond the velocity limit: temporal
+   coupling slows the DMP's own time, so the arm plays the reproduction's path within the limits;
+4. print a summary from the state stream: fit error, duration, final error to the new goal, limits kept,
+   the fast play's distance from its reproduction and its time scaling;
+5. write the plots (demonstration, reproduction, what the arm was commanded) to ``out/demo.png`` and
+   ``out/demo_fast.png`` (the fast play's reproduction and played path on top of each other);
 6. shut everything down cleanly, on success, on failure and on Ctrl-C.
 """
 
@@ -33,6 +37,8 @@ START_TIMEOUT = 30.0
 NEW_GOAL = (0.40, 0.05, 0.36)
 RETARGET_AT = 0.4
 """Progress of the motion at which the goal is changed."""
+FAST_FACTOR = 3.0
+"""The second play runs at tau / FAST_FACTOR: about 2x the velocity limit at the taught peak."""
 ACC_WINDOW = 5
 """State samples (about 20 ms apart) over which the acceleration check differentiates the velocity."""
 
@@ -206,6 +212,23 @@ def run(out_dir: Path, keep: Path | None = None) -> dict[str, Any]:
         if retarget["sent"] is None:
             raise DemoError("the motion ended before the retarget point")
 
+        fast_tau = float(motion.tau) / FAST_FACTOR
+        fast_states: list[dict[str, Any]] = []
+        # to the taught goal (the goal put above would otherwise be this play's default goal too)
+        fast_reply, _ = client.play_and_follow(
+            "demo",
+            on_state=fast_states.append,
+            start=motion.x0.tolist(),
+            goal=motion.g.tolist(),
+            tau=fast_tau,
+        )
+        fast = _fast_summary(motion, fast_tau, fast_states, fast_reply["run_id"], limits)
+        print(
+            f"   then at tau {fast_tau:.2f} s (taught peak {fast['taught_peak_over_limit']:.1f}x the "
+            f"velocity limit): time scale down to {fast['min_time_scale']:.2f}, path within "
+            f"{fast['path_vs_reproduction_mm']:.2f} mm of its reproduction"
+        )
+
         run = [s for s in states if s.get("run_id") == run_id]
         playing = [s for s in run if s["mode"] in ("PLAYING", "SETTLING")]
         t = np.array([s["t"] for s in run])
@@ -233,6 +256,7 @@ def run(out_dir: Path, keep: Path | None = None) -> dict[str, Any]:
             "acceleration_within_limits": bool(np.all(max_a <= np.array(limits.acceleration) * (1 + 1e-6))),
             "inside_workspace": inside,
             "state_samples": len(run),
+            "fast": {k: v for k, v in fast.items() if not k.startswith("_")},
         }
 
         print("4. summary (from the dmp/state stream)")
@@ -263,10 +287,88 @@ def run(out_dir: Path, keep: Path | None = None) -> dict[str, Any]:
             title=f"dmpd demo: '{motion.name}' taught from the shipped recording, retargeted at "
             f"{100 * RETARGET_AT:.0f}% to {list(NEW_GOAL)}",
         )
+        fast_png = _plot_fast(out_dir / "demo_fast.png", fast, limits)
         (out_dir / "demo_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        print(f"5. wrote {png} and {out_dir / 'demo_summary.json'}")
+        print(f"5. wrote {png}, {fast_png} and {out_dir / 'demo_summary.json'}")
         print("6. shutting down (dmpd stops the arm smoothly and ends the MXT session) ...")
     return summary
+
+
+def _distance_to_path(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance of each point from the polyline ``line``."""
+    a, d = line[:-1], np.diff(line, axis=0)
+    length2 = np.maximum((d * d).sum(axis=1), 1e-30)
+    out = np.empty(len(points))
+    for k, p in enumerate(points):
+        u = np.clip(((p - a) * d).sum(axis=1) / length2, 0.0, 1.0)
+        out[k] = np.sqrt(((a + u[:, None] * d - p) ** 2).sum(axis=1)).min()
+    return out
+
+
+def _fast_summary(motion: Any, tau: float, states: list[dict[str, Any]], run_id: str, limits: Any) -> dict:
+    """The fast play against its own unconstrained reproduction (from the dmp/state stream)."""
+    from dmpd.learn import reproduce
+
+    run = [s for s in states if s.get("run_id") == run_id and s["mode"] in ("PLAYING", "SETTLING")]
+    if not run:
+        raise DemoError("the fast play sent no state")
+    cmd = np.array([s["cmd"] for s in run])
+    roll = reproduce(motion, tau=tau, dt=0.0005, duration=3 * tau)
+    speed = np.linalg.norm([s["v"] for s in run], axis=1)
+    # while moving (the time scale starts from 0 at rest and rises within the jerk budget)
+    scales = [
+        s["time_scale"]
+        for s, v in zip(run, speed, strict=True)
+        if s.get("time_scale") and v > 0.2 * speed.max()
+    ]
+    return {
+        "tau": tau,
+        "taught_peak_over_limit": float(np.abs(roll.xd).max() / max(limits.velocity)),
+        "played_duration_s": float(run[-1]["t"] - run[0]["t"]),
+        "min_time_scale": float(min(scales)) if scales else 1.0,
+        "path_vs_reproduction_mm": float(1000 * _distance_to_path(cmd, roll.x).max()),
+        "_cmd": cmd,
+        "_t": np.array([s["t"] for s in run]) - run[0]["t"],
+        "_roll": roll,
+    }
+
+
+def _plot_fast(path: Path, fast: dict[str, Any], limits: Any) -> Path:
+    """The fast play: its reproduction and the played path on top of each other (3-D and per axis)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    roll, cmd, t = fast["_roll"], fast["_cmd"], fast["_t"]
+    fig = plt.figure(figsize=(12, 6), constrained_layout=True)
+    grid = fig.add_gridspec(3, 2, width_ratios=(1.2, 1))
+    ax3d = fig.add_subplot(grid[:, 0], projection="3d")
+    ax3d.plot(*roll.x.T, lw=3, color="tab:blue", alpha=0.5, label="reproduction (unconstrained, tau)")
+    ax3d.plot(*cmd.T, ls="none", marker=".", ms=3, color="tab:red", label="played (commanded, 50 Hz)")
+    ax3d.set_xlabel("x (m)")
+    ax3d.set_ylabel("y (m)")
+    ax3d.set_zlabel("z (m)")
+    ax3d.legend(loc="upper left")
+    for i, name in enumerate("xyz"):
+        ax = fig.add_subplot(grid[i, 1])
+        ax.plot(roll.t, roll.x[:, i], color="tab:blue", alpha=0.6, label="reproduction at tau")
+        ax.plot(t, cmd[:, i], ls="none", marker=".", ms=3, color="tab:red", label="played (slowed)")
+        ax.set_ylabel(f"{name} (m)")
+        if i == 0:
+            ax.legend(loc="best", fontsize=8)
+    ax.set_xlabel("t (s)")
+    fig.suptitle(
+        f"faster than the limits: tau {fast['tau']:.2f} s, taught peak {fast['taught_peak_over_limit']:.1f}x "
+        f"the velocity limit {max(limits.velocity):g} m/s; played in {fast['played_duration_s']:.2f} s "
+        f"(time scale down to {fast['min_time_scale']:.2f}), path within "
+        f"{fast['path_vs_reproduction_mm']:.2f} mm of the reproduction",
+        fontsize=10,
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _fmt(v: Any) -> str:
@@ -294,6 +396,7 @@ def main(argv: list[str] | None = None) -> int:
         summary["velocity_within_limits"]
         and summary["acceleration_within_limits"]
         and summary["inside_workspace"]
+        and summary["fast"]["path_vs_reproduction_mm"] <= 1.0
     )
     print(f"done in {time.monotonic() - started:.1f} s" + ("" if ok else " (a limit was not respected)"))
     return 0 if ok else 1

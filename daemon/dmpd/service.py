@@ -362,6 +362,8 @@ class Daemon:
             "x": st.get("x"),
             "goal": st.get("goal"),
             "tau": st.get("tau"),
+            "time_scale": st.get("time_scale"),
+            "tau_eff": st.get("tau_eff"),
             "link": st.get("link"),
             "fault": st.get("fault"),
             "generator": {

@@ -681,6 +681,13 @@ class GeneratorLoop:
             "stats": self._summary,
         }
 
+    def _dmp_x(self) -> Any:
+        """The DMP's position being played: with temporal coupling the interpolated point at the played
+        nominal time (the integrator itself is up to one nominal step ahead of it)."""
+        coupling, integ = self.coupling, self.integ
+        assert integ is not None
+        return coupling.x if coupling is not None else integ.x
+
     def _time_scaling(self) -> dict[str, float | None]:
         """``time_scale`` r in (0, 1] (the DMP's time runs at r times the requested rate; 1 without temporal
         coupling) and ``tau_eff`` = tau / r, s; both None when no DMP runs."""
@@ -722,7 +729,7 @@ class GeneratorLoop:
             "run_id": plan.run_id if plan is not None else None,
             "s": integ.s if integ is not None else None,
             "progress": integ.progress if integ is not None else None,
-            "x": integ.x.tolist() if integ is not None else list(lim.position),
+            "x": self._dmp_x().tolist() if integ is not None else list(lim.position),
             "cmd": list(lim.position),
             "v": list(lim.velocity),
             "goal": integ.goal_target.tolist() if integ is not None else None,
