@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -192,6 +193,68 @@ def _topp(roll, limits, bound: bool) -> float:
     return float(traj.duration)
 
 
+def _cost_section(quick: bool) -> dict:
+    """Compute time per cycle (the loop's own measure, I/O excluded) over whole plays of a demonstration at
+    2x the velocity limit, on the in-process simulator and the virtual clock, with temporal coupling on and
+    off in the same process, and the time of temporal coupling's own calls in the cycle (``work``, the
+    amortised look-ahead, and ``advance``, the step), timed around them."""
+    from dmpd.generator import make_backend_for
+
+    t = np.linspace(0.0, 1.0, 300)
+    s = 10 * t**3 - 15 * t**4 + 6 * t**5
+    motion = learn(Demonstration(t * 0.8, _arc(s)), "cost", n_bases=20)
+    rows = []
+    repeats = 2 if quick else 6
+    for coupling in (True, False):
+        gen = GeneratorConfig(temporal_coupling=coupling)
+        cfg = dataclasses.replace(Config(), workspace=WS, generator=gen)
+        compute: list[np.ndarray] = []
+        own: list[int] = []
+        for _ in range(repeats):
+            loop = GeneratorLoop(cfg, make_backend_for(cfg), None, VirtualClock(), keep=4000)
+            loop.open()
+            loop.play({"op": "play", "run_id": "c", "motion": motion.to_dict(), "start": list(motion.x0)})
+            while loop.mode != Mode.PLAYING:
+                loop.cycle()
+            first = loop.stats.cycles
+            c = loop.coupling
+            if c is not None:
+                work, advance = c.work, c.advance
+
+                def timed_work(work=work, own=own) -> None:  # type: ignore[no-untyped-def]
+                    t0 = time.perf_counter_ns()
+                    work()
+                    own.append(time.perf_counter_ns() - t0)
+
+                def timed_advance(elapsed: float, stop_factor: float = 1.0, advance=advance, own=own) -> None:  # type: ignore[no-untyped-def]
+                    t0 = time.perf_counter_ns()
+                    advance(elapsed, stop_factor)
+                    own[-1] += time.perf_counter_ns() - t0
+
+                c.work, c.advance = timed_work, timed_advance  # type: ignore[method-assign]
+            while loop.mode in (Mode.PLAYING, Mode.SETTLING):
+                loop.cycle()
+            compute.append(loop.stats.all_compute[first : loop.stats.cycles])
+        us = np.concatenate(compute) / 1e3
+        p50, p99, pmax = np.percentile(us, [50, 99, 100])
+        mine = np.asarray(own) / 1e3
+        extra = f"{np.percentile(mine, 50):.1f} / {np.percentile(mine, 99):.1f}" if len(mine) else "-"
+        rows.append(["on" if coupling else "off", len(us), f"{p50:.0f}", f"{p99:.0f}", f"{pmax:.0f}", extra])
+    return {
+        "title": "Played vs taught: generator compute per cycle",
+        "note": " ".join(_cost_section.__doc__.split()),
+        "columns": [
+            "temporal coupling",
+            "cycles",
+            "p50 us",
+            "p99 us",
+            "max us",
+            "coupling's calls p50 / p99 us",
+        ],
+        "rows": rows,
+    }
+
+
 CASES = [
     ("arc, 0.8x V", _arc, 0.8, "v"),
     ("arc, 1.2x V", _arc, 1.2, "v"),
@@ -240,6 +303,7 @@ def run(quick: bool = False) -> list[dict]:
             )
             print(" | ".join(str(c) for c in rows[-1]), flush=True)
     return [
+        _cost_section(quick),
         {
             "title": "Played vs taught (temporal coupling)",
             "note": __doc__.split("\n\n", 1)[1].strip(),
@@ -259,5 +323,5 @@ def run(quick: bool = False) -> list[dict]:
                 "v / a / j (of limits)",
             ],
             "rows": rows,
-        }
+        },
     ]
