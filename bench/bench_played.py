@@ -5,7 +5,8 @@ the red ball, 60 Hz with jitter), tracked, reconstructed and learned exactly as 
 played through the UDP simulated controller (``SimServer``, the MXT protocol over loopback, in a thread) by
 the generator loop on the virtual clock; what is measured is the stream of positions the controller
 received. Cases: a lifted arc whose peak axis speed is 0.8x, 1.2x, 2x and 4x the velocity limit, and two
-small loops taught under the velocity limit whose curvature needs 1.3x and 2.2x the acceleration limit.
+small loops whose taught peak acceleration is 1.3x and 2.2x the acceleration limit (at that timing they
+are also 1.3x and 1.8x over the velocity limit).
 
 Columns (per case, with temporal coupling on, and the baseline with it off in the same process):
 - path: the largest distance of a received position from the motion's own unconstrained reproduction
