@@ -11,6 +11,7 @@ so the played path is x(sigma) itself (the same points in the same order), only 
 
     dx/dt     = r x'
     d^2x/dt^2 = r^2 x'' + rdot x',        rdot = dr/dt = (1/2) db/dsigma with b = r^2
+    d^3x/dt^3 = r^3 x''' + 3 r rdot x'' + rddot x'
 
 This is the time scaling of a path (Bobrow; Pham's TOPP), here with the path the DMP's own reproduction.
 The same effective tau_eff(t) acts on phase and transformation system, as in Dahlin and Karayiannidis,
@@ -26,21 +27,23 @@ The profile (:func:`max_time_scaling`), on a grid of nominal time with spacing H
 The first bounds keep the velocity, the centripetal part r^2 x'' of the acceleration and the leading term
 r^3 x''' of the jerk within the limits; the slope bound keeps the tangential part rdot x' within the rest of
 the acceleration (alpha = 1/2: half each). The backward pass ``b_k = min(b_max_k, b_{k+1} + 2 c_k H)``
-(one reverse cumulative minimum, vectorised) brakes in time before a curve, a slow stretch or the end of
+(one reverse cumulative minimum, vectorised) brakes in time before a curve, a fast stretch or the end of
 what is known: while the reproduction ahead is still being computed its last point gets b = 0, so the
-play can always stop where the knowledge ends. The forward pass (speeding up again at most at 2 c) is
-done online, cycle by cycle, from the realised b; it also makes every change of r continuous (a new
-profile after a goal put, a queued play handed over at speed, phase stopping).
+play can always stop where the knowledge ends. The kinks are rounded (window minimum, then window mean:
+never above b), then a forward pass runs from the play's current b.
 
-Per cycle (:meth:`TemporalCoupling.advance`): look b up at the current sigma (linear in the grid), limit
-its change to the slope bound, multiply r by the phase-stopping factor ``1 / (1 + a_e e^2)`` (so a lagging
-arm slows the whole DMP, not only its phase), advance sigma by r dt, step the integrator at its fixed
-nominal cycle until it is at or past sigma, and evaluate x, x', x'' at sigma by quintic Hermite
-interpolation between the last two integrator states (position, velocity and acceleration continuous;
-exact to ~h^6 for the smooth DMP). The reproduction ahead is computed by a second integrator (the
-*scout*) started from the running one's state with a coarse step (``SCOUT_STRIDE`` cycles), a few steps
-per cycle (``SCOUT_STEPS``), the profile recomputed every ``PROFILE_EVERY`` cycles: the expensive part is
-amortised, each cycle's cost is bounded (measured in bench/bench_played.py).
+Per cycle (:meth:`TemporalCoupling.advance`): look b up at the current sigma (linear in the grid), cap it
+by the current velocity (a stale profile), multiply it by the square of the phase-stopping factor
+``1 / (1 + a_e e^2)`` (a lagging arm slows the whole DMP, not only its phase), move r towards sqrt(b) with
+rdot within the slope bound and within ``RAMP_JERK_SHARE`` of J for ``2 r rdot x''``, rddot within
+``RDDOT_JERK_SHARE`` of J for ``rddot x'``, and rdot braked to 0 on arrival (the command gets no jerk
+step); advance sigma by r dt, step the integrator at its fixed nominal step (:func:`nominal_step`) until it
+is at or past sigma, and evaluate x, x', x'' at sigma by quintic Hermite interpolation between the last
+two integrator states (position, velocity and acceleration continuous; ~h^6 for the smooth DMP). The
+reproduction ahead is computed by a second integrator (the *scout*) started from the running one's state
+with a coarse step (``SCOUT_STRIDE`` nominal steps), a few steps per cycle (``SCOUT_STEPS``), the profile
+recomputed every ``PROFILE_EVERY`` cycles: the expensive part is amortised and each cycle's cost bounded
+(measured in bench/bench_played.py).
 
 A requested tau is a lower bound on the duration (r <= 1); ``time_scale`` is r and ``tau_eff`` = tau / r.
 """

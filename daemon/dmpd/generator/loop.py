@@ -6,8 +6,10 @@ Each cycle k has the absolute deadline ``t_k = t_0 + k dt``. The loop sleeps to 
    ``try_recv``; no Python callbacks in this process) and any message from the daemon's pipe, and validates
    them cheaply with :mod:`dmpd.bus.payloads` (a rejected value changes nothing and publishes an error event
    naming the key and the reason on ``events``);
-2. steps the mode's state machine: in PLAYING/SETTLING one DMP step of the elapsed time with the phase
-   stopping error ``e = |x_cmd - x_dmp|`` of the previous cycle, then the limiter;
+2. steps the mode's state machine: in PLAYING/SETTLING the DMP advanced by the elapsed time (with temporal
+   coupling, :mod:`dmpd.dmp.temporal`, its own time by r times that, r in (0, 1] keeping its path within
+   the limits), slowed by the phase stopping error ``e`` of the previous cycle (``self.tracking_error``),
+   then the limiter; near the end the landing (a ruckig move onto the goal, see ``_land``);
 3. sends the limiter's position to the robot (also the hold position in IDLE and HOLD: the controller expects
    a packet every cycle; nothing in FAULT) and reads the reply;
 4. publishes ``state`` every ``round(1 / (state_rate dt))`` cycles and a status to the daemon a few times a
