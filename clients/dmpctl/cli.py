@@ -209,7 +209,8 @@ def _status_text(st: dict[str, Any]) -> str:
         lines.append(f"progress  {100 * st['progress']:.0f}%")
     if st.get("time_scale") is not None:
         lines.append(
-            f"timing    tau {st['tau']:.2f} s  played at {st['time_scale']:.2f} (tau_eff {st['tau_eff']:.2f} s)"
+            f"timing    tau {st['tau']:.2f} s  played at {st['time_scale']:.2f} "
+            f"(tau_eff {st['tau_eff']:.2f} s)"
         )
     lines += [
         f"position  {_fmt_vec(st.get('x'))}  goal {_fmt_vec(st.get('goal'))}",

@@ -77,6 +77,8 @@ RDDOT_JERK_SHARE = 0.1
 """Share of J the online change of rdot may spend on the jerk ``rddot x'``."""
 RAMP_JERK_SHARE = 0.05
 """Share of J the online change of b may spend on the jerk ``db/dt x''`` (a start from rest ramps r up)."""
+RATE_FLOOR = 0.25
+"""The online step's rddot bound uses at least this fraction of the look-ahead's peak |x'|."""
 SMOOTH = 5
 """Half-width (grid points, 0.14 s of nominal time) of the erosion-then-average that rounds the profile's
 kinks."""
@@ -233,6 +235,7 @@ class TemporalCoupling:
         self._b_open = False  # the profile in use ends where the scout stopped (b = 0 there)
         self._since_profile = 0
         self._b_start = 1.0
+        self._d1_floor = 0.0
         self._pending = False  # a restarted scout whose profile is not in use yet
         # the last two integrator states (rows x, x', x'' each) and their nominal times
         self._seg = np.zeros((6, 3))
@@ -314,6 +317,9 @@ class TemporalCoupling:
         )
         self._b_start = 1.0  # a later profile of the same look-ahead starts behind the play: no forward pass
         self._b, self._slope = b, slope
+        # a floor for the online step's rddot: near rest x' is ~0 and would allow any rddot, while a moment
+        # later the motion's own speed applies
+        self._d1_floor = RATE_FLOOR * float(np.abs(self._d1[:n]).max())
         self._b_origin = self._origin
         self._b_open = not self._scout_done
         self._pending = False
@@ -368,7 +374,9 @@ class TemporalCoupling:
             d = abs(float(self.d2[i]))
             if 2.0 * r * d * rdot_max > self._jerk_step[i]:
                 rdot_max = self._jerk_step[i] / (2.0 * r * d)
-        speed = max(abs(float(self.d1[0])), abs(float(self.d1[1])), abs(float(self.d1[2])), 1e-9)
+        speed = max(
+            abs(float(self.d1[0])), abs(float(self.d1[1])), abs(float(self.d1[2])), self._d1_floor, 1e-9
+        )
         rddot_max = self._jerk_min / speed
         gap = r_target - r
         arrive = math.sqrt(2.0 * rddot_max * abs(gap))
