@@ -91,6 +91,13 @@ def _distance_to_path(points: np.ndarray, line: np.ndarray) -> np.ndarray:
     return out
 
 
+def _overshoot(x: np.ndarray, goal: np.ndarray) -> float:
+    """How far a path moves away from its goal again after it first came within 2 mm of it (m)."""
+    d = np.linalg.norm(x - goal, axis=1)
+    near = np.nonzero(d < 2e-3)[0]
+    return float(d[near[0] :].max() - d[near[0]]) if len(near) else float("inf")
+
+
 def check_limits(p: np.ndarray) -> None:
     for stride in (1, STRIDE):
         q, h = p[::stride], stride * DT
@@ -130,8 +137,11 @@ def check_no_stall(p: np.ndarray) -> None:
 def test_a_demonstration_is_played_on_its_path_within_the_limits_and_lands(seed, ratio) -> None:
     motion = learn(_demo(seed, ratio), "fast", n_bases=20)
     assume(motion.tau >= 0.3)  # a hand demonstration, not a 25 ms twitch of the random generator
-    p, _, _ = _play(motion)
     roll = reproduce(motion, dt=0.0005, duration=4 * motion.tau)
+    # A reproduction that overshoots its goal and comes back slows below 5 % at the turn, millimetres away:
+    # no landing can then both stay on the path and meet the rule (docs/generator.md, "The landing").
+    assume(_overshoot(roll.x, motion.g) <= 1e-3)
+    p, _, _ = _play(motion)
     assert _distance_to_path(p, roll.x).max() <= 1e-3
     check_limits(p)
     check_no_stall(p)

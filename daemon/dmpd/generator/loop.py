@@ -396,21 +396,21 @@ class GeneratorLoop:
 
     def _land(self, integ: Integrator) -> None:
         """Hand the last stretch to a ruckig move onto the goal itself (the DMP reaches g only
-        asymptotically): from the command's state, per axis about as fast as now or as the direction to the
-        goal needs, the bounds together below ``LAND_SPEED_CAP`` of the peak (so the speed stays under the
-        landing rule's 5 %), braking at most ``LAND_ACCELERATION`` (or as hard as it already does)."""
+        asymptotically): from the command's state, per axis as fast as it moves now or as the direction to
+        the goal allows at ``LAND_SPEED_CAP`` of the peak, the bounds together below that (so the speed stays
+        under the landing rule's 5 %), braking at most ``LAND_ACCELERATION`` (or as hard as it already
+        does)."""
         lim = self.limiter
         goal = integ.goal_target
         p, v, a = lim.position, lim.velocity, lim.acceleration
         dist = _norm3(p, goal)
-        speed = _norm3(v, (0.0, 0.0, 0.0))
+        cap = LAND_SPEED_CAP * self._peak_speed
         vmax, amax = [0.0] * 3, [0.0] * 3
         for i in range(3):
             share = abs(goal[i] - p[i]) / dist if dist > 0.0 else 0.0
-            vmax[i] = max(abs(v[i]), 0.9 * speed * share, 1e-4 * share)
+            vmax[i] = max(abs(v[i]), cap * share, 1e-4 * share)
             amax[i] = max(1.01 * abs(a[i]), LAND_ACCELERATION)
         norm = _norm3(vmax, (0.0, 0.0, 0.0))
-        cap = LAND_SPEED_CAP * self._peak_speed
         if norm > cap > 0.0:
             for i in range(3):
                 vmax[i] *= cap / norm
