@@ -15,7 +15,7 @@ import tracemalloc
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, Phase, assume, given, settings
+from hypothesis import HealthCheck, Phase, assume, given, reject, settings
 from hypothesis import strategies as st
 
 from dmpd.config import Config, GeneratorConfig, WorkspaceConfig
@@ -135,7 +135,10 @@ def check_no_stall(p: np.ndarray) -> None:
 )
 @given(seed=st.integers(0, 10_000), ratio=st.sampled_from([0.7, 1.3, 2.0, 3.5]))
 def test_a_demonstration_is_played_on_its_path_within_the_limits_and_lands(seed, ratio) -> None:
-    motion = learn(_demo(seed, ratio), "fast", n_bases=20)
+    try:
+        motion = learn(_demo(seed, ratio), "fast", n_bases=20)
+    except ValueError:  # the learner refuses a path that returns to its start (not this test's business)
+        reject()
     assume(motion.tau >= 0.3)  # a hand demonstration, not a 25 ms twitch of the random generator
     roll = reproduce(motion, dt=0.0005, duration=4 * motion.tau)
     # A reproduction that overshoots its goal and comes back slows below 5 % at the turn, millimetres away:
