@@ -108,10 +108,13 @@ def check_limits(p: np.ndarray) -> None:
 
 def check_landing(p: np.ndarray, goal: np.ndarray) -> None:
     """Once the speed fell below 5 % of the peak it never exceeds it again, and the command is at rest
-    within 0.01 mm of the goal no later than 0.5 s after that moment."""
+    within 0.01 mm of the goal no later than 0.5 s after that moment. The moment is the landing's: the
+    first below 5 % after the play last moved at a tenth of its peak (a random path may slow down on the way
+    too, as the taught motion did)."""
     speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / DT
     peak = speed.max()
-    k5 = int(speed.argmax()) + int(np.argmax(speed[speed.argmax() :] < 0.05 * peak))
+    last_fast = int(np.nonzero(speed > 0.1 * peak)[0][-1])
+    k5 = last_fast + int(np.argmax(speed[last_fast:] < 0.05 * peak))
     assert np.all(speed[k5:] <= 0.05 * peak + 2 * Q / DT)
     k_rest = k5 + int(0.5 / DT)
     assert k_rest < len(p)
@@ -132,6 +135,7 @@ def check_no_stall(p: np.ndarray) -> None:
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
     phases=[Phase.explicit, Phase.generate],  # a shrink replays whole plays: minutes for no new insight
+    derandomize=True,  # the same examples in every run (CI); other seeds: --hypothesis-seed (see the docs)
 )
 @given(seed=st.integers(0, 10_000), ratio=st.sampled_from([0.7, 1.3, 2.0, 3.5]))
 def test_a_demonstration_is_played_on_its_path_within_the_limits_and_lands(seed, ratio) -> None:
@@ -142,7 +146,7 @@ def test_a_demonstration_is_played_on_its_path_within_the_limits_and_lands(seed,
     assume(motion.tau >= 0.3)  # a hand demonstration, not a 25 ms twitch of the random generator
     roll = reproduce(motion, dt=0.0005, duration=4 * motion.tau)
     # A reproduction that overshoots its goal and comes back slows below 5 % at the turn, millimetres away:
-    # no landing can then both stay on the path and meet the rule (docs/generator.md, "The landing").
+    # it cannot be played on its path and meet the landing rule (docs/generator.md, "The landing").
     assume(_overshoot(roll.x, motion.g) <= 1e-3)
     p, _, _ = _play(motion)
     assert _distance_to_path(p, roll.x).max() <= 1e-3
