@@ -82,7 +82,6 @@ HORIZONS = ((2, True), (4, True), (8, True), (8, False))
 target to 1 um, 1 cycle lags (ruckig cannot arrive within one cycle once there is any error); the longer
 ones bring a lagging command back to where 2 cycles work again; 8 cycles with a* = 0 is reachable from
 anywhere."""
-JERK_PREDICTION = True
 HORIZON_SLACK = 1.5
 """A plan is taken when ruckig's duration is within this factor of its horizon."""
 FEASIBILITY_MARGIN = 0.999
@@ -245,7 +244,7 @@ class Limiter:
         inp, traj, dt = self._in_follow, self._traj_follow, self.dt
         for i in range(DOF):  # the target's jerk over the last cycle (0 when it was not followed then)
             ai = float(xdd[i])
-            ji = (ai - self._last_xdd[i]) / dt if following and JERK_PREDICTION else 0.0
+            ji = (ai - self._last_xdd[i]) / dt if following else 0.0
             if not math.isfinite(ji):
                 ji = 0.0
             J = self._J[i]
