@@ -314,6 +314,11 @@ def _status_text(st: dict[str, Any]) -> str:
         )
     if ws:
         lines.append(f"workspace {_fmt_vec(ws['min'])} .. {_fmt_vec(ws['max'])}")
+    if st.get("time_scale") is not None:
+        lines.append(
+            f"timing    tau {st['tau']:.2f} s  played at {st['time_scale']:.2f} "
+            f"(tau_eff {st['tau_eff']:.2f} s)"
+        )
     lines += [
         f"robot     {st['robot']['backend']} {st['robot']['host']}:{st['robot']['port']}"
         f"  link {st.get('link')}  cycle {1000 * st['robot']['cycle']:.1f} ms",

@@ -433,6 +433,8 @@ class Daemon:
             "goal": st.get("goal"),
             "pending_goal": st.get("pending_goal"),
             "tau": st.get("tau"),
+            "time_scale": st.get("time_scale"),
+            "tau_eff": st.get("tau_eff"),
             "link": st.get("link"),
             "fault": st.get("fault"),
             "generator": {

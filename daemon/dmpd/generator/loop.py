@@ -6,11 +6,14 @@ Each cycle k has the absolute deadline ``t_k = t_0 + k dt``. The loop sleeps to 
    ``try_recv``; no Python callbacks in this process) and any message from the daemon's pipe, and validates
    them cheaply with :mod:`dmpd.bus.payloads` (a rejected value changes nothing and publishes an error event
    naming the key and the reason on ``events``);
-2. steps the mode's state machine: in PLAYING/SETTLING one DMP step of the elapsed time with the phase
-   stopping error of the previous cycle, then the limiter. The error is the arm's real lag: where the DMP
-   wants the arm against where the controller says it is, with what a healthy controller's filters do to
-   the commands compensated (:mod:`dmpd.generator.feedback`): ``e = |x_dmp - x_cmd + (p_healthy - p_arm)|``,
-   so a healthy arm never slows the phase and a lagging one makes it wait;
+2. steps the mode's state machine: in PLAYING/SETTLING the DMP advanced by the elapsed time (with temporal
+   coupling, :mod:`dmpd.dmp.temporal`, its own time by r times that, r in (0, 1] keeping its path within
+   the limits), slowed by the phase stopping error ``e`` of the previous cycle (``self.tracking_error``),
+   then the limiter; near the end the landing (a ruckig move onto the goal, see ``_land``). The error is the
+   arm's real lag: where the DMP wants the arm against where the controller says it is, with what a healthy
+   controller's filters do to the commands compensated (:mod:`dmpd.generator.feedback`):
+   ``e = |x_dmp - x_cmd + (p_healthy - p_arm)|``, so a healthy arm never slows the phase and a lagging one
+   makes it wait;
 3. sends the limiter's position to the robot (also the hold position in IDLE and HOLD: the controller expects
    a packet every cycle) and reads the reply; the reply is compared with the healthy-arm model, and a
    divergence beyond ``robot.feedback_tolerance`` for ``robot.feedback_time`` is a FAULT naming it;
@@ -59,6 +62,7 @@ from dmpd.bus.payloads import (
 )
 from dmpd.config import Config
 from dmpd.dmp import Integrator
+from dmpd.dmp.temporal import TemporalCoupling, nominal_step
 from dmpd.generator.feedback import FeedbackModel
 from dmpd.generator.limiter import Limiter
 from dmpd.generator.stats import CycleStats
@@ -81,6 +85,21 @@ ARRIVAL_WAIT = 1.0
 HANDOVER_PROGRESS = 0.9
 """Phase progress of the running motion at which a queued one takes over (thesis 2.7: before it ends, so the
 arm blends into the next motion instead of stopping at the first goal)."""
+LAND_PROGRESS = 0.9
+"""Phase progress from which the landing may begin."""
+LAND_SPEED = 0.049
+"""The landing begins when the command speed has fallen below this fraction of the play's peak: just after
+the 5 % point of the landing rule (from there the speed never exceeds 5 % of the peak again and the command
+is at rest on the goal within 0.5 s), while the DMP is still braking, not creeping."""
+LAND_SPEED_CAP = 0.048
+"""The landing's per-axis velocity bounds have a Euclidean norm of at most this fraction of the peak."""
+LAND_REACH = 0.4
+"""s: a slow command (below LAND_SPEED) this close to the goal in time at the landing's speed lands even
+before LAND_PROGRESS (a time-scaled DMP may be slow well before its phase ends)."""
+LAND_ACCELERATION = 0.5
+"""m/s^2: the landing brakes at most this hard per axis (or as hard as the command already does)."""
+SCOUT_HORIZON = 4.0
+"""Nominal seconds of look-ahead temporal coupling may compute, in taus (plus 2 s)."""
 
 
 class Mode(str, Enum):
@@ -185,7 +204,10 @@ class GeneratorLoop:
         self._fb_last = [0.0, 0.0, 0.0]
         self.tracking_error = 0.0
         self._last_plan: Plan | None = None  # the run a mode change is about, once it ended
-        self._landing = False  # SETTLING's last stretch: a ruckig move onto the goal (see _advance)
+        self._landing = False  # the last stretch: a ruckig move onto the goal (see _advance, _land)
+        self.coupling: TemporalCoupling | None = None  # temporal coupling of the running play, if on
+        self._peak_speed = 0.0  # the running play's peak command speed (m/s), for the landing rule
+        self._settle_since = 0  # cycle_index when SETTLING began (or a goal/tau put arrived in it)
         self.bus_goal: np.ndarray | None = None
         self.obstacles = np.zeros((0, 3))
         self.shutdown_requested = False
@@ -340,36 +362,8 @@ class GeneratorLoop:
         mode = self.mode
         if mode == Mode.FAULT:
             return None
-        if mode == Mode.SETTLING and self._landing:
-            integ = self.integ
-            assert integ is not None
-            integ.step(0.0, elapsed)  # the DMP goes on, so that a new goal is followed from its state
-            cmd = lim.step()
-            if lim.at_rest and self._arm_arrived(integ.goal_target):
-                self._finished(stopped=False)
-                self._set_mode(Mode.IDLE)
-            return cmd
         if mode in (Mode.PLAYING, Mode.SETTLING):
-            integ = self.integ
-            assert integ is not None
-            integ.step(self.tracking_error, elapsed)
-            cmd = lim.follow(integ.x, integ.xd, integ.xdd)
-            self.tracking_error = self._tracking_error(cmd, integ.x)
-            if lim.error is not None:
-                self.publish_event("error", f"limiter: {lim.error}; stopping")
-                self._set_mode(Mode.STOPPING)
-            elif self.queued is not None and integ.progress >= HANDOVER_PROGRESS:
-                queued, self.queued = self.queued, None
-                self._finished(stopped=False)  # handed over, not stopped
-                self._begin(queued)
-            elif mode == Mode.PLAYING and integ.progress >= 1.0:
-                self._set_mode(Mode.SETTLING)
-            elif mode == Mode.SETTLING and self._settled(integ):
-                # The DMP reaches g only asymptotically: the last fraction of a millimetre is a
-                # rest-to-rest ruckig move onto the goal itself, so the arm ends at g, not near it.
-                self._landing = True
-                lim.approach(integ.goal_target)
-            return cmd
+            return self._play_cycle(mode, elapsed)
         cmd = lim.step()
         if mode == Mode.APPROACH and lim.at_rest:
             plan = self.plan
@@ -378,6 +372,111 @@ class GeneratorLoop:
         elif mode == Mode.STOPPING and lim.at_rest:
             self._set_mode(Mode.HOLD)
         return cmd
+
+    def _play_cycle(self, mode: Mode, elapsed: float) -> list[float]:
+        """PLAYING / SETTLING: one DMP step (through temporal coupling when it is on), the limiter, then the
+        hand-over to a queued plan, the landing and the end of the run."""
+        lim, integ = self.limiter, self.integ
+        assert integ is not None
+        if self._landing:
+            self._step_dmp(elapsed, 0.0)  # the DMP goes on, so that a new goal is followed from its state
+            cmd = lim.step()
+        else:
+            x, v, a = self._step_dmp(elapsed, self.tracking_error)
+            cmd = lim.follow(x, v, a)
+            self.tracking_error = self._tracking_error(cmd, x)
+        vel = lim.velocity
+        speed = math.sqrt(vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2])
+        if speed > self._peak_speed:
+            self._peak_speed = speed
+        progress = integ.progress
+        if lim.error is not None:
+            self.publish_event("error", f"limiter: {lim.error}; stopping")
+            self._set_mode(Mode.STOPPING)
+        elif self.queued is not None and progress >= HANDOVER_PROGRESS:
+            queued, self.queued = self.queued, None
+            self._finished(stopped=False)  # handed over, not stopped
+            self._begin(queued)
+        elif self._landing:
+            if lim.at_rest and progress >= 1.0 and self._arm_arrived(integ.goal_target):
+                self._finished(stopped=False)
+                self._set_mode(Mode.IDLE)
+            elif mode == Mode.PLAYING and progress >= 1.0:
+                self._enter_settling()
+            elif mode == Mode.SETTLING:
+                self._check_settle_time()
+        else:
+            if mode == Mode.PLAYING and progress >= 1.0:
+                self._enter_settling()
+            slow = speed <= LAND_SPEED * self._peak_speed
+            near = _norm3(lim.position, integ.goal_target) <= LAND_REACH * LAND_SPEED_CAP * self._peak_speed
+            if self.queued is None and (
+                (slow and (progress >= LAND_PROGRESS or near))
+                or (self.mode == Mode.SETTLING and self._settled(integ))
+            ):
+                self._land(integ)
+            elif self.mode == Mode.SETTLING:
+                self._check_settle_time()
+        return cmd
+
+    def _step_dmp(self, elapsed: float, tracking_error: float) -> tuple[Any, Any, Any]:
+        """Advance the DMP by ``elapsed`` real seconds; its (x, dx/dt, d^2x/dt^2) to command.
+
+        With temporal coupling the phase-stopping factor ``1 / (1 + a_e e^2)`` slows the DMP's whole time
+        (phase and transformation system), else only its phase (inside the integrator)."""
+        coupling = self.coupling
+        integ = self.integ
+        assert integ is not None
+        if coupling is None:
+            integ.step(tracking_error, elapsed)
+            return integ.x, integ.xd, integ.xdd
+        coupling.work()
+        a_e = self.config.generator.phase_stop_gain
+        coupling.advance(elapsed, 1.0 / (1.0 + a_e * tracking_error * tracking_error))
+        return coupling.x, coupling.v, coupling.a
+
+    def _enter_settling(self) -> None:
+        self._settle_since = self.cycle_index
+        self._set_mode(Mode.SETTLING)
+
+    def _check_settle_time(self) -> None:
+        """End a run that stays in SETTLING beyond its bound with an error event and a smooth stop."""
+        integ = self.integ
+        assert integ is not None
+        factor = self.config.generator.settle_timeout
+        bound = max(factor * integ.tau, factor)
+        if (self.cycle_index - self._settle_since) * self.dt > bound:
+            goal = integ.goal_target
+            error = _norm3(self.limiter.position, goal)
+            self.publish_event(
+                "error",
+                f"run did not land within {bound:.3g} s of SETTLING ({error * 1e3:.3f} mm from the goal); "
+                "stopping",
+            )
+            self.stop("did not land")
+
+    def _land(self, integ: Integrator) -> None:
+        """Hand the last stretch to a ruckig move onto the goal itself (the DMP reaches g only
+        asymptotically): from the command's state, per axis as fast as it moves now or as the direction to
+        the goal allows at ``LAND_SPEED_CAP`` of the peak, the bounds together below that (so the speed stays
+        under the landing rule's 5 %), braking at most ``LAND_ACCELERATION`` (or as hard as it already
+        does)."""
+        lim = self.limiter
+        goal = integ.goal_target
+        p, v, a = lim.position, lim.velocity, lim.acceleration
+        dist = _norm3(p, goal)
+        cap = LAND_SPEED_CAP * self._peak_speed
+        vmax, amax = [0.0] * 3, [0.0] * 3
+        for i in range(3):
+            share = abs(goal[i] - p[i]) / dist if dist > 0.0 else 0.0
+            vmax[i] = max(abs(v[i]), cap * share, 1e-4 * share)
+            amax[i] = max(1.01 * abs(a[i]), LAND_ACCELERATION)
+        norm = _norm3(vmax, (0.0, 0.0, 0.0))
+        if norm > cap > 0.0:
+            for i in range(3):
+                vmax[i] *= cap / norm
+        self._landing = True
+        lim.land(goal, vmax, amax)
 
     def _settled(self, integ: Integrator) -> bool:
         lim = self.limiter
@@ -561,13 +660,14 @@ class GeneratorLoop:
                 self.bus_goal = goal
                 if self.mode in (Mode.PLAYING, Mode.SETTLING) and self.integ is not None:
                     self.integ.set_goal(goal)
-                    self._landing = False  # retargeted while landing: follow the DMP again
+                    self._retargeted()
                 elif self.mode == Mode.APPROACH and self.plan is not None:
                     self.plan.goal = goal
             elif name == "tau":
                 tau = parse_tau(key, value)
                 if self.mode in (Mode.PLAYING, Mode.SETTLING) and self.integ is not None:
                     self.integ.set_tau(tau)
+                    self._retargeted()
                 elif self.mode == Mode.APPROACH and self.plan is not None:
                     self.plan.tau = tau
                 else:  # a duration belongs to a run: kept for "the next play" it would surprise someone
@@ -581,12 +681,22 @@ class GeneratorLoop:
                 self.obstacles = pts
                 if self.integ is not None:
                     self.integ.set_obstacles(pts)
+                    if self.coupling is not None:
+                        self.coupling.restart()
             else:
                 raise ValueError(f"{name}: not an input key of the generator")
         except PayloadError as e:
             self.publish_event("error", str(e), key=e.key, field=e.field, reason=e.reason)
             return False
         return True
+
+    def _retargeted(self) -> None:
+        """A goal or tau put in PLAYING/SETTLING: follow the DMP again (also while landing), look ahead anew,
+        and give SETTLING its full bound again."""
+        self._landing = False
+        self._settle_since = self.cycle_index
+        if self.coupling is not None:
+            self.coupling.restart()
 
     def handle(self, msg: Any) -> None:
         """One message from the daemon (play, stop, ack, shutdown); bad messages are reported, not raised."""
@@ -654,9 +764,11 @@ class GeneratorLoop:
     def _start_integrator(self, plan: Plan, x0: list[float], v0: list[float] | None) -> None:
         gen = self.config.generator
         tau = plan.tau if plan.tau is not None else float(plan.motion.tau)
+        # with temporal coupling the DMP is stepped in its own (nominal) time, finely enough for a short tau
+        step = nominal_step(self.dt, tau) if gen.temporal_coupling else self.dt
         integ = Integrator(
             plan.motion,
-            self.dt,
+            step,
             goal_rate=tau / gen.goal_filter,
             a_e=gen.phase_stop_gain,
             position_tolerance=gen.settle_tolerance,
@@ -665,8 +777,23 @@ class GeneratorLoop:
         if self.obstacles.shape[0]:
             integ.set_obstacles(self.obstacles)
         self.integ = integ
+        self.coupling = None
+        if gen.temporal_coupling:
+            scout = Integrator(
+                plan.motion,
+                step,
+                goal_rate=tau / gen.goal_filter,
+                a_e=gen.phase_stop_gain,
+                position_tolerance=gen.settle_tolerance,
+            )
+            lim = self.config.limits
+            self.coupling = TemporalCoupling(
+                integ, scout, lim.velocity, lim.acceleration, lim.jerk, SCOUT_HORIZON * tau + 2.0
+            )
+            self.coupling.begin(0.0 if v0 is None else 1.0)
         self.tracking_error = 0.0
         self._landing = False
+        self._peak_speed = 0.0
         self._set_mode(Mode.PLAYING)
 
     def stop(self, why: str = "stop") -> None:
@@ -739,6 +866,7 @@ class GeneratorLoop:
         old, self.mode = self.mode, mode
         if mode in (Mode.IDLE, Mode.HOLD, Mode.FAULT):
             self.integ = None
+            self.coupling = None
         plan = self.plan if self.plan is not None else self._last_plan
         self._last_plan = plan
         context = None  # what the line is about (a mode change only, not per cycle)
@@ -764,6 +892,7 @@ class GeneratorLoop:
             "goal": self._goal_shown(),
             "pending_goal": self.bus_goal.tolist() if self.bus_goal is not None else None,
             "tau": integ.tau if integ is not None else None,
+            **self._time_scaling(),
             "link": not self.backend.link_lost and self.mode != Mode.FAULT,
             "fault": self.fault,
             "arm": self._arm_status(),
@@ -798,6 +927,22 @@ class GeneratorLoop:
             return self.plan.goal.tolist()
         return self.bus_goal.tolist() if self.bus_goal is not None else None
 
+    def _dmp_x(self) -> Any:
+        """The DMP's position being played: with temporal coupling the interpolated point at the played
+        nominal time (the integrator itself is up to one nominal step ahead of it)."""
+        coupling, integ = self.coupling, self.integ
+        assert integ is not None
+        return coupling.x if coupling is not None else integ.x
+
+    def _time_scaling(self) -> dict[str, float | None]:
+        """``time_scale`` r in (0, 1] (the DMP's time runs at r times the requested rate; 1 without temporal
+        coupling) and ``tau_eff`` = tau / r, s; both None when no DMP runs."""
+        integ, coupling = self.integ, self.coupling
+        if integ is None or self.mode not in (Mode.PLAYING, Mode.SETTLING):
+            return {"time_scale": None, "tau_eff": None}
+        r = coupling.time_scale if coupling is not None else 1.0
+        return {"time_scale": r, "tau_eff": integ.tau / r}
+
     def _emit_status(self) -> None:
         self._emit(self.status())
 
@@ -830,11 +975,12 @@ class GeneratorLoop:
             "run_id": plan.run_id if plan is not None else None,
             "s": integ.s if integ is not None else None,
             "progress": integ.progress if integ is not None else None,
-            "x": integ.x.tolist() if integ is not None else list(lim.position),
+            "x": self._dmp_x().tolist() if integ is not None else list(lim.position),
             "cmd": list(lim.position),
             "v": list(lim.velocity),
             "goal": self._goal_shown(),
             "tau": integ.tau if integ is not None else None,
+            **self._time_scaling(),
             "limited": lim.limited,
             "pose": robot.feedback_pose.tolist() if robot is not None else None,
             "joints": robot.joints.tolist() if robot is not None else None,
