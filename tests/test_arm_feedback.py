@@ -37,13 +37,18 @@ def test_a_healthy_arm_matches_the_model_never_slows_the_phase_and_ends_on_the_g
         rig.run_until(lambda: rig.loop.mode == Mode.PLAYING)
         playing = 0
         worst = 0.0
+        slowest = 1.0  # the phase-stopping factor 1 / (1 + a_e e^2): 1 when the arm does not lag
+        a_e = rig.loop.config.generator.phase_stop_gain
         while rig.loop.mode == Mode.PLAYING:
             rig.loop.cycle()
             playing += 1
             worst = max(worst, rig.loop.feedback.divergence)
+            slowest = min(slowest, 1.0 / (1.0 + a_e * rig.loop.tracking_error**2))
         worst = max(worst, *_divergences(rig, lambda: rig.loop.mode == Mode.IDLE))
         assert rig.loop.fault is None
-        assert playing * DT == pytest.approx(motion.tau, rel=0.02)  # the phase did not wait for a healthy arm
+        assert slowest > 0.99  # the phase did not wait for a healthy arm
+        # tau is a lower bound: temporal coupling ramps the DMP's time up from rest (a few % of tau)
+        assert motion.tau * 0.98 <= playing * DT <= motion.tau * 1.05
         assert worst < 0.5e-3  # at up to 0.2 m/s the raw encoders are mm behind; the model explains it
         (finished,) = rig.ops("finished")
         assert not finished["stopped"] and "fault" not in finished
@@ -122,12 +127,9 @@ def test_a_lagging_arm_makes_the_phase_wait_and_the_run_ends_on_the_goal(motion)
     assert_within_limits(rig.received)
 
 
-@pytest.mark.xfail(
-    reason="phase stopping slows the phase only; the transformation system runs on at tau, so the path "
-    "bends (15 mm here) until the DMP scales its whole time with the phase",
-    strict=False,
-)
 def test_a_lagging_arm_keeps_the_path_of_the_reproduction(motion) -> None:
+    # phase stopping slows the DMP's whole time (temporal coupling); slowing the phase alone bent the path
+    # by 15 mm here
     _, _, path = _play_lagging(motion)
     ref = reproduce(motion, x0=START, dt=DT / 10, duration=3 * TAU).x  # the motion's own path, finely
     distance = np.min(np.linalg.norm(path[:, None, :] - ref[None, ::2, :], axis=2), axis=1)

@@ -398,9 +398,11 @@ class GeneratorLoop:
             self._finished(stopped=False)  # handed over, not stopped
             self._begin(queued)
         elif self._landing:
-            if lim.at_rest and progress >= 1.0 and self._arm_arrived(integ.goal_target):
-                self._finished(stopped=False)
-                self._set_mode(Mode.IDLE)
+            if lim.at_rest and progress >= 1.0:
+                # finished once the arm's encoders rest on the goal (else, in a bounded wait, FAULT)
+                if self._arm_arrived(integ.goal_target):
+                    self._finished(stopped=False)
+                    self._set_mode(Mode.IDLE)
             elif mode == Mode.PLAYING and progress >= 1.0:
                 self._enter_settling()
             elif mode == Mode.SETTLING:
