@@ -1,6 +1,6 @@
 """dmpd, the asyncio daemon: Zenoh interface, motion library, teaching, generator supervision, systemd.
 
-Threads and processes (DESIGN.md, "Processes"):
+Threads and processes (docs/ARCHITECTURE.md):
 
 - the event loop owns the Zenoh session's queryables and subscribers (their callbacks run on Zenoh's threads
   and hand each request to the loop with ``call_soon_threadsafe``), the motion library and the supervision of
@@ -8,9 +8,9 @@ Threads and processes (DESIGN.md, "Processes"):
 - a teach (or a recognize) runs in a worker thread: camera or recording -> tracker -> stereo -> learner ->
   store, with progress events on ``<prefix>/events``; the loop stays responsive (the generator, a separate
   process, is not delayed by that thread's hold on the GIL);
-- the generator process (``dmpd.generator.GeneratorProcess``) owns the robot and the hard-timed loop. It is
-  started at boot and restarted (holding, nothing playing) when it dies; its messages arrive on a pipe watched
-  with ``loop.add_reader``.
+- the generator process (``dmpd.generator.GeneratorProcess``) owns the robot and the hard-timed loop; its
+  supervision (start with back-off, restarts, health) is ``dmpd.supervisor``, the teach and recognize jobs
+  are ``dmpd.teaching``; this module is the bus wiring.
 
 Every get is answered: a reply with a JSON object, or ``reply_err`` with ``{"error": message}`` a person can
 act on. A put has no reply, so a rejected put publishes an error event naming the key and the reason. The
@@ -43,13 +43,12 @@ import threading
 import time
 import uuid
 from collections.abc import Awaitable, Callable
-from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import zenoh
 
 import dmpd
-from dmpd import logs
+from dmpd import logs, teaching
 from dmpd.bus import Keys, PayloadError
 from dmpd.bus.payloads import (
     PlayRequest,
@@ -62,81 +61,16 @@ from dmpd.bus.payloads import (
 )
 from dmpd.bus.session import daemon_config, exposure_problem
 from dmpd.config import Config, ConfigError, load_config
+from dmpd.errors import Cancelled, RequestError, in_thread
 from dmpd.notify import Notifier
 from dmpd.store import MotionExists, MotionStore, StoreError, UnknownMotion
+from dmpd.supervisor import GeneratorSupervisor
 
 log = logging.getLogger("dmpd")
-
-T = TypeVar("T")
-
-STOP_BUDGET = 2.0
-"""Seconds from SIGTERM to exit (the issue's requirement)."""
-GENERATOR_SHUTDOWN = 1.2
-"""Of STOP_BUDGET, what the generator gets to stop the arm smoothly and send END."""
-GENERATOR_SILENCE = 2.0
-"""A generator that sent nothing for this long is not healthy (it reports status a few times a second)."""
-RESTART_BACKOFF = (0.2, 0.5, 1.0, 2.0, 5.0)
-"""Delays before successive restarts of a generator that keeps dying or cannot start (a controller that is
-off: dmpd stays up and tries again every 5 s until it answers)."""
-FIRST_START_WAIT = 20.0
-"""Seconds READY=1 waits for the generator's first start (spawn, imports, robot session)."""
-PLAY_ACCEPT_WAIT = 1.0
-ACK_MARGIN = 2.0
-"""Seconds an ack waits for the generator's answer beyond the robot's ``open_timeout``."""
-"""Seconds a play waits for the generator to confirm the run (status) or refuse it before replying."""
-GENERATOR_STABLE = 30.0
-"""A generator that ran this long resets the restart backoff."""
 
 
 RELOADABLE = ("camera", "teach")
 """Config sections a SIGHUP applies while running; the others need a restart (see ``Daemon.reload``)."""
-
-
-class RequestError(ValueError):
-    """A request that cannot be served as asked; the message says what to do instead."""
-
-
-class Cancelled(Exception):
-    """A worker job noticed the daemon is stopping."""
-
-
-DEFAULT_RED = ((170, 100, 60), (10, 255, 255))
-"""HSV bounds (OpenCV units, hue wrapping through 0) for a red ball when the config gives neither thresholds
-nor a sample region (``camera.hsv_lower: null``)."""
-
-
-def shipped_recording() -> Path:
-    """The demonstration recording shipped with the package (``camera.source: demo``)."""
-    from dmpd.vision import demo_recording
-
-    return demo_recording()
-
-
-def _in_thread(fn: Callable[[], T]) -> asyncio.Future[T]:
-    """Run ``fn`` in a daemon thread; unlike the default executor, a stuck job never delays the exit."""
-    loop = asyncio.get_running_loop()
-    fut: asyncio.Future[T] = loop.create_future()
-
-    def settle(ok: bool, value: Any) -> None:
-        if fut.done():
-            return
-        if ok:
-            fut.set_result(value)
-        else:
-            fut.set_exception(value)
-
-    def work() -> None:
-        try:
-            result = fn()
-        except BaseException as e:  # handed to the awaiting coroutine
-            with contextlib.suppress(RuntimeError):  # loop closed: nobody waits any more
-                loop.call_soon_threadsafe(settle, False, e)
-        else:
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(settle, True, result)
-
-    threading.Thread(target=work, daemon=True, name="dmpd-worker").start()
-    return fut
 
 
 def _payload(query: zenoh.Query) -> bytes:
@@ -164,21 +98,15 @@ class Daemon:
         self._teaching: dict[str, Any] | None = None
         self._started = time.monotonic()
         self._status_text = ""
-        # generator supervision
-        self._gp: Any = None
-        self._gp_error: str | None = None
-        self._gp_started_at = 0.0
-        self._gp_last_message = 0.0
-        self._gp_status: dict[str, Any] = {}
-        self._gp_restarts = 0
-        self._gp_failed_starts = 0  # consecutive starts that failed (a controller that does not answer)
-        self._gp_next_try: float | None = None  # monotonic time of the next start, while waiting
-        self._gp_dead = asyncio.Event()
-        self._gp_first_try = asyncio.Event()
-        self._gp_fd: int | None = None
-        self._live_seconds = config.teach.seconds  # of the teach running (one at a time)
-        self._pending_plays: dict[str, asyncio.Future[dict[str, Any]]] = {}
-        self._pending_acks: dict[str, asyncio.Future[dict[str, Any]]] = {}
+        self.generator = GeneratorSupervisor(
+            config,
+            self._stop,
+            self._event,
+            status_changed=lambda: self._set_status(self._idle_status()),
+            set_status=self._set_status,
+            play_key=self.keys.play,
+            ack_key=self.keys.ack,
+        )
         self._supervisor: asyncio.Task[Any] | None = None
         # puts and deletes on motions/<name>, applied one at a time in the order they arrived
         self._library_ops: asyncio.Queue[zenoh.Sample] | None = None
@@ -224,8 +152,8 @@ class Daemon:
                     "listing and playing work, teach, import and delete are refused",
                 )
             self._set_status("starting the generator")
-            supervisor = self._supervisor = self._spawn(self._supervise())
-            await self._first_generator_attempt()
+            supervisor = self._supervisor = self._spawn(self.generator.run())
+            await self.generator.first_attempt()
             self.notifier.notify(READY=1, STATUS=self._status_text)
             log.info(
                 "dmpd %s ready on %s, library %s",
@@ -241,16 +169,14 @@ class Daemon:
             self._cancel_jobs.set()
             supervisor.cancel()
             watchdog.cancel()
-            await self._shutdown_generator()
+            await self.generator.shutdown()
             self._event("info", "daemon", "dmpd stopped")
             return 0
         finally:
             self._cancel_jobs.set()
             for t in list(self._tasks):
                 t.cancel()
-            if self._gp is not None:  # an exception skipped the orderly path
-                with contextlib.suppress(Exception):
-                    self._gp.shutdown(timeout=GENERATOR_SHUTDOWN)
+            self.generator.kill_now()  # when an exception skipped the orderly path
             for d in reversed(declared):
                 with contextlib.suppress(Exception):
                     d.undeclare()
@@ -417,12 +343,13 @@ class Daemon:
 
     # -- gets ----------------------------------------------------------------------------------------------
     async def _on_status(self, query: zenoh.Query) -> dict[str, Any]:
-        st = self._gp_status  # the generator's newest status message (the pipe), never a bus sample
+        gen = self.generator
+        st = gen.status  # the generator's newest status message (the pipe), never a bus sample
         cfg = self.config
         return {
             "version": dmpd.__version__,
             "uptime": round(time.monotonic() - self._started, 3),
-            "mode": st.get("mode", "UNAVAILABLE" if self._gp is None else "STARTING"),
+            "mode": st.get("mode", "UNAVAILABLE" if gen.process is None else "STARTING"),
             "motion": st.get("motion"),
             "run_id": st.get("run_id"),
             "progress": st.get("progress"),
@@ -436,14 +363,12 @@ class Daemon:
             "link": st.get("link"),
             "fault": st.get("fault"),
             "generator": {
-                "healthy": self._generator_healthy(),
-                "pid": self._gp.pid if self._generator_alive() else None,
-                "restarts": self._gp_restarts,
-                "error": self._gp_error,
-                "failed_starts": self._gp_failed_starts,
-                "next_start_in": None
-                if self._gp_next_try is None
-                else round(max(0.0, self._gp_next_try - time.monotonic()), 1),
+                "healthy": gen.healthy(),
+                "pid": gen.process.pid if gen.process is not None and gen.alive() else None,
+                "restarts": gen.restarts,
+                "error": gen.error,
+                "failed_starts": gen.failed_starts,
+                "next_start_in": gen.next_start_in(),
                 "stats": st.get("stats"),
             },
             "robot": {
@@ -489,7 +414,7 @@ class Daemon:
     async def _on_play(self, query: zenoh.Query) -> dict[str, Any]:
         key = self.keys.play
         req: PlayRequest = parse_play(key, decode_json(key, _payload(query)), self.config.workspace)
-        gp = self._require_generator(key)
+        self.generator.require(key)
         # a FAULT is refused by the generator itself (the status here may be a quarter second old)
         try:
             motion = await asyncio.to_thread(self.store.load, req.motion)
@@ -507,23 +432,11 @@ class Daemon:
             "start": start,
             "queue": req.queue,
         }
-        accepted: asyncio.Future[dict[str, Any]] = self._loop.create_future()
-        self._pending_plays[run_id] = accepted
-        goal = plan["goal"] if plan["goal"] is not None else self._gp_status.get("pending_goal")
-        try:
-            gp.play(plan)
-            # the generator answers a refusal at once and reports the new run in its next status
-            confirmed = await asyncio.wait_for(asyncio.shield(accepted), PLAY_ACCEPT_WAIT)
-            if confirmed.get("goal") is not None:  # the goal it really plays to (a goal put while idle)
-                goal = confirmed["goal"]
-        except RequestError:
-            raise
-        except asyncio.TimeoutError:
-            pass  # no word yet: it is playing (a refusal would have come first)
-        except (ValueError, RuntimeError, OSError) as e:
-            raise RequestError(f"{key}: the generator refused the plan ({e})") from None
-        finally:
-            del self._pending_plays[run_id]
+        goal = plan["goal"] if plan["goal"] is not None else self.generator.status.get("pending_goal")
+        # the generator answers a refusal at once and reports the new run in its next status
+        confirmed = await self.generator.play(key, plan)
+        if confirmed is not None and confirmed.fields.get("goal") is not None:
+            goal = confirmed.fields["goal"]  # the goal it really plays to (a goal put while idle)
         tau = req.tau if req.tau is not None else motion.tau
         self._event(
             "info", "play", f"playing {req.motion}", run_id=run_id, motion=req.motion, tau=tau, goal=goal
@@ -538,33 +451,20 @@ class Daemon:
         }
 
     async def _on_stop(self, query: zenoh.Query) -> dict[str, Any]:
-        gp = self._require_generator(self.keys.stop)
-        gp.stop()
-        return {"stopping": True, "mode": self._gp_status.get("mode")}
+        self.generator.require(self.keys.stop).stop()
+        return {"stopping": True, "mode": self.generator.status.get("mode")}
 
     async def _on_ack(self, query: zenoh.Query) -> dict[str, Any]:
         """Acknowledge a fault; the reply is the outcome: the mode after it, or an error with the reason the
         fault remains (the generator asks the robot first, see docs/generator.md)."""
         key = self.keys.ack
-        gp = self._require_generator(key)
-        ack_id = uuid.uuid4().hex[:12]
-        answer: asyncio.Future[dict[str, Any]] = self._loop.create_future()
-        self._pending_acks[ack_id] = answer
-        try:
-            gp.acknowledge(ack_id)
-            outcome = await asyncio.wait_for(
-                asyncio.shield(answer), self.config.robot.open_timeout + ACK_MARGIN
-            )
-        except asyncio.TimeoutError:
-            raise RequestError(f"{key}: the generator did not answer the acknowledgement") from None
-        finally:
-            del self._pending_acks[ack_id]
-        if not outcome.get("ok"):
-            reason = outcome.get("reason")
+        outcome = await self.generator.acknowledge(key, uuid.uuid4().hex[:12])
+        if not outcome.ok:
+            reason = outcome.reason
             self._event("error", "daemon", f"acknowledge: still FAULT ({reason})", fault=reason)
             raise RequestError(f"{key}: still FAULT: {reason}")
-        cleared = outcome.get("cleared")
-        mode = outcome.get("mode")
+        cleared = outcome.cleared
+        mode = outcome.mode
         self._event(
             "info",
             "daemon",
@@ -615,21 +515,23 @@ class Daemon:
             raise RequestError(
                 f"{key}: a motion named {req.name!r} exists; pass overwrite (dmpctl teach --overwrite)"
             )
-        sources = [self._resolve_source(key, one) for one in (req.sources or (req.source,))]
+        sources = [teaching.resolve_source(key, one, self.config) for one in (req.sources or (req.source,))]
         if req.seconds is not None and "live" not in sources:
             raise PayloadError(
                 key,
                 "seconds",
-                f"only a live recording has a length; {_source_text(sources[0])} is a recording "
+                f"only a live recording has a length; {teaching.source_text(sources[0])} is a recording "
                 "(drop --seconds)",
             )
         if sources.count("live") > 1:
             raise PayloadError(key, "source", "one live demonstration per teach; record the others first")
-        what = ", ".join(_source_text(one) for one in sources)
+        what = ", ".join(teaching.source_text(one) for one in sources)
         self._teaching = {"name": req.name, "source": what, "stage": "starting", "progress": 0.0}
         self._set_status(f"teaching {req.name}")
         try:
-            result = await _in_thread(lambda: self._teach_blocking(req, sources))
+            seconds = req.seconds if req.seconds is not None else self.config.teach.seconds
+            job = self._job(seconds)
+            result = await in_thread(lambda: teaching.teach(job, self.store, req, sources))
         except Cancelled:
             raise RequestError(f"{key}: dmpd is stopping; {req.name!r} was not stored") from None
         except (RequestError, StoreError) as e:
@@ -658,68 +560,23 @@ class Daemon:
         data = decode_json(key, raw) if raw.strip() else {}
         if not isinstance(data, dict) or set(data) - {"source"}:
             raise PayloadError(key, "payload", 'expected {"source"?: "camera" or a recording directory}')
-        source = self._resolve_source(key, data.get("source", "camera"))
+        source = teaching.resolve_source(key, data.get("source", "camera"), self.config)
         if self._teaching is not None:
             raise RequestError(
                 f"{key}: the camera is busy teaching {self._teaching['name']!r}; try again after"
             )
         self._teaching = {
             "name": "(recognize)",
-            "source": _source_text(source),
+            "source": teaching.source_text(source),
             "stage": "starting",
             "progress": 0.0,
         }
         try:
-            ranking = await _in_thread(lambda: self._recognize_blocking(key, source))
+            job = self._job(self.config.teach.seconds)
+            ranking = await in_thread(lambda: teaching.recognize(job, self.store, key, source))
         finally:
             self._teaching = None
-        return {"source": _source_text(source), "ranking": ranking}
-
-    def recording_roots(self) -> list[Path]:
-        """Where teach and recognize may read recordings: ``teach.recording_roots``, the shipped demo
-        recording, a directory ``camera.source`` and the live recordings (``teach.recordings``)."""
-        roots = [Path(r).expanduser() for r in self.config.teach.recording_roots]
-        roots += [shipped_recording(), self.config.recordings_path()]
-        if self.config.camera.source not in ("demo", "live"):
-            roots.append(Path(self.config.camera.source).expanduser())
-        return [Path(os.path.realpath(r)) for r in roots]
-
-    def _inside_roots(self, key: str, source: str) -> Path:
-        """``source`` as a real path inside a recording root. Checked before the file system is looked at,
-        so the answer tells nothing about directories elsewhere."""
-        path = Path(source).expanduser()
-        real = Path(os.path.realpath(path)) if path.is_absolute() else None
-        if real is None or not any(real == r or r in real.parents for r in self.recording_roots()):
-            shown = source if len(source) <= 80 else source[:77] + "..."
-            raise RequestError(
-                f"{key}: source {shown!r} is not inside a recording root; recordings are read only from "
-                "teach.recording_roots (and the shipped demo recording); give an absolute path there"
-            )
-        return real
-
-    def _resolve_source(self, key: str, source: Any) -> Path | str | tuple[Path, Path]:
-        """The recording of a request: a directory, a video pair ``LEFT.mp4,RIGHT.mp4`` or ``"live"``. A
-        path outside the recording roots is refused before the file system is looked at."""
-        if not isinstance(source, str) or not source or "\x00" in source:
-            raise PayloadError(key, "source", 'expected "camera" or a recording directory')
-        if "," in source and source != "camera":  # LEFT.mp4,RIGHT.mp4: a video pair, taught directly
-            for part in source.split(","):
-                self._inside_roots(key, part.strip())
-            return _video_pair(key, source)
-        if source == "camera":
-            cam = self.config.camera.source
-            if cam == "live":
-                return "live"
-            source = str(shipped_recording()) if cam == "demo" else cam
-        path = Path(source).expanduser()
-        real = self._inside_roots(key, source)
-        if not real.is_dir():
-            raise RequestError(
-                f"{key}: source {source!r} is not a recording directory on the daemon's machine"
-            )
-        if not (real / "frames.csv").is_file():
-            raise RequestError(f"{key}: source {source!r} has no frames.csv; not a recording directory")
-        return path
+        return {"source": teaching.source_text(source), "ranking": ranking}
 
     # -- puts ----------------------------------------------------------------------------------------------
     def _on_put_to_get_key(self, sample: zenoh.Sample) -> None:
@@ -733,9 +590,9 @@ class Daemon:
 
     def _on_control_put(self, sample: zenoh.Sample) -> None:
         """The generator validates and applies these itself; while it is down, say the put went nowhere."""
-        if not self._generator_alive():
+        if not self.generator.alive():
             key = str(sample.key_expr)
-            why = self._gp_error or "it is starting"
+            why = self.generator.error or "it is starting"
             self._event("error", "bus", f"{key}: not applied, the generator is not running ({why})", key=key)
 
     def _on_motions_sample(self, sample: zenoh.Sample) -> None:
@@ -772,370 +629,33 @@ class Daemon:
             self._event("error", "store", f"{key}: failed: internal error ({type(e).__name__}: {e})", key=key)
 
     # -- teaching (worker thread) --------------------------------------------------------------------------
+    def _job(self, live_seconds: float) -> teaching.Job:
+        return teaching.Job(self.config, self._progress, self._cancel_jobs, live_seconds)
+
     def _progress(self, name: str, stage: str, fraction: float, message: str, **extra: Any) -> None:
         """Called from the worker: publish a progress event; raise Cancelled when the daemon stops."""
         if self._cancel_jobs.is_set():
             raise Cancelled
         frac = min(max(float(fraction), 0.0), 1.0) if math.isfinite(fraction) else 0.0
-        teaching = self._teaching
-        if teaching is not None:
-            teaching.update(stage=stage, progress=round(frac, 4))
+        current = self._teaching
+        if current is not None:
+            current.update(stage=stage, progress=round(frac, 4))
         self._event("info", "teach", message, name=name, stage=stage, progress=round(frac, 4), **extra)
 
-    def _tracker(self, source: Any) -> Any:
-        """The tracker (or the sample region it is built from) for a source, from ``camera.*``: configured
-        thresholds, else a configured sample region, else the ball found automatically in the first frames
-        (round, saturated, moving; ``dmpd.vision.detect``), else the default red thresholds."""
-        from dmpd import vision
+    # -- status and health ---------------------------------------------------------------------------------
+    @property
+    def _gp_status(self) -> dict[str, Any]:
+        """The generator's newest status (kept by the supervisor)."""
+        return self.generator.status
 
-        cam = self.config.camera
-        if cam.hsv_lower is not None and cam.hsv_upper is not None:
-            lo, hi = (tuple(int(v) for v in b) for b in (cam.hsv_lower, cam.hsv_upper))
-            return vision.BallTracker(vision.HsvThresholds(lo, hi))
-        if cam.sample_region is not None:
-            return cam.sample_region
-        if isinstance(source, Path) and source.resolve() == vision.demo_recording().resolve():
-            return vision.DEMO_SAMPLE_REGION
-        try:
-            with vision.open_source(source) as src:
-                found = vision.find_ball(src)
-        except vision.BallNotFoundError as e:
-            log.info("%s; tracking with the default red thresholds", e)
-            return vision.BallTracker(vision.HsvThresholds(*DEFAULT_RED))
-        log.info("ball found automatically at (%.0f, %.0f) px in %s", *found.start, _source_text(source))
-        return found.tracker()
-
-    def _calibration(self, source: Any) -> str | Path | None:
-        """``camera.calibration``, else a recording's own; a video pair's: ``calibration.yaml`` beside it."""
-        if self.config.camera.calibration is not None:
-            return self.config.camera.calibration
-        if isinstance(source, tuple):
-            beside = source[0].parent / "calibration.yaml"
-            if not beside.is_file():
-                raise RequestError(
-                    f"{_source_text(source)}: no calibration (camera.calibration, or {beside})"
-                )
-            return beside
-        return None
-
-    def _track(self, name: str, source: Any, part: tuple[float, float] = (0.0, 0.85)) -> Any:
-        """Source -> tracker -> stereo: one Demonstration in the robot frame. ``part``: the share of the
-        teach's progress this demonstration covers."""
-        from dmpd import learn, vision
-
-        lo, hi = part
-        if source == "live":
-            source = self._record_live(name, self._live_seconds)
-            lo = lo + 0.3 * (hi - lo)
-        try:
-            calibration = self._calibration(source)
-            with vision.open_source(source) as src:
-                t, x, info = vision.track_recording(
-                    src,
-                    calibration,
-                    self._tracker(source),
-                    lambda f: self._progress(name, "track", lo + (hi - lo) * f, f"tracking {100 * f:.0f}%"),
-                )
-        except vision.VisionError as e:
-            raise RequestError(f"{_source_text(source)}: {e}") from None
-        self._progress(name, "track", hi, f"tracked {info.summary()['points']} points of {info.frames} pairs")
-        try:
-            return learn.Demonstration(t, x, source=_source_text(source))
-        except ValueError as e:
-            raise RequestError(
-                f"{_source_text(source)}: the tracked path is not a usable demonstration ({e})"
-            ) from None
-
-    def _record_live(self, name: str, seconds: float) -> Path:
-        """Count down (``teach.countdown`` seconds, in events), then record ``seconds`` of the live cameras
-        into ``teach.recordings``/<name>-<time> (kept, so a motion can be taught again from the same
-        demonstration; the oldest beyond ``teach.keep_recordings`` are deleted after the teach)."""
-        from dmpd import vision
-
-        cam = self.config.camera
-        devices: list[int | str] = [int(d) if d.isdigit() else d for d in (cam.left, cam.right) if d]
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        out = self.config.recordings_path() / f"{name}-{stamp}"
-        try:
-            with vision.CameraSource(
-                devices[:1] if cam.side_by_side else devices,
-                side_by_side=cam.side_by_side,
-                size=(cam.width, cam.height),
-            ) as src:
-                self._countdown(name, seconds)
-                self._progress(
-                    name, "record", 0.0, f"recording {seconds:g} s from cameras {devices} into {out}"
-                )
-                pairs = vision.write_recording(src, out, calibration=cam.calibration, seconds=seconds)
-        except vision.VisionError as e:
-            raise RequestError(f"live cameras: {e}") from None
-        self._progress(name, "record", 0.3, f"recorded {pairs} pairs")
-        return out
-
-    def _countdown(self, name: str, seconds: float) -> None:
-        """``starts in 3 s``, 2, 1, then ``move now``: the demonstrator knows when the recording runs."""
-        n = int(self.config.teach.countdown)
-        for left in range(n, 0, -1):
-            self._progress(name, "countdown", 0.0, f"get ready: recording starts in {left} s", countdown=left)
-            if self._cancel_jobs.wait(1.0):
-                raise Cancelled
-        self._progress(name, "countdown", 0.0, f"move now: recording {seconds:g} s", countdown=0)
-
-    def _prune_recordings(self) -> list[Path]:
-        """Keep the newest ``teach.keep_recordings`` live recordings (the directories dmpd wrote: a
-        frames.csv inside, named <motion>-<YYYYmmdd-HHMMSS>); delete the older ones. Returns the deleted."""
-        import re
-        import shutil
-
-        root = self.config.recordings_path()
-        if not root.is_dir():
-            return []
-        ours = [
-            p
-            for p in root.iterdir()
-            if p.is_dir() and re.fullmatch(r".+-\d{8}-\d{6}", p.name) and (p / "frames.csv").is_file()
-        ]
-        ours.sort(key=lambda p: (p.stat().st_mtime, p.name))
-        keep = self.config.teach.keep_recordings
-        old = ours[: max(0, len(ours) - keep)]
-        for p in old:
-            shutil.rmtree(p, ignore_errors=True)
-        if old:
-            log.info("removed %d old recording(s) from %s (teach.keep_recordings: %d)", len(old), root, keep)
-        return old
-
-    def _teach_blocking(self, req: TeachRequest, sources: list[Any]) -> dict[str, Any]:
-        from dmpd import learn
-        from dmpd.align import align
-
-        self._live_seconds = req.seconds if req.seconds is not None else self.config.teach.seconds
-        what = ", ".join(_source_text(s) for s in sources)
-        self._progress(req.name, "record", 0.0, f"teaching {req.name} from {what}")
-        share = 0.85 / len(sources)
-        try:
-            demos = [
-                self._track(req.name, src, (i * share, (i + 1) * share)) for i, src in enumerate(sources)
-            ]
-        finally:
-            if "live" in sources:
-                self._prune_recordings()
-        samples = sum(len(d.t) for d in demos)
-        self._progress(
-            req.name,
-            "learn",
-            0.9,
-            f"learning {req.name} from {len(demos)} demonstration(s), {samples} samples",
-        )
-        t = self.config.teach
-        try:
-            # several demonstrations: each warped in time onto the first (dmpd.align), then the learner
-            # maps each onto the phase by its own duration; the raw demonstrations are what is stored
-            aligned = align(demos) if len(demos) > 1 else demos
-            motion = learn.learn(
-                aligned, req.name, n_bases=t.n_bases, K=t.K, D=t.D, spacing=t.spacing, source=what
-            )
-        except ValueError as e:
-            raise RequestError(f"{what}: learning failed, nothing stored ({e})") from None
-        self._progress(req.name, "store", 0.97, f"storing {req.name}")
-        self.store.save(motion, demos, overwrite=req.overwrite)
-        return {**_fit_summary(motion, demos[0]), "samples": samples, "demonstrations": len(demos)}
-
-    def _recognize_blocking(self, key: str, source: Path | str) -> list[dict[str, Any]]:
-        from dmpd import learn
-
-        self._live_seconds = self.config.teach.seconds
-        try:
-            demo = self._track("(recognize)", source)
-        finally:
-            if source == "live":
-                self._prune_recordings()
-        motions = [self.store.load(n) for n in self.store.names() if _loads(self.store, n)]
-        if not motions:
-            raise RequestError(f"{key}: the library is empty; teach a motion first")
-        return [{"name": m.name, "distance": m.distance} for m in learn.recognize(demo, motions)]
-
-    # -- generator supervision -----------------------------------------------------------------------------
-    def _require_generator(self, key: str) -> Any:
-        if self._gp is None or not self._generator_alive():
-            why = self._gp_error or "it is starting"
-            raise RequestError(f"{key}: the generator is not running ({why}); see `dmpctl status`")
-        return self._gp
-
-    def _generator_alive(self) -> bool:
-        gp = self._gp
-        return gp is not None and gp.is_alive() and not self._gp_dead.is_set()
-
-    def _generator_healthy(self) -> bool:
-        return self._generator_alive() and time.monotonic() - self._gp_last_message < GENERATOR_SILENCE
-
-    async def _first_generator_attempt(self) -> None:
-        """Wait (a bounded time) until the supervisor's first start succeeded or failed."""
-        with contextlib.suppress(asyncio.TimeoutError):
-            await asyncio.wait_for(self._gp_first_try.wait(), FIRST_START_WAIT)
-
-    async def _supervise(self) -> None:
-        try:
-            from dmpd.generator import GeneratorProcess
-        except ImportError as e:
-            self._gp_error = f"the generator is not part of this build ({e})"
-            self._event("error", "generator", self._gp_error)
-            self._set_status("no generator: teaching and the library work, playing does not")
-            self._gp_first_try.set()
-            return
-        failures = 0
-        while not self._stop.is_set():
-            gp = GeneratorProcess(self.config)
-            self._gp_next_try = None
-            try:
-                await asyncio.to_thread(gp.start)
-            except Exception as e:
-                with contextlib.suppress(Exception):
-                    gp.shutdown(timeout=0.5)
-                self._gp_failed_starts += 1
-                self._gp_error = f"start failed: {e}"
-                self._start_failed(e, RESTART_BACKOFF[min(failures, len(RESTART_BACKOFF) - 1)])
-                self._gp_first_try.set()
-            else:
-                if self._gp_failed_starts:
-                    log.info("the generator started after %d failed starts", self._gp_failed_starts)
-                self._gp_failed_starts = 0
-                self._gp_error = None
-                self._gp_dead.clear()
-                self._gp = gp
-                self._gp_started_at = self._gp_last_message = time.monotonic()
-                self._gp_fd = gp.connection.fileno()
-                self._loop.add_reader(self._gp_fd, self._on_generator_readable)
-                self._set_status(self._idle_status())
-                self._event("info", "generator", "generator running", restarts=self._gp_restarts)
-                self._gp_first_try.set()
-                await self._watch_generator(gp)
-                self._drop_reader()
-                if self._stop.is_set():
-                    return
-                with contextlib.suppress(Exception):
-                    gp.shutdown(timeout=0.5)
-                code = gp.exitcode
-                running = self._gp_status.get("run_id")
-                self._gp = None
-                self._gp_status = {}
-                lost = f" during run {running}" if running else ""
-                self._gp_error = f"died (exit code {code}){lost}"
-                self._event(
-                    "error",
-                    "generator",
-                    f"the generator died (exit code {code}){lost}; restarting it, "
-                    "the arm holds and nothing plays until a new play",
-                    restarts=self._gp_restarts,
-                )
-                self._set_status("generator died; restarting")
-                for fut in [*self._pending_plays.values(), *self._pending_acks.values()]:
-                    if not fut.done():
-                        fut.set_exception(RequestError(f"the generator died (exit code {code})"))
-                if time.monotonic() - self._gp_started_at > GENERATOR_STABLE:
-                    failures = 0
-            delay = RESTART_BACKOFF[min(failures, len(RESTART_BACKOFF) - 1)]
-            failures += 1
-            self._gp_restarts += 1
-            self._gp_next_try = time.monotonic() + delay
-            with contextlib.suppress(asyncio.TimeoutError):
-                await asyncio.wait_for(self._stop.wait(), delay)
-
-    def _start_failed(self, error: Exception, retry_in: float) -> None:
-        """Say that the generator did not start (status, event) and that dmpd tries again: a controller
-        switched on after dmpd is the normal order of a cell's morning, not a reason for dmpd to exit."""
-        robot = self.config.robot
-        where = "the simulator" if robot.backend == "sim" else f"the controller at {robot.host}:{robot.port}"
-        n = self._gp_failed_starts
-        text = f"waiting for {where}: {error}; trying again in {retry_in:g} s (attempt {n})"
-        self._set_status(f"generator down, {text}")
-        # an error the first time; then a warning per attempt (the operator watching events sees it retry)
-        self._event(
-            "error" if n == 1 else "warning",
-            "generator",
-            f"the generator did not start, {text}",
-            restarts=self._gp_restarts,
-            failed_starts=n,
-            retry_in=retry_in,
-        )
-
-    async def _watch_generator(self, gp: Any) -> None:
-        """Return when the generator died (pipe closed or process gone) or the daemon stops."""
-        while not self._stop.is_set() and not self._gp_dead.is_set():
-            if not gp.is_alive():
-                self._gp_dead.set()
-                break
-            with contextlib.suppress(asyncio.TimeoutError):
-                await asyncio.wait_for(self._gp_dead.wait(), 0.25)
-
-    def _drop_reader(self) -> None:
-        if self._gp_fd is not None:
-            with contextlib.suppress(Exception):
-                self._loop.remove_reader(self._gp_fd)
-            self._gp_fd = None
-
-    def _on_generator_readable(self) -> None:
-        gp = self._gp
-        if gp is None:
-            self._drop_reader()
-            return
-        messages = gp.poll()
-        if gp.connection is None:  # the pipe closed: the generator is gone (poll closed our end)
-            self._drop_reader()
-            self._gp_dead.set()
-        if messages:
-            self._gp_last_message = time.monotonic()
-        for m in messages:
-            self._on_generator_message(m)
-
-    def _on_generator_message(self, m: dict[str, Any]) -> None:
-        """Track the generator's status; report ends of runs. (The generator publishes its own events for
-        mode changes, faults and refused plans.)"""
-        op = m.get("op")
-        run_id = m.get("run_id")
-        if op == "status":
-            self._gp_status = m
-            fut = self._pending_plays.get(run_id) if run_id else None
-            if fut is not None and not fut.done():
-                fut.set_result(m)
-            self._set_status(self._idle_status())
-        elif op == "finished":
-            fault = m.get("fault")
-            how = f"ended by FAULT: {fault}" if fault else ("stopped" if m.get("stopped") else "finished")
-            extra = {"fault": fault} if fault else {}
-            self._event(
-                "error" if fault else "info",
-                "generator",
-                f"run {run_id} {how}",
-                run_id=run_id,
-                final_error=m.get("final_error"),
-                stopped=bool(m.get("stopped")),
-                finished=True,
-                **extra,
-            )
-        elif op == "acked":
-            fut = self._pending_acks.get(str(m.get("id")))
-            if fut is not None and not fut.done():
-                fut.set_result(m)
-        elif op == "rejected":
-            fut = self._pending_plays.get(run_id) if run_id else None
-            if fut is not None and not fut.done():
-                reason = str(m.get("reason"))
-                hint = (
-                    f" (after fixing the cause: `dmpctl ack`, a get on {self.keys.ack})"
-                    if "FAULT" in reason
-                    else ""
-                )
-                fut.set_exception(RequestError(f"{self.keys.play}: the generator refused: {reason}{hint}"))
-        elif op == "fault":
-            self._gp_status = {**self._gp_status, "mode": "FAULT", "fault": m.get("reason"), "link": False}
-            self._set_status(self._idle_status())
-        elif op == "ready":
-            self._gp_status.setdefault("mode", "IDLE")
+    @_gp_status.setter
+    def _gp_status(self, value: dict[str, Any]) -> None:
+        self.generator.status = value
 
     def _idle_status(self) -> str:
         if self._teaching is not None:
             return f"teaching {self._teaching['name']}"
-        st = self._gp_status
+        st = self.generator.status
         mode = st.get("mode", "STARTING")
         if mode in ("PLAYING", "APPROACH", "SETTLING") and st.get("motion"):
             p = st.get("progress")
@@ -1144,19 +664,6 @@ class Daemon:
         if mode == "FAULT":
             return f"FAULT: {st.get('fault')}"
         return f"{mode.lower()}; link {'up' if st.get('link', True) else 'lost'}"
-
-    async def _shutdown_generator(self) -> None:
-        gp, self._gp = self._gp, None
-        self._drop_reader()
-        if gp is None:
-            return
-        try:
-            await asyncio.wait_for(
-                asyncio.shield(_in_thread(lambda: gp.shutdown(timeout=GENERATOR_SHUTDOWN))),
-                GENERATOR_SHUTDOWN + 0.3,
-            )
-        except Exception as e:
-            log.warning("generator shutdown: %s", e)
 
     def _unhealthy(self) -> str | None:
         """Why dmpd itself is not healthy, or None. dmpd's own health: the bus session is open, the loop runs
@@ -1168,7 +675,7 @@ class Daemon:
         sup = self._supervisor
         if sup is not None and sup.done() and not sup.cancelled() and sup.exception() is not None:
             return f"generator supervision failed ({sup.exception()!r})"
-        if self._generator_alive() and not self._generator_healthy():
+        if self.generator.alive() and not self.generator.healthy():
             return "generator silent (hung)"
         return None
 
@@ -1190,24 +697,6 @@ class Daemon:
                 withheld = True
 
 
-def _source_text(source: Any) -> str:
-    """A source as the operator wrote it: a directory, ``LEFT,RIGHT`` video files, or live."""
-    if isinstance(source, tuple):
-        return ",".join(str(p) for p in source)
-    return str(source)
-
-
-def _video_pair(key: str, source: str) -> tuple[Path, Path]:
-    """``LEFT.mp4,RIGHT.mp4`` as two existing video files on the daemon's machine."""
-    parts = [Path(p.strip()).expanduser() for p in source.split(",")]
-    if len(parts) != 2 or not all(str(p) for p in parts):
-        raise PayloadError(key, "source", f"{source!r}: a video pair is LEFT.mp4,RIGHT.mp4 (two files)")
-    for p in parts:
-        if not p.is_file():
-            raise RequestError(f"{key}: source {str(p)!r} is not a video file on the daemon's machine")
-    return parts[0], parts[1]
-
-
 def permission_denied(e: PermissionError) -> str:
     """A PermissionError as the operator can act on it: the path, and what the service's sandbox allows."""
     path = e.filename or "(unknown path)"
@@ -1220,19 +709,6 @@ def permission_denied(e: PermissionError) -> str:
 
 def _uid() -> int:
     return os.getuid()
-
-
-def _loads(store: MotionStore, name: str) -> bool:
-    try:
-        store.load(name)
-    except StoreError:
-        return False
-    return True
-
-
-def _fit_summary(motion: Any, demo: Any) -> dict[str, Any]:
-    """What a teach reports: samples, duration, bases and the fit statistics of the learner."""
-    return {"samples": len(demo.t), "duration": motion.tau, "n_bases": motion.n_bases, "fit": motion.fit}
 
 
 def build_parser() -> argparse.ArgumentParser:

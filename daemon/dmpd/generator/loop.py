@@ -59,6 +59,7 @@ from dmpd.bus.payloads import (
 )
 from dmpd.config import Config
 from dmpd.dmp import Integrator
+from dmpd.generator import messages
 from dmpd.generator.feedback import FeedbackModel
 from dmpd.generator.limiter import Limiter
 from dmpd.generator.stats import CycleStats
@@ -590,16 +591,19 @@ class GeneratorLoop:
 
     def handle(self, msg: Any) -> None:
         """One message from the daemon (play, stop, ack, shutdown); bad messages are reported, not raised."""
-        op = msg.get("op") if isinstance(msg, dict) else None
-        if op == "play":
-            self.play(msg)
-        elif op == "stop":
+        try:
+            typed = messages.from_wire(msg)
+        except messages.UnknownMessage:
+            typed = None
+        if isinstance(typed, messages.Play):
+            self.play(typed.to_wire())
+        elif isinstance(typed, messages.Stop):
             self.stop("stop from the daemon")
-        elif op == "ack":
-            self.acknowledge(msg.get("id"))
-        elif op == "shutdown":
+        elif isinstance(typed, messages.Ack):
+            self.acknowledge(typed.id)
+        elif isinstance(typed, messages.Shutdown):
             self.request_shutdown()
-        else:
+        else:  # not a message of the protocol, or one the daemon never sends
             self.publish_event("error", f"plan: unknown message {str(msg)[:80]!r}")
 
     # -- commands ------------------------------------------------------------------------------------------
@@ -801,7 +805,10 @@ class GeneratorLoop:
     def _emit_status(self) -> None:
         self._emit(self.status())
 
-    def _emit(self, msg: dict[str, Any]) -> None:
+    def _emit(self, msg: dict[str, Any] | messages.Message) -> None:
+        """Send one message to the daemon (a typed message, or its wire dict as built in the cycle)."""
+        if isinstance(msg, messages.Message):
+            msg = msg.to_wire()
         if self.on_message is not None:
             self.on_message(msg)
         if self.conn is not None:

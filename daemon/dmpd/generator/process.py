@@ -6,8 +6,8 @@ Zenoh session in client mode to the daemon's first listen endpoint (Zenoh's thre
 priority), then asks for SCHED_FIFO and its CPU for the loop thread alone (with SCHED_RESET_ON_FORK, so no
 thread started later inherits it), opens the robot and runs :class:`dmpd.generator.loop.GeneratorLoop` with
 the real clock. An exception in the loop is a FAULT: a blind jerk-limited stop, END, exit status 1. Messages
-both ways
-are pickled dicts over a multiprocessing Pipe. SIGTERM or SIGINT to the generator, a ``shutdown`` message or
+both ways are the typed messages of :mod:`dmpd.generator.messages`, pickled as plain dicts over a
+multiprocessing Pipe. SIGTERM or SIGINT to the generator, a ``shutdown`` message or
 the daemon's end of the pipe closing: a smooth stop, END to the robot, the Zenoh session closed, exit.
 """
 
@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from dmpd.config import Config
+from dmpd.generator import messages
 from dmpd.robot import Backend, InProcessSim, RobotError, make_backend
 
 log = logging.getLogger("dmpd.generator")
@@ -86,7 +87,7 @@ def run_generator(config: Config, conn: Any, connect: Sequence[str] | None = Non
             reason = f"robot: cannot open the session ({e})"
             log.error(reason)
             if conn is not None:
-                conn.send({"op": "fault", "reason": reason})
+                conn.send(messages.Fault(reason).to_wire())
             return 1
         if shutdown["asked"]:
             loop.request_shutdown()
@@ -154,30 +155,35 @@ class GeneratorProcess:
             except EOFError:
                 proc.join(1.0)
                 raise GeneratorError(f"start: the generator exited (status {proc.exitcode})") from None
-            if msg.get("op") == "ready":
+            try:
+                typed = messages.from_wire(msg)
+            except messages.UnknownMessage as e:
+                self.shutdown()
+                raise GeneratorError(f"start: a message this daemon refuses ({e})") from None
+            if isinstance(typed, messages.Ready):
                 self.ready = msg
                 return
-            if msg.get("op") == "fault":
+            if isinstance(typed, messages.Fault):
                 self.shutdown()
-                raise GeneratorError(f"start: {msg.get('reason')}")
+                raise GeneratorError(f"start: {typed.reason}")
             self._keep(msg)
 
-    def _send(self, msg: dict[str, Any]) -> None:
+    def _send(self, msg: messages.ToGenerator) -> None:
         if self._conn is None or not self.is_alive():
-            raise GeneratorError(f"{msg['op']}: the generator is not running")
-        self._conn.send(msg)
+            raise GeneratorError(f"{msg.op}: the generator is not running")
+        self._conn.send(msg.to_wire())
 
     def play(self, plan: dict[str, Any]) -> None:
-        """Hand a plan to the generator (validated again there; a refusal comes back as ``rejected``)."""
-        self._send({**plan, "op": "play"})
+        """Hand a plan to the generator (validated again there; a refusal comes back as ``Rejected``)."""
+        self._send(messages.Play(plan))
 
     def stop(self) -> None:
-        self._send({"op": "stop"})
+        self._send(messages.Stop())
 
     def acknowledge(self, ack_id: str | None = None) -> None:
-        """Ask for a fault to be cleared; the outcome comes back as ``{"op": "acked", "id": ack_id, "ok",
-        "mode", "cleared" | "reason"}`` once the robot answered (or did not, within robot.open_timeout)."""
-        self._send({"op": "ack", "id": ack_id})
+        """Ask for a fault to be cleared; the outcome comes back as :class:`messages.Acked` with this id once
+        the robot answered (or did not, within robot.open_timeout)."""
+        self._send(messages.Ack(ack_id))
 
     def _keep(self, msg: dict[str, Any]) -> None:
         if msg.get("op") == "status":
@@ -217,7 +223,7 @@ class GeneratorProcess:
             return
         if proc.is_alive() and self._conn is not None:
             with contextlib.suppress(OSError):
-                self._conn.send({"op": "shutdown"})
+                self._conn.send(messages.Shutdown().to_wire())
         proc.join(timeout)
         if proc.is_alive():
             log.warning("generator did not exit within %.1f s: SIGTERM", timeout)

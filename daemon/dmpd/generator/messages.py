@@ -1,0 +1,177 @@
+"""The pipe protocol between the daemon and its generator process, as small typed messages.
+
+Daemon -> generator: :class:`Play`, :class:`Stop`, :class:`Ack`, :class:`Shutdown`.
+Generator -> daemon: :class:`Ready`, :class:`Status`, :class:`Finished`, :class:`Fault`, :class:`Rejected`,
+:class:`Acked`.
+
+On the wire (a ``multiprocessing`` Pipe, pickled) every message is a plain dict with an ``op`` naming its
+kind: plain data only, so the two ends need not share class definitions beyond this module, and a message
+from a newer or older end is refused by :func:`from_wire` with the reason, never half-understood. A play's
+plan and the status stay dicts inside their messages: the plan is validated again by the generator
+(``dmpd.generator.loop.parse_plan``), and the status fields are what the generator reports (see
+``GeneratorLoop.status``), passed through to ``dmpd/status``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+
+class UnknownMessage(ValueError):
+    """A pipe message that is not one of this protocol's (unknown ``op``, missing or extra fields)."""
+
+
+@dataclass(frozen=True)
+class Message:
+    op: ClassVar[str] = ""
+
+    def to_wire(self) -> dict[str, Any]:
+        return {"op": self.op, **{f.name: getattr(self, f.name) for f in dataclasses.fields(self)}}
+
+    @classmethod
+    def _from_fields(cls, data: dict[str, Any]) -> Message:
+        return cls(**data)
+
+
+# -- daemon -> generator -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Play(Message):
+    """Play (or queue) ``plan``: run_id, motion (a motion document), goal, tau, start, queue."""
+
+    op: ClassVar[str] = "play"
+    plan: dict[str, Any] = field(default_factory=dict)
+
+    def to_wire(self) -> dict[str, Any]:
+        return {**self.plan, "op": self.op}
+
+    @classmethod
+    def _from_fields(cls, data: dict[str, Any]) -> Message:
+        return cls(plan=dict(data))
+
+
+@dataclass(frozen=True)
+class Stop(Message):
+    """Bring the arm to rest smoothly (the run ends as stopped)."""
+
+    op: ClassVar[str] = "stop"
+
+
+@dataclass(frozen=True)
+class Ack(Message):
+    """Acknowledge a fault; answered by :class:`Acked` with the same ``id``."""
+
+    op: ClassVar[str] = "ack"
+    id: str | None = None
+
+
+@dataclass(frozen=True)
+class Shutdown(Message):
+    """Stop smoothly, END to the robot, exit."""
+
+    op: ClassVar[str] = "shutdown"
+
+
+# -- generator -> daemon -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Ready(Message):
+    """The robot session is open; ``pose``: where the arm is."""
+
+    op: ClassVar[str] = "ready"
+    pose: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Status(Message):
+    """What the generator reports a few times a second and on every mode change (``fields``: mode, run_id,
+    motion, progress, goal, link, fault, arm, stats, ...; see ``GeneratorLoop.status``)."""
+
+    op: ClassVar[str] = "status"
+    fields: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def run_id(self) -> str | None:
+        return self.fields.get("run_id")
+
+    def to_wire(self) -> dict[str, Any]:
+        return {"op": self.op, **self.fields}
+
+    @classmethod
+    def _from_fields(cls, data: dict[str, Any]) -> Message:
+        return cls(fields=dict(data))
+
+
+@dataclass(frozen=True)
+class Finished(Message):
+    """A run ended: finished, ``stopped`` early, or by ``fault``; ``final_error``: the arm to the goal."""
+
+    op: ClassVar[str] = "finished"
+    run_id: str = ""
+    final_error: float | None = None
+    stopped: bool = False
+    fault: str | None = None
+
+    def to_wire(self) -> dict[str, Any]:
+        out = super().to_wire()
+        if self.fault is None:
+            del out["fault"]
+        return out
+
+
+@dataclass(frozen=True)
+class Fault(Message):
+    """The generator entered FAULT (or could not open the robot) for ``reason``."""
+
+    op: ClassVar[str] = "fault"
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Rejected(Message):
+    """The play ``run_id`` was refused for ``reason``."""
+
+    op: ClassVar[str] = "rejected"
+    run_id: str = ""
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Acked(Message):
+    """The outcome of :class:`Ack` ``id``: ``ok`` with the fault ``cleared`` (None: there was none), or not
+    ok with the ``reason`` the fault remains; ``mode`` after it."""
+
+    op: ClassVar[str] = "acked"
+    id: str | None = None
+    ok: bool = False
+    mode: str = ""
+    cleared: str | None = None
+    reason: str | None = None
+
+    def to_wire(self) -> dict[str, Any]:
+        out = super().to_wire()
+        del out["reason" if self.ok else "cleared"]
+        return out
+
+
+ToGenerator = Play | Stop | Ack | Shutdown
+FromGenerator = Ready | Status | Finished | Fault | Rejected | Acked
+
+KINDS: dict[str, type[Message]] = {
+    k.op: k for k in (Play, Stop, Ack, Shutdown, Ready, Status, Finished, Fault, Rejected, Acked)
+}
+
+
+def from_wire(data: Any) -> Message:
+    """The typed message for a dict received on the pipe; :class:`UnknownMessage` naming what is wrong."""
+    if not isinstance(data, dict):
+        raise UnknownMessage(f"expected a dict with an op, got {type(data).__name__}")
+    fields = dict(data)
+    op = fields.pop("op", None)
+    kind = KINDS.get(op) if isinstance(op, str) else None
+    if kind is None:
+        raise UnknownMessage(f"unknown op {op!r}")
+    try:
+        return kind._from_fields(fields)
+    except TypeError as e:
+        raise UnknownMessage(f"{op}: {e}") from None

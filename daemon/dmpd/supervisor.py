@@ -1,0 +1,319 @@
+"""Supervision of the generator process: start with back-off, restart when it dies, health for the watchdog.
+
+The generator (``dmpd.generator.GeneratorProcess``) owns the robot and the hard-timed loop. The supervisor
+starts it at boot and again (holding, nothing playing) when it dies, waiting ``RESTART_BACKOFF`` between
+attempts; a controller that does not answer keeps it trying, it is not a reason for dmpd to exit. The
+generator's messages arrive on a pipe watched with ``loop.add_reader``; its newest status is kept here (the
+daemon reports it, never a bus sample). docs/service.md describes the behaviour seen from the bus.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import Callable
+from typing import Any
+
+from dmpd.config import Config
+from dmpd.errors import RequestError, in_thread
+from dmpd.generator import GeneratorProcess
+from dmpd.generator import messages as msg
+
+log = logging.getLogger("dmpd")
+
+GENERATOR_SHUTDOWN = 1.2
+"""Seconds the generator gets to stop the arm smoothly and send END (of the 2 s from SIGTERM to exit)."""
+GENERATOR_SILENCE = 2.0
+"""A generator that sent nothing for this long is not healthy (it reports status a few times a second)."""
+RESTART_BACKOFF = (0.2, 0.5, 1.0, 2.0, 5.0)
+"""Delays before successive restarts of a generator that keeps dying or cannot start (a controller that is
+off: dmpd stays up and tries again every 5 s until it answers)."""
+FIRST_START_WAIT = 20.0
+"""Seconds READY=1 waits for the generator's first start (spawn, imports, robot session)."""
+PLAY_ACCEPT_WAIT = 1.0
+"""Seconds a play waits for the generator to confirm the run (status) or refuse it before replying."""
+ACK_MARGIN = 2.0
+"""Seconds an ack waits for the generator's answer beyond the robot's ``open_timeout``."""
+GENERATOR_STABLE = 30.0
+"""A generator that ran this long resets the restart backoff."""
+
+EventFn = Callable[..., None]
+"""``event(level, source, message, **extra)``: publish an event on the bus (and log it)."""
+
+
+class GeneratorSupervisor:
+    """Keeps one generator process running for ``config``; ``await run()`` until ``stop`` is set.
+
+    ``event`` publishes an event, ``status_changed`` is called whenever what the generator reports changed
+    (the daemon updates its systemd STATUS line), ``play_key``/``ack_key`` name the keys in refusals."""
+
+    def __init__(
+        self,
+        config: Config,
+        stop: asyncio.Event,
+        event: EventFn,
+        status_changed: Callable[[], None],
+        set_status: Callable[[str], None],
+        play_key: str,
+        ack_key: str,
+    ) -> None:
+        self.config = config
+        self._stop = stop
+        self._event = event
+        self._status_changed = status_changed
+        self._set_status = set_status
+        self._play_key = play_key
+        self._ack_key = ack_key
+        self.process: GeneratorProcess | None = None
+        self.error: str | None = None
+        self.status: dict[str, Any] = {}
+        """The generator's newest status (the fields of its Status message, plus a fault it reported)."""
+        self.restarts = 0
+        self.failed_starts = 0  # consecutive starts that failed (a controller that does not answer)
+        self.next_try: float | None = None  # monotonic time of the next start, while waiting
+        self.first_try = asyncio.Event()
+        self._started_at = 0.0
+        self._last_message = 0.0
+        self._dead = asyncio.Event()
+        self._fd: int | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._pending_plays: dict[str, asyncio.Future[msg.Status]] = {}
+        self._pending_acks: dict[str, asyncio.Future[msg.Acked]] = {}
+
+    # -- health --------------------------------------------------------------------------------------------
+    def alive(self) -> bool:
+        gp = self.process
+        return gp is not None and gp.is_alive() and not self._dead.is_set()
+
+    def healthy(self) -> bool:
+        return self.alive() and time.monotonic() - self._last_message < GENERATOR_SILENCE
+
+    def require(self, key: str) -> GeneratorProcess:
+        """The running generator, or a RequestError for ``key`` saying why there is none."""
+        if self.process is None or not self.alive():
+            why = self.error or "it is starting"
+            raise RequestError(f"{key}: the generator is not running ({why}); see `dmpctl status`")
+        return self.process
+
+    def next_start_in(self) -> float | None:
+        if self.next_try is None:
+            return None
+        return round(max(0.0, self.next_try - time.monotonic()), 1)
+
+    async def first_attempt(self) -> None:
+        """Wait (a bounded time) until the first start succeeded or failed."""
+        with contextlib.suppress(asyncio.TimeoutError):
+            await asyncio.wait_for(self.first_try.wait(), FIRST_START_WAIT)
+
+    # -- requests ------------------------------------------------------------------------------------------
+    async def play(self, key: str, plan: dict[str, Any]) -> msg.Status | None:
+        """Hand ``plan`` to the generator; the status confirming the run, None when none came in time (it
+        is playing: a refusal comes first), or a RequestError with the generator's refusal."""
+        gp = self.require(key)
+        run_id = plan["run_id"]
+        accepted: asyncio.Future[msg.Status] = asyncio.get_running_loop().create_future()
+        self._pending_plays[run_id] = accepted
+        try:
+            gp.play(plan)
+            return await asyncio.wait_for(asyncio.shield(accepted), PLAY_ACCEPT_WAIT)
+        except RequestError:
+            raise
+        except asyncio.TimeoutError:
+            return None
+        except (ValueError, RuntimeError, OSError) as e:
+            raise RequestError(f"{key}: the generator refused the plan ({e})") from None
+        finally:
+            del self._pending_plays[run_id]
+
+    async def acknowledge(self, key: str, ack_id: str) -> msg.Acked:
+        gp = self.require(key)
+        answer: asyncio.Future[msg.Acked] = asyncio.get_running_loop().create_future()
+        self._pending_acks[ack_id] = answer
+        try:
+            gp.acknowledge(ack_id)
+            return await asyncio.wait_for(asyncio.shield(answer), self.config.robot.open_timeout + ACK_MARGIN)
+        except asyncio.TimeoutError:
+            raise RequestError(f"{key}: the generator did not answer the acknowledgement") from None
+        finally:
+            del self._pending_acks[ack_id]
+
+    # -- the supervision loop ------------------------------------------------------------------------------
+    async def run(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        failures = 0
+        while not self._stop.is_set():
+            gp = GeneratorProcess(self.config)
+            self.next_try = None
+            try:
+                await asyncio.to_thread(gp.start)
+            except Exception as e:
+                with contextlib.suppress(Exception):
+                    gp.shutdown(timeout=0.5)
+                self.failed_starts += 1
+                self.error = f"start failed: {e}"
+                self._start_failed(e, RESTART_BACKOFF[min(failures, len(RESTART_BACKOFF) - 1)])
+                self.first_try.set()
+            else:
+                if self.failed_starts:
+                    log.info("the generator started after %d failed starts", self.failed_starts)
+                self.failed_starts = 0
+                self.error = None
+                self._dead.clear()
+                self.process = gp
+                self._started_at = self._last_message = time.monotonic()
+                assert gp.connection is not None
+                self._fd = gp.connection.fileno()
+                self._loop.add_reader(self._fd, self._on_readable)
+                self._status_changed()
+                self._event("info", "generator", "generator running", restarts=self.restarts)
+                self.first_try.set()
+                await self._watch(gp)
+                self._drop_reader()
+                if self._stop.is_set():
+                    return
+                with contextlib.suppress(Exception):
+                    gp.shutdown(timeout=0.5)
+                self._died(gp.exitcode)
+                if time.monotonic() - self._started_at > GENERATOR_STABLE:
+                    failures = 0
+            delay = RESTART_BACKOFF[min(failures, len(RESTART_BACKOFF) - 1)]
+            failures += 1
+            self.restarts += 1
+            self.next_try = time.monotonic() + delay
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(self._stop.wait(), delay)
+
+    def _died(self, code: int | None) -> None:
+        running = self.status.get("run_id")
+        self.process = None
+        self.status = {}
+        lost = f" during run {running}" if running else ""
+        self.error = f"died (exit code {code}){lost}"
+        self._event(
+            "error",
+            "generator",
+            f"the generator died (exit code {code}){lost}; restarting it, "
+            "the arm holds and nothing plays until a new play",
+            restarts=self.restarts,
+        )
+        self._set_status("generator died; restarting")
+        for fut in [*self._pending_plays.values(), *self._pending_acks.values()]:
+            if not fut.done():
+                fut.set_exception(RequestError(f"the generator died (exit code {code})"))
+
+    def _start_failed(self, error: Exception, retry_in: float) -> None:
+        """Say that the generator did not start (status, event) and that dmpd tries again: a controller
+        switched on after dmpd is the normal order of a cell's morning, not a reason for dmpd to exit."""
+        robot = self.config.robot
+        where = "the simulator" if robot.backend == "sim" else f"the controller at {robot.host}:{robot.port}"
+        n = self.failed_starts
+        text = f"waiting for {where}: {error}; trying again in {retry_in:g} s (attempt {n})"
+        self._set_status(f"generator down, {text}")
+        # an error the first time; then a warning per attempt (the operator watching events sees it retry)
+        self._event(
+            "error" if n == 1 else "warning",
+            "generator",
+            f"the generator did not start, {text}",
+            restarts=self.restarts,
+            failed_starts=n,
+            retry_in=retry_in,
+        )
+
+    async def _watch(self, gp: GeneratorProcess) -> None:
+        """Return when the generator died (pipe closed or process gone) or the daemon stops."""
+        while not self._stop.is_set() and not self._dead.is_set():
+            if not gp.is_alive():
+                self._dead.set()
+                break
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(self._dead.wait(), 0.25)
+
+    def _drop_reader(self) -> None:
+        if self._fd is not None and self._loop is not None:
+            with contextlib.suppress(Exception):
+                self._loop.remove_reader(self._fd)
+        self._fd = None
+
+    def _on_readable(self) -> None:
+        gp = self.process
+        if gp is None:
+            self._drop_reader()
+            return
+        messages = gp.poll()
+        if gp.connection is None:  # the pipe closed: the generator is gone (poll closed our end)
+            self._drop_reader()
+            self._dead.set()
+        if messages:
+            self._last_message = time.monotonic()
+        for raw in messages:
+            try:
+                m = msg.from_wire(raw)
+            except msg.UnknownMessage as e:  # a generator of another version: say it, do not guess
+                log.error("generator: message refused: %s", e)
+                continue
+            self.on_message(m)  # type: ignore[arg-type]
+
+    def on_message(self, m: msg.FromGenerator) -> None:
+        """Track the generator's status; report ends of runs. (The generator publishes its own events for
+        mode changes, faults and refused plans.)"""
+        if isinstance(m, msg.Status):
+            self.status = m.fields
+            fut = self._pending_plays.get(m.run_id) if m.run_id else None
+            if fut is not None and not fut.done():
+                fut.set_result(m)
+            self._status_changed()
+        elif isinstance(m, msg.Finished):
+            how = f"ended by FAULT: {m.fault}" if m.fault else ("stopped" if m.stopped else "finished")
+            extra = {"fault": m.fault} if m.fault else {}
+            self._event(
+                "error" if m.fault else "info",
+                "generator",
+                f"run {m.run_id} {how}",
+                run_id=m.run_id,
+                final_error=m.final_error,
+                stopped=bool(m.stopped),
+                finished=True,
+                **extra,
+            )
+        elif isinstance(m, msg.Acked):
+            ack = self._pending_acks.get(str(m.id))
+            if ack is not None and not ack.done():
+                ack.set_result(m)
+        elif isinstance(m, msg.Rejected):
+            fut = self._pending_plays.get(m.run_id) if m.run_id else None
+            if fut is not None and not fut.done():
+                reason = str(m.reason)
+                hint = (
+                    f" (after fixing the cause: `dmpctl ack`, a get on {self._ack_key})"
+                    if "FAULT" in reason
+                    else ""
+                )
+                fut.set_exception(RequestError(f"{self._play_key}: the generator refused: {reason}{hint}"))
+        elif isinstance(m, msg.Fault):
+            self.status = {**self.status, "mode": "FAULT", "fault": m.reason, "link": False}
+            self._status_changed()
+        elif isinstance(m, msg.Ready):
+            self.status.setdefault("mode", "IDLE")
+
+    # -- shutdown ------------------------------------------------------------------------------------------
+    async def shutdown(self) -> None:
+        """Stop the arm smoothly and join the generator, within GENERATOR_SHUTDOWN (+ a margin)."""
+        gp, self.process = self.process, None
+        self._drop_reader()
+        if gp is None:
+            return
+        try:
+            await asyncio.wait_for(
+                asyncio.shield(in_thread(lambda: gp.shutdown(timeout=GENERATOR_SHUTDOWN))),
+                GENERATOR_SHUTDOWN + 0.3,
+            )
+        except Exception as e:
+            log.warning("generator shutdown: %s", e)
+
+    def kill_now(self) -> None:
+        """The last resort when an exception skipped the orderly path."""
+        if self.process is not None:
+            with contextlib.suppress(Exception):
+                self.process.shutdown(timeout=GENERATOR_SHUTDOWN)

@@ -1,0 +1,294 @@
+"""Teaching and recognition: recording -> tracker -> stereo -> learner -> store, as plain functions.
+
+They run in a worker thread of the daemon (``dmpd.service``), blocking, and take what they need as
+arguments: the config, the store, and a :class:`Job` that carries the progress callback (which raises
+:class:`~dmpd.errors.Cancelled` when the daemon stops) and the cancellation event. Requests name their
+recording as a source; :func:`resolve_source` checks it lies inside a recording root before the file
+system is looked at (docs/service.md, "Teaching").
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import shutil
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dmpd import learn, vision
+from dmpd.align import align
+from dmpd.bus import PayloadError
+from dmpd.bus.payloads import TeachRequest
+from dmpd.config import Config
+from dmpd.errors import Cancelled, RequestError
+from dmpd.learn import Demonstration
+from dmpd.motion import Motion
+from dmpd.store import MotionStore, StoreError
+
+log = logging.getLogger("dmpd")
+
+DEFAULT_RED = ((170, 100, 60), (10, 255, 255))
+"""HSV bounds (OpenCV units, hue wrapping through 0) for a red ball when the config gives neither thresholds
+nor a sample region (``camera.hsv_lower: null``)."""
+
+Source = Path | str | tuple[Path, Path]
+"""A resolved recording: a directory, a video pair (left, right) or ``"live"`` (the cameras)."""
+
+
+@dataclass
+class Job:
+    """One teach or recognize in the worker thread.
+
+    ``progress(name, stage, fraction, message, **extra)`` reports a step (and raises Cancelled when the
+    daemon stops); ``cancelled`` is set when it stops; ``live_seconds`` is the length of a live recording."""
+
+    config: Config
+    progress: Callable[..., None]
+    cancelled: threading.Event
+    live_seconds: float
+
+
+def shipped_recording() -> Path:
+    """The demonstration recording shipped with the package (``camera.source: demo``)."""
+    return vision.demo_recording()
+
+
+def source_text(source: Any) -> str:
+    """A source as the operator wrote it: a directory, ``LEFT,RIGHT`` video files, or live."""
+    if isinstance(source, tuple):
+        return ",".join(str(p) for p in source)
+    return str(source)
+
+
+def video_pair(key: str, source: str) -> tuple[Path, Path]:
+    """``LEFT.mp4,RIGHT.mp4`` as two existing video files on the daemon's machine."""
+    parts = [Path(p.strip()).expanduser() for p in source.split(",")]
+    if len(parts) != 2 or not all(str(p) for p in parts):
+        raise PayloadError(key, "source", f"{source!r}: a video pair is LEFT.mp4,RIGHT.mp4 (two files)")
+    for p in parts:
+        if not p.is_file():
+            raise RequestError(f"{key}: source {str(p)!r} is not a video file on the daemon's machine")
+    return parts[0], parts[1]
+
+
+def fit_summary(motion: Motion, demo: Demonstration) -> dict[str, Any]:
+    """What a teach reports: samples, duration, bases and the fit statistics of the learner."""
+    return {"samples": len(demo.t), "duration": motion.tau, "n_bases": motion.n_bases, "fit": motion.fit}
+
+
+# -- sources -------------------------------------------------------------------------------------------------
+def recording_roots(config: Config) -> list[Path]:
+    """Where teach and recognize may read recordings: ``teach.recording_roots``, the shipped demo
+    recording, a directory ``camera.source`` and the live recordings (``teach.recordings``)."""
+    roots = [Path(r).expanduser() for r in config.teach.recording_roots]
+    roots += [shipped_recording(), config.recordings_path()]
+    if config.camera.source not in ("demo", "live"):
+        roots.append(Path(config.camera.source).expanduser())
+    return [Path(os.path.realpath(r)) for r in roots]
+
+
+def inside_roots(key: str, source: str, config: Config) -> Path:
+    """``source`` as a real path inside a recording root. Checked before the file system is looked at,
+    so the answer tells nothing about directories elsewhere."""
+    path = Path(source).expanduser()
+    real = Path(os.path.realpath(path)) if path.is_absolute() else None
+    if real is None or not any(real == r or r in real.parents for r in recording_roots(config)):
+        shown = source if len(source) <= 80 else source[:77] + "..."
+        raise RequestError(
+            f"{key}: source {shown!r} is not inside a recording root; recordings are read only from "
+            "teach.recording_roots (and the shipped demo recording); give an absolute path there"
+        )
+    return real
+
+
+def resolve_source(key: str, source: Any, config: Config) -> Source:
+    """The recording of a request: a directory, a video pair ``LEFT.mp4,RIGHT.mp4`` or ``"live"``. A
+    path outside the recording roots is refused before the file system is looked at."""
+    if not isinstance(source, str) or not source or "\x00" in source:
+        raise PayloadError(key, "source", 'expected "camera" or a recording directory')
+    if "," in source and source != "camera":  # LEFT.mp4,RIGHT.mp4: a video pair, taught directly
+        for part in source.split(","):
+            inside_roots(key, part.strip(), config)
+        return video_pair(key, source)
+    if source == "camera":
+        cam = config.camera.source
+        if cam == "live":
+            return "live"
+        source = str(shipped_recording()) if cam == "demo" else cam
+    path = Path(source).expanduser()
+    real = inside_roots(key, source, config)
+    if not real.is_dir():
+        raise RequestError(f"{key}: source {source!r} is not a recording directory on the daemon's machine")
+    if not (real / "frames.csv").is_file():
+        raise RequestError(f"{key}: source {source!r} has no frames.csv; not a recording directory")
+    return path
+
+
+# -- tracking ------------------------------------------------------------------------------------------------
+def tracker_for(config: Config, source: Any) -> vision.BallTracker | Any:
+    """The tracker (or the sample region it is built from) for a source, from ``camera.*``: configured
+    thresholds, else a configured sample region, else the ball found automatically in the first frames
+    (round, saturated, moving; ``dmpd.vision.detect``), else the default red thresholds."""
+    cam = config.camera
+    if cam.hsv_lower is not None and cam.hsv_upper is not None:
+        lo, hi = (tuple(int(v) for v in b) for b in (cam.hsv_lower, cam.hsv_upper))
+        return vision.BallTracker(vision.HsvThresholds(lo, hi))
+    if cam.sample_region is not None:
+        return cam.sample_region
+    if isinstance(source, Path) and source.resolve() == vision.demo_recording().resolve():
+        return vision.DEMO_SAMPLE_REGION
+    try:
+        with vision.open_source(source) as src:
+            found = vision.find_ball(src)
+    except vision.BallNotFoundError as e:
+        log.info("%s; tracking with the default red thresholds", e)
+        return vision.BallTracker(vision.HsvThresholds(*DEFAULT_RED))
+    log.info("ball found automatically at (%.0f, %.0f) px in %s", *found.start, source_text(source))
+    return found.tracker()
+
+
+def calibration_for(config: Config, source: Any) -> str | Path | None:
+    """``camera.calibration``, else a recording's own; a video pair's: ``calibration.yaml`` beside it."""
+    if config.camera.calibration is not None:
+        return config.camera.calibration
+    if isinstance(source, tuple):
+        beside = source[0].parent / "calibration.yaml"
+        if not beside.is_file():
+            raise RequestError(f"{source_text(source)}: no calibration (camera.calibration, or {beside})")
+        return beside
+    return None
+
+
+def track(job: Job, name: str, source: Any, part: tuple[float, float] = (0.0, 0.85)) -> Demonstration:
+    """Source -> tracker -> stereo: one Demonstration in the robot frame. ``part``: the share of the
+    teach's progress this demonstration covers."""
+    lo, hi = part
+    if source == "live":
+        source = record_live(job, name, job.live_seconds)
+        lo = lo + 0.3 * (hi - lo)
+    try:
+        calibration = calibration_for(job.config, source)
+        with vision.open_source(source) as src:
+            t, x, info = vision.track_recording(
+                src,
+                calibration,
+                tracker_for(job.config, source),
+                lambda f: job.progress(name, "track", lo + (hi - lo) * f, f"tracking {100 * f:.0f}%"),
+            )
+    except vision.VisionError as e:
+        raise RequestError(f"{source_text(source)}: {e}") from None
+    job.progress(name, "track", hi, f"tracked {info.summary()['points']} points of {info.frames} pairs")
+    try:
+        return Demonstration(t, x, source=source_text(source))
+    except ValueError as e:
+        raise RequestError(
+            f"{source_text(source)}: the tracked path is not a usable demonstration ({e})"
+        ) from None
+
+
+def record_live(job: Job, name: str, seconds: float) -> Path:
+    """Count down (``teach.countdown`` seconds, in events), then record ``seconds`` of the live cameras
+    into ``teach.recordings``/<name>-<time> (kept, so a motion can be taught again from the same
+    demonstration; the oldest beyond ``teach.keep_recordings`` are deleted after the teach)."""
+    cam = job.config.camera
+    devices: list[int | str] = [int(d) if d.isdigit() else d for d in (cam.left, cam.right) if d]
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = job.config.recordings_path() / f"{name}-{stamp}"
+    try:
+        with vision.CameraSource(
+            devices[:1] if cam.side_by_side else devices,
+            side_by_side=cam.side_by_side,
+            size=(cam.width, cam.height),
+        ) as src:
+            countdown(job, name, seconds)
+            job.progress(name, "record", 0.0, f"recording {seconds:g} s from cameras {devices} into {out}")
+            pairs = vision.write_recording(src, out, calibration=cam.calibration, seconds=seconds)
+    except vision.VisionError as e:
+        raise RequestError(f"live cameras: {e}") from None
+    job.progress(name, "record", 0.3, f"recorded {pairs} pairs")
+    return out
+
+
+def countdown(job: Job, name: str, seconds: float) -> None:
+    """``starts in 3 s``, 2, 1, then ``move now``: the demonstrator knows when the recording runs."""
+    n = int(job.config.teach.countdown)
+    for left in range(n, 0, -1):
+        job.progress(name, "countdown", 0.0, f"get ready: recording starts in {left} s", countdown=left)
+        if job.cancelled.wait(1.0):
+            raise Cancelled
+    job.progress(name, "countdown", 0.0, f"move now: recording {seconds:g} s", countdown=0)
+
+
+def prune_recordings(config: Config) -> list[Path]:
+    """Keep the newest ``teach.keep_recordings`` live recordings (the directories dmpd wrote: a
+    frames.csv inside, named <motion>-<YYYYmmdd-HHMMSS>); delete the older ones. Returns the deleted."""
+    root = config.recordings_path()
+    if not root.is_dir():
+        return []
+    ours = [
+        p
+        for p in root.iterdir()
+        if p.is_dir() and re.fullmatch(r".+-\d{8}-\d{6}", p.name) and (p / "frames.csv").is_file()
+    ]
+    ours.sort(key=lambda p: (p.stat().st_mtime, p.name))
+    keep = config.teach.keep_recordings
+    old = ours[: max(0, len(ours) - keep)]
+    for p in old:
+        shutil.rmtree(p, ignore_errors=True)
+    if old:
+        log.info("removed %d old recording(s) from %s (teach.keep_recordings: %d)", len(old), root, keep)
+    return old
+
+
+# -- the jobs ------------------------------------------------------------------------------------------------
+def teach(job: Job, store: MotionStore, req: TeachRequest, sources: list[Source]) -> dict[str, Any]:
+    """Track every source, align them, learn the motion and store it with its demonstrations; the summary
+    a teach reports. RequestError (nothing stored) when a step fails in a way the operator can fix."""
+    what = ", ".join(source_text(s) for s in sources)
+    job.progress(req.name, "record", 0.0, f"teaching {req.name} from {what}")
+    share = 0.85 / len(sources)
+    try:
+        demos = [track(job, req.name, src, (i * share, (i + 1) * share)) for i, src in enumerate(sources)]
+    finally:
+        if "live" in sources:
+            prune_recordings(job.config)
+    samples = sum(len(d.t) for d in demos)
+    job.progress(
+        req.name, "learn", 0.9, f"learning {req.name} from {len(demos)} demonstration(s), {samples} samples"
+    )
+    t = job.config.teach
+    try:
+        # several demonstrations: each warped in time onto the first (dmpd.align), then the learner
+        # maps each onto the phase by its own duration; the raw demonstrations are what is stored
+        aligned = align(demos) if len(demos) > 1 else demos
+        motion = learn.learn(
+            aligned, req.name, n_bases=t.n_bases, K=t.K, D=t.D, spacing=t.spacing, source=what
+        )
+    except ValueError as e:
+        raise RequestError(f"{what}: learning failed, nothing stored ({e})") from None
+    job.progress(req.name, "store", 0.97, f"storing {req.name}")
+    store.save(motion, demos, overwrite=req.overwrite)
+    return {**fit_summary(motion, demos[0]), "samples": samples, "demonstrations": len(demos)}
+
+
+def recognize(job: Job, store: MotionStore, key: str, source: Source) -> list[dict[str, Any]]:
+    """Track one demonstration and rank the library's motions by their distance to it (nearest first)."""
+    try:
+        demo = track(job, "(recognize)", source)
+    finally:
+        if source == "live":
+            prune_recordings(job.config)
+    motions = []
+    for name in store.names():
+        try:
+            motions.append(store.load(name))
+        except StoreError:  # a damaged file: listed as such by `dmpctl list`, not a candidate
+            continue
+    if not motions:
+        raise RequestError(f"{key}: the library is empty; teach a motion first")
+    return [{"name": m.name, "distance": m.distance} for m in learn.recognize(demo, motions)]
