@@ -19,8 +19,9 @@ from typing import Any
 import numpy as np
 
 from dmpd.dmp import Integrator, alpha_for_final_phase, design_matrix, fit_weights, forcing_target, make_basis
-from dmpd.learn import CleanDemo, clean, learn, reproduce, synthetic_demonstration
+from dmpd.learn import CleanDemo, clean, learn, reproduce
 from dmpd.motion import Motion
+from dmpd.testing.synthetic import synthetic_demonstration
 
 DT = 0.0071
 ALPHA = alpha_for_final_phase(0.01)

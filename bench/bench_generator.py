@@ -44,9 +44,10 @@ def _free_endpoint() -> str:
 
 def _motion_dict() -> dict:
     from dmpd.learn import Demonstration, learn
+    from dmpd.testing.synthetic import minimum_jerk
 
     t = np.linspace(0.0, 3.0, 150)
-    s = 10 * (t / 3) ** 3 - 15 * (t / 3) ** 4 + 6 * (t / 3) ** 5
+    s = minimum_jerk(t / 3)
     x = np.array([0.33, -0.10, 0.32]) + np.outer(s, [0.07, 0.2, 0.08])
     x[:, 2] += 0.05 * np.sin(np.pi * s)
     m = learn(Demonstration(t, x), "bench", n_bases=15)

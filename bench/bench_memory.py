@@ -34,12 +34,13 @@ def _child(record: bool, plays: tuple[int, ...], conn: Any) -> None:
     from dmpd.config import Config
     from dmpd.generator import GeneratorLoop, Mode, VirtualClock, make_backend_for
     from dmpd.learn import Demonstration, learn
+    from dmpd.testing.synthetic import minimum_jerk
 
     cfg = Config()
     a, b = [0.32, -0.10, 0.30], [0.38, 0.02, 0.33]
     t = np.linspace(0.0, 0.3, 60)
     u = t / 0.3
-    x = np.array(a) + np.outer(10 * u**3 - 15 * u**4 + 6 * u**5, np.subtract(b, a))
+    x = np.array(a) + np.outer(minimum_jerk(u), np.subtract(b, a))
     motion = learn(Demonstration(t, x), "mem", n_bases=10).to_dict()
     backend = make_backend_for(cfg)
     backend.controller.record = record

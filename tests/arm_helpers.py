@@ -15,6 +15,7 @@ from dmpd.generator import GeneratorLoop, Mode, VirtualClock
 from dmpd.learn import Demonstration, learn
 from dmpd.robot import make_backend
 from dmpd.robot.simserver import SimServer
+from dmpd.testing.synthetic import minimum_jerk
 
 CFG = Config()
 DT = CFG.robot.cycle
@@ -30,7 +31,7 @@ Q = 0.5e-6 + 2.0**-15 / 1000.0
 def arc_motion():
     """A 3 s arc from START to GOAL with an 8 cm bump in z (minimum-jerk timing)."""
     t = np.linspace(0.0, TAU, 200)
-    s = 10 * (t / TAU) ** 3 - 15 * (t / TAU) ** 4 + 6 * (t / TAU) ** 5
+    s = minimum_jerk(t / TAU)
     x = np.array(START) + np.outer(s, np.subtract(GOAL, START))
     x[:, 2] += 0.08 * np.sin(np.pi * s)
     return learn(Demonstration(t, x), "arc", n_bases=15)

@@ -22,6 +22,7 @@ import zenoh
 from dmpd.bus.session import client_config
 from dmpd.learn import Demonstration, learn
 from dmpd.motion import Motion
+from dmpd.testing.synthetic import minimum_jerk
 
 
 def demonstration(
@@ -33,7 +34,7 @@ def demonstration(
     """A rest-to-rest minimum-jerk movement inside the default workspace, with a sideways bend."""
     t = np.linspace(0.0, duration, n)
     u = t / duration
-    s = 10 * u**3 - 15 * u**4 + 6 * u**5
+    s = minimum_jerk(u)
     arc = np.sin(np.pi * u)
     x = np.stack([start[0] + 0.15 * s, start[1] + 0.2 * s + bend * arc, start[2] + bend * arc], axis=1)
     return Demonstration(t, x)

@@ -3,8 +3,9 @@
 import numpy as np
 
 from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis
-from dmpd.learn import learn, reproduce, synthetic_demonstration
+from dmpd.learn import learn, reproduce
 from dmpd.motion import Motion
+from dmpd.testing.synthetic import synthetic_demonstration
 
 ALPHA = alpha_for_final_phase(0.01)
 

@@ -4,7 +4,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dmpd.learn import Demonstration, learn, reproduce, synthetic_demonstration
+from dmpd.learn import Demonstration, learn, reproduce
+from dmpd.testing.synthetic import synthetic_demonstration
 
 DEMO, _ = synthetic_demonstration("s_curve", seed=60)
 MOTION = learn(DEMO, "s", n_bases=15)

@@ -7,13 +7,13 @@ from hypothesis import strategies as st
 
 from dmpd.dmp import Integrator
 from dmpd.learn import Demonstration, learn
+from dmpd.testing.synthetic import minimum_jerk
 
 
 def _demo_with_flat_axis() -> Demonstration:
     rng = np.random.default_rng(7)
     t = np.cumsum(rng.uniform(0.055, 0.08, 75))
-    u = np.clip((t - 0.6) / 3.5, 0.0, 1.0)
-    p = u**3 * (10 - 15 * u + 6 * u**2)
+    p = minimum_jerk((t - 0.6) / 3.5)
     # z goes up and comes back to exactly where it started: x0 == g on z
     x = np.stack([0.4 + 0.3 * p, 0.1 + 0.05 * p, 0.3 + 0.15 * np.sin(np.pi * p)], axis=1)
     return Demonstration(t, x + rng.normal(0, 0.0005, x.shape))

@@ -26,6 +26,7 @@ from hypothesis import strategies as st
 from dmpd.config import Config, WorkspaceConfig
 from dmpd.generator import GeneratorLoop, Mode, VirtualClock, make_backend_for
 from dmpd.learn import Demonstration, learn
+from dmpd.testing.synthetic import minimum_jerk
 
 # A box the simulated RV-3SB reaches everywhere with the tool down (the default box is larger than its reach).
 WS = WorkspaceConfig(min=(0.30, -0.22, 0.25), max=(0.47, 0.22, 0.52))
@@ -39,7 +40,7 @@ STRIDE = 4
 def _motion():
     """A 2 s arc with a 10 cm bump in z: near the top of the box the DMP leaves it, the command must not."""
     t = np.linspace(0.0, 2.0, 150)
-    s = 10 * (t / 2) ** 3 - 15 * (t / 2) ** 4 + 6 * (t / 2) ** 5
+    s = minimum_jerk(t / 2)
     x = np.array([0.30, -0.15, 0.30]) + np.outer(s, [0.15, 0.3, 0.15])
     x[:, 2] += 0.10 * np.sin(np.pi * s)
     return learn(Demonstration(t, x), "bump", n_bases=12)

@@ -12,10 +12,10 @@ import queue
 import numpy as np
 import pytest
 import zenoh
+from arm_helpers import arc_motion
 
 from dmpd.config import Config, RobotConfig
 from dmpd.generator import GeneratorLoop, Mode, VirtualClock, make_backend_for
-from dmpd.learn import Demonstration, learn
 from dmpd.robot import Alarm, InProcessSim
 from dmpd.robot.kinematics import RV3SB
 
@@ -32,11 +32,7 @@ LANDED = 2e-6
 @pytest.fixture(scope="module")
 def motion():
     """A 3 s arc from START to GOAL with a 8 cm bump in z (minimum-jerk timing)."""
-    t = np.linspace(0.0, TAU, 200)
-    s = 10 * (t / TAU) ** 3 - 15 * (t / TAU) ** 4 + 6 * (t / TAU) ** 5
-    x = np.array(START) + np.outer(s, np.subtract(GOAL, START))
-    x[:, 2] += 0.08 * np.sin(np.pi * s)
-    return learn(Demonstration(t, x), "arc", n_bases=15)
+    return arc_motion()
 
 
 class Harness:

@@ -2,7 +2,8 @@
 
 import pytest
 
-from dmpd.learn import AUTO_BASIS_COUNTS, learn, synthetic_demonstration
+from dmpd.learn import AUTO_BASIS_COUNTS, learn
+from dmpd.testing.synthetic import synthetic_demonstration
 
 
 def test_auto_count_is_the_smallest_meeting_the_tolerance():

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from dmpd.learn import MIN_SAMPLES, Demonstration, learn, synthetic_demonstration
+from dmpd.learn import MIN_SAMPLES, Demonstration, learn
+from dmpd.testing.synthetic import synthetic_demonstration
 
 GOOD, _ = synthetic_demonstration("parabola", seed=80)
 

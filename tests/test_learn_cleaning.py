@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from dmpd.learn import Demonstration, clean, synthetic_demonstration
+from dmpd.learn import Demonstration, clean
+from dmpd.testing.synthetic import synthetic_demonstration
 
 
 def test_outliers_are_rejected():

@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from dmpd.learn import clean, learn, reproduce, synthetic_demonstration
+from dmpd.learn import clean, learn, reproduce
+from dmpd.testing.synthetic import synthetic_demonstration
 
 
 def test_stacked_demos_average_out_the_noise():

@@ -4,7 +4,8 @@ its cleaned trajectory, and the fit report says so."""
 import numpy as np
 import pytest
 
-from dmpd.learn import SHAPES, clean, learn, reproduce, synthetic_demonstration
+from dmpd.learn import clean, learn, reproduce
+from dmpd.testing.synthetic import SHAPES, synthetic_demonstration
 
 
 @pytest.mark.parametrize("shape", SHAPES)

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dmpd.dmp import Basis, alpha_for_final_phase, make_basis
-from dmpd.learn import learn, synthetic_demonstration
+from dmpd.learn import learn
 from dmpd.motion import (
     ALPHA_MAX,
     ALPHA_MIN,
@@ -24,6 +24,7 @@ from dmpd.motion import (
     ZETA_MIN,
     Motion,
 )
+from dmpd.testing.synthetic import synthetic_demonstration
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 extent = st.floats(min_value=-MAX_EXTENT, max_value=MAX_EXTENT)

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from dmpd.learn import SHAPES, Demonstration, learn, recognize, synthetic_demonstration
+from dmpd.learn import Demonstration, learn, recognize
 from dmpd.motion import Motion
+from dmpd.testing.synthetic import SHAPES, synthetic_demonstration
 
 LIBRARY = [
     learn(synthetic_demonstration(shape, seed=100 + i)[0], shape, n_bases=20)

@@ -38,55 +38,11 @@ from scipy.ndimage import median_filter
 
 from dmpd.dmp import Integrator, alpha_for_final_phase, design_matrix, fit_weights, forcing_target, make_basis
 from dmpd.dmp.integrator import DEFAULT_DT
-from dmpd.motion import Motion
+from dmpd.motion import MIN_SAMPLES, Demonstration, Motion  # the record lives in motion (no scipy)
 
-MIN_SAMPLES = 8
 REST_WEIGHT = 100.0  # spline weight of the rest samples (their mean): pins the spline still there
 DEFAULT_K = 150.0
 AUTO_BASIS_COUNTS = (4, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 60, 80, 100)
-
-
-@dataclass(frozen=True, eq=False)
-class Demonstration:
-    """One demonstration: sample times ``t`` (N,) in seconds, strictly increasing, and points ``x`` (N, d)."""
-
-    t: NDArray[np.float64]
-    x: NDArray[np.float64]
-    source: str = ""
-
-    def __post_init__(self) -> None:
-        try:
-            t = np.array(self.t, dtype=float)
-            x = np.array(self.x, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError("demonstration: t and x must be numeric arrays") from None
-        if t.ndim != 1:
-            raise ValueError(f"demonstration.t: expected shape (N,), got {t.shape}")
-        if x.ndim != 2 or x.shape[0] != t.shape[0] or x.shape[1] < 1:
-            raise ValueError(f"demonstration.x: expected shape ({t.shape[0]}, n_dims), got {x.shape}")
-        if t.shape[0] < MIN_SAMPLES:
-            raise ValueError(f"demonstration: {t.shape[0]} samples, at least {MIN_SAMPLES} are needed")
-        if not np.all(np.isfinite(t)):
-            raise ValueError("demonstration.t: contains NaN or inf")
-        if not np.all(np.isfinite(x)):
-            bad = int(np.flatnonzero(~np.all(np.isfinite(x), axis=1))[0])
-            raise ValueError(f"demonstration.x: contains NaN or inf (first at sample {bad})")
-        steps = np.diff(t)
-        if np.any(steps <= 0.0):
-            bad = int(np.flatnonzero(steps <= 0.0)[0])
-            raise ValueError(
-                f"demonstration.t: timestamps must be strictly increasing (t[{bad + 1}] = {t[bad + 1]!r} "
-                f"after t[{bad}] = {t[bad]!r})"
-            )
-        t.setflags(write=False)
-        x.setflags(write=False)
-        object.__setattr__(self, "t", t)
-        object.__setattr__(self, "x", x)
-
-    @property
-    def n_dims(self) -> int:
-        """Number of dimensions of the points."""
-        return int(self.x.shape[1])
 
 
 @dataclass(frozen=True, eq=False)
@@ -470,74 +426,3 @@ def recognize(
         )
         ranking.append(Match(m.name, distance))
     return sorted(ranking, key=lambda match: match.distance)
-
-
-def _min_jerk(u: NDArray[np.float64]) -> NDArray[np.float64]:
-    u = np.clip(u, 0.0, 1.0)
-    return u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
-
-
-def _shape_offsets(shape: str, p: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Offsets from the start (m) along a path parameter p in [0, 1]."""
-    zero = np.zeros_like(p)
-    if shape == "line":
-        return np.stack([0.3 * p, 0.1 * p, -0.05 * p], axis=1)
-    if shape == "parabola":
-        return np.stack([0.3 * p, zero, 0.8 * p * (1.0 - p)], axis=1)
-    if shape == "s_curve":
-        return np.stack([0.3 * p, 0.08 * np.sin(2.0 * np.pi * p), zero], axis=1)
-    if shape == "loop":
-        return np.stack(
-            [0.3 * p - 0.08 * np.sin(2.0 * np.pi * p), zero, 0.08 * (1 - np.cos(2.0 * np.pi * p))], axis=1
-        )
-    if shape == "zigzag":
-        return np.stack([0.3 * p, zero, 0.05 * np.sin(3.0 * np.pi * p)], axis=1)
-    raise ValueError(f"shape: one of line, parabola, s_curve, loop, zigzag; got {shape!r}")
-
-
-SHAPES = ("line", "parabola", "s_curve", "loop", "zigzag")
-
-
-def synthetic_demonstration(
-    shape: str = "parabola",
-    *,
-    duration: float = 3.5,
-    start: ArrayLike = (0.35, -0.1, 0.25),
-    scale: float = 1.0,
-    rate_hz: float = 15.0,
-    noise: float = 0.001,
-    rest: tuple[float, float] = (0.6, 0.6),
-    jitter: float = 0.3,
-    gaps: int = 2,
-    outliers: int = 0,
-    seed: int = 0,
-) -> tuple[Demonstration, Any]:
-    """What a camera at ``rate_hz`` would record of a known rest-to-rest movement (tests, benchmarks, demo).
-
-    The ball rests ``rest`` seconds at each end and follows ``shape`` (scaled by ``scale``) with a
-    minimum-jerk timing over ``duration`` s. Frame intervals vary by ``jitter`` (fraction), ``gaps``
-    runs of 2-4 frames are missing, ``noise`` is the per-axis standard deviation (m) and ``outliers``
-    points are displaced by 5-15 cm. Returns the demonstration and the true path ``truth(t)`` on the
-    demonstration's clock.
-    """
-    rng = np.random.default_rng(seed)
-    origin = np.asarray(start, dtype=float)
-    total = rest[0] + duration + rest[1]
-    steps = rng.uniform(1.0 - jitter, 1.0 + jitter, int(total * rate_hz * 1.6) + 10) / rate_hz
-    t = np.cumsum(steps)
-    t = t[t <= total]
-    for _ in range(gaps):
-        at = int(rng.integers(3, t.size - 8))
-        t = np.delete(t, np.arange(at, at + int(rng.integers(2, 5))))
-
-    def truth(times: ArrayLike) -> NDArray[np.float64]:
-        tt = np.asarray(times, dtype=float)
-        p = _min_jerk((np.atleast_1d(tt) - rest[0]) / duration)
-        path = origin + scale * _shape_offsets(shape, p)
-        return path.reshape((*tt.shape, 3))
-
-    x = truth(t) + rng.normal(0.0, noise, (t.size, 3))
-    for i in rng.choice(np.arange(2, t.size - 2), size=outliers, replace=False):
-        direction = rng.normal(size=3)
-        x[i] += direction / np.linalg.norm(direction) * rng.uniform(0.05, 0.15)
-    return Demonstration(t, x, source=f"synthetic:{shape}"), truth

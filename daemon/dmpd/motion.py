@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from typing import Any
@@ -182,6 +183,79 @@ def _plain(value: Any) -> Any:
 
 def _reject_constant(name: str) -> float:
     raise ValueError(f"motion JSON: {name} is not a finite number")
+
+
+MOTION_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
+"""Motion names: 1-64 characters, letters, digits, '_' and '-', starting with a letter or digit. No
+separators, no dots (so no '..' and no hidden files), safe as a file name on every file system."""
+
+
+def motion_name_problem(name: Any) -> str | None:
+    """Why ``name`` is not a motion name (see :data:`MOTION_NAME`), or None when it is one."""
+    if not isinstance(name, str):
+        return f"expected a motion name (string), got {show(name)}"
+    if not MOTION_NAME.fullmatch(name):
+        return (
+            f"{show(name)} is not a valid motion name: 1-64 letters, digits, '_' or '-', "
+            "starting with a letter or digit"
+        )
+    return None
+
+
+def show(v: Any) -> str:
+    """A value as an error message quotes it: JSON when it is JSON, else its repr; at most 40 characters."""
+    try:
+        s = json.dumps(v, allow_nan=False)
+    except (TypeError, ValueError):
+        s = repr(v)
+    return s if len(s) <= 40 else s[:37] + "..."
+
+
+MIN_SAMPLES = 8
+"""Samples a demonstration needs at least."""
+
+
+@dataclass(frozen=True, eq=False)
+class Demonstration:
+    """One demonstration: sample times ``t`` (N,) in seconds, strictly increasing, and points ``x`` (N, d)."""
+
+    t: NDArray[np.float64]
+    x: NDArray[np.float64]
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        try:
+            t = np.array(self.t, dtype=float)
+            x = np.array(self.x, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError("demonstration: t and x must be numeric arrays") from None
+        if t.ndim != 1:
+            raise ValueError(f"demonstration.t: expected shape (N,), got {t.shape}")
+        if x.ndim != 2 or x.shape[0] != t.shape[0] or x.shape[1] < 1:
+            raise ValueError(f"demonstration.x: expected shape ({t.shape[0]}, n_dims), got {x.shape}")
+        if t.shape[0] < MIN_SAMPLES:
+            raise ValueError(f"demonstration: {t.shape[0]} samples, at least {MIN_SAMPLES} are needed")
+        if not np.all(np.isfinite(t)):
+            raise ValueError("demonstration.t: contains NaN or inf")
+        if not np.all(np.isfinite(x)):
+            bad = int(np.flatnonzero(~np.all(np.isfinite(x), axis=1))[0])
+            raise ValueError(f"demonstration.x: contains NaN or inf (first at sample {bad})")
+        steps = np.diff(t)
+        if np.any(steps <= 0.0):
+            bad = int(np.flatnonzero(steps <= 0.0)[0])
+            raise ValueError(
+                f"demonstration.t: timestamps must be strictly increasing (t[{bad + 1}] = {t[bad + 1]!r} "
+                f"after t[{bad}] = {t[bad]!r})"
+            )
+        t.setflags(write=False)
+        x.setflags(write=False)
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "x", x)
+
+    @property
+    def n_dims(self) -> int:
+        """Number of dimensions of the points."""
+        return int(self.x.shape[1])
 
 
 @dataclass(frozen=True, eq=False)

@@ -10,7 +10,7 @@ Libraries written by earlier versions hold a bare ``Motion.to_dict`` in ``<name>
 in ``<name>.demo.csv`` (header ``demo,t,x,y,z``); they are read as before and become one document at the
 next write of that motion.
 
-Names pass :func:`dmpd.bus.payloads.check_motion_name` (no separators, no dots, 1-64 safe characters), so a
+Names pass :func:`dmpd.motion.motion_name_problem` (no separators, no dots, 1-64 safe characters), so a
 name can never reach outside the directory.
 
 Every write is atomic: a temporary dot-file in the same directory is written, flushed and fsync'd, renamed
@@ -52,9 +52,7 @@ from typing import Any
 
 import numpy as np
 
-from dmpd.bus.payloads import PayloadError, check_motion_name
-from dmpd.learn import Demonstration
-from dmpd.motion import Motion, check_playable
+from dmpd.motion import Demonstration, Motion, check_playable, motion_name_problem
 
 FORMAT = "dmpd-motion"
 VERSION = 1
@@ -118,10 +116,10 @@ def _os_reason(e: OSError) -> str:
 
 
 def _check_name(name: Any) -> str:
-    try:
-        return check_motion_name("store", name, "name")
-    except PayloadError as e:
-        raise StoreError(f"motion name: {e.reason}") from None
+    problem = motion_name_problem(name)
+    if problem is not None:
+        raise StoreError(f"motion name: {problem}")
+    return name
 
 
 class MotionStore:
@@ -405,11 +403,7 @@ def summary(motion: Motion) -> dict[str, Any]:
 
 
 def _valid(name: str) -> bool:
-    try:
-        check_motion_name("store", name)
-    except PayloadError:
-        return False
-    return True
+    return motion_name_problem(name) is None
 
 
 def _reason(e: BaseException) -> str:

@@ -26,8 +26,7 @@ from dmpd.bus import PayloadError
 from dmpd.bus.payloads import TeachRequest
 from dmpd.config import Config
 from dmpd.errors import Cancelled, RequestError
-from dmpd.learn import Demonstration
-from dmpd.motion import Motion
+from dmpd.motion import Demonstration, Motion
 from dmpd.store import MotionStore, StoreError
 
 log = logging.getLogger("dmpd")

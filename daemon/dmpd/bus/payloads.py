@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -18,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from dmpd.config import WorkspaceConfig
-from dmpd.motion import TAU_MAX, TAU_MIN
+from dmpd.motion import TAU_MAX, TAU_MIN, motion_name_problem, show
 
 MAX_PAYLOAD_BYTES = 1 << 20
 """Largest payload accepted (an imported motion with its demonstration fits comfortably)."""
@@ -27,10 +26,6 @@ MAX_REASON = 300
 """Characters of an error message's reason: whatever a client sends, the answer stays a line or two."""
 MAX_COORDINATE = 100.0
 """Obstacles may lie outside the workspace, but not absurdly far (|x| <= 100 m)."""
-
-MOTION_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
-"""Motion names: 1-64 characters, letters, digits, '_' and '-', starting with a letter or digit. No
-separators, no dots (so no '..' and no hidden files), safe as a file name on every file system."""
 
 
 class PayloadError(ValueError):
@@ -91,17 +86,7 @@ def _number(key: str, field: str, v: Any) -> float:
     return f
 
 
-def _show(v: Any) -> str:
-    s = json.dumps(v) if _jsonable(v) else repr(v)
-    return s if len(s) <= 40 else s[:37] + "..."
-
-
-def _jsonable(v: Any) -> bool:
-    try:
-        json.dumps(v, allow_nan=False)
-    except (TypeError, ValueError):
-        return False
-    return True
+_show = show
 
 
 def parse_point(key: str, field: str, v: Any) -> np.ndarray:
@@ -151,16 +136,10 @@ def parse_obstacles(key: str, v: Any) -> np.ndarray:
 
 
 def check_motion_name(key: str, name: Any, field: str = "motion") -> str:
-    """A motion name safe as a file name: see :data:`MOTION_NAME`."""
-    if not isinstance(name, str):
-        raise PayloadError(key, field, f"expected a motion name (string), got {_show(name)}")
-    if not MOTION_NAME.fullmatch(name):
-        raise PayloadError(
-            key,
-            field,
-            f"{_show(name)} is not a valid motion name: 1-64 letters, digits, '_' or '-', "
-            "starting with a letter or digit",
-        )
+    """A motion name safe as a file name: see :data:`dmpd.motion.MOTION_NAME`."""
+    problem = motion_name_problem(name)
+    if problem is not None:
+        raise PayloadError(key, field, problem)
     return name
 
 

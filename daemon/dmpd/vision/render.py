@@ -27,6 +27,8 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from dmpd.testing.synthetic import minimum_jerk
+
 from .errors import RecordingError
 from .sources import CALIBRATION_YAML, FRAMES_CSV, FRAMES_HEADER
 from .stereo import StereoRig
@@ -83,8 +85,7 @@ def demo_path(t: NDArray[np.float64]) -> NDArray[np.float64]:
     DEMO_GOAL with a parabola-like lift of DEMO_LIFT (``4 s (1 - s)`` of the phase, zero slope at both
     ends), rest 0.5 s. Returns (N, 3) robot-frame metres.
     """
-    tau = np.clip((np.asarray(t, dtype=np.float64) - DEMO_REST) / DEMO_MOVE, 0.0, 1.0)
-    s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+    s = minimum_jerk((np.asarray(t, dtype=np.float64) - DEMO_REST) / DEMO_MOVE)
     p0, p1 = np.asarray(DEMO_START), np.asarray(DEMO_GOAL)
     p = p0 + s[:, None] * (p1 - p0)
     p[:, 2] += DEMO_LIFT * 4.0 * s * (1.0 - s)
