@@ -21,7 +21,9 @@ from typing import Any, NoReturn
 
 import dmpd
 from dmpctl.client import Client, DmpdError
+from dmpd.bus.payloads import parse_start_words
 from dmpd.bus.session import DEFAULT_ENDPOINT, Credentials, read_password_file
+from dmpd.config import WorkspaceConfig
 
 EPILOG = """\
 examples:
@@ -571,15 +573,10 @@ def _teach(c: Client, args: argparse.Namespace) -> int:
 def _play(c: Client, args: argparse.Namespace) -> int:
     start: Any = None
     if args.start:
-        if args.start == ["current"]:
-            start = "current"
-        elif len(args.start) == 3:
-            try:
-                start = [float(v) for v in args.start]
-            except ValueError:
-                raise UsageError("--start: expected current or X Y Z") from None
-        else:
-            raise UsageError("--start: expected current or X Y Z")
+        try:
+            start = parse_start_words(args.start)
+        except ValueError as e:
+            raise UsageError(f"--start: {e}") from None
     if args.queue and start is not None:
         raise UsageError("--queue: a queued motion starts where the running one is; drop --start")
     play_args = {"goal": args.goal, "tau": args.tau, "start": start, "queue": args.queue}
@@ -726,7 +723,7 @@ def _plot(c: Client, args: argparse.Namespace) -> int:
     x0 = args.start
     preview = args.goal is not None or args.tau is not None or x0 is not None
     if preview:
-        if args.goal is not None and not all(a <= g <= b for g, a, b in zip(args.goal, lo, hi, strict=True)):
+        if args.goal is not None and not WorkspaceConfig(tuple(lo), tuple(hi)).contains(args.goal):
             # the same check as the play's: what would be refused is not drawn as if it would happen
             raise DmpdError(
                 f"goal {args.goal} is outside the workspace box {lo} .. {hi}; a play would refuse it",

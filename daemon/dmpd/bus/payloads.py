@@ -108,6 +108,19 @@ def check_in_workspace(key: str, field: str, p: np.ndarray, ws: WorkspaceConfig)
     return p
 
 
+def parse_start_words(words: Sequence[str]) -> str | list[float]:
+    """A ``--start`` on a command line (dmpctl play, the generator's own CLI): ``current`` or ``X Y Z``
+    metres; ValueError naming what is expected."""
+    if list(words) == ["current"]:
+        return "current"
+    try:
+        if len(words) == 3:
+            return [float(v) for v in words]
+    except ValueError:
+        pass
+    raise ValueError("expected current or X Y Z")
+
+
 def parse_goal(key: str, v: Any, ws: WorkspaceConfig) -> np.ndarray:
     """A goal: ``[x, y, z]`` metres inside the workspace box."""
     return check_in_workspace(key, "goal", parse_point(key, "goal", v), ws)

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from dmpd import logs
+from dmpd.bus.payloads import parse_start_words
 from dmpd.config import ConfigError, load_config
 
 
@@ -50,11 +51,12 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _start(values: list[str] | None) -> Any:
-    if values is None or values == ["current"]:
-        return None if values is None else "current"
-    if len(values) != 3:
-        raise SystemExit("--start: give 'current' or three numbers X Y Z")
-    return [float(v) for v in values]
+    if values is None:
+        return None
+    try:
+        return parse_start_words(values)
+    except ValueError as e:
+        raise SystemExit(f"--start: {e}") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
