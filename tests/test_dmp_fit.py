@@ -1,4 +1,4 @@
-"""The learning target (DESIGN.md's corrected eq. 13) and the ridge fit."""
+"""The learning target (the corrected eq. 13 of docs/design.md) and the ridge fit."""
 
 import numpy as np
 from hypothesis import given, settings

@@ -219,7 +219,7 @@ def test_bad_puts_on_every_input_key_change_nothing_and_publish_an_error(motion,
         assert integ.tau == before[1]
         np.testing.assert_array_equal(h.loop.obstacles, before[2])
         assert h.loop.bus_goal is before[3]
-    # dmp/stop takes any payload ("anything" in DESIGN.md): garbage there is a stop, not an error
+    # dmp/stop takes any payload ("anything" in docs/design.md's key table): garbage there is a stop
     daemon.put("dmp/stop", b"\xff garbage")
     h.run_until(lambda: h.loop.mode == Mode.STOPPING, WAIT_CYCLES)
     h.loop.close()

@@ -1,4 +1,4 @@
-"""systemd/dmpd.service: the directives the issue asks for, and `systemd-analyze verify` without complaint."""
+"""systemd/dmpd.service: the directives of docs/service.md, and `systemd-analyze verify` without complaint."""
 
 from __future__ import annotations
 

@@ -18,8 +18,9 @@ Pipeline of `clean` (each step on the real, irregular timestamps; a 15 Hz camera
    peak (at most a quarter of the movement beyond the rest boundary);
 4. the cleaned movement is sampled on a uniform grid from t = 0 (duration = tau of the motion).
 
-`learn` then builds the target of DESIGN.md, ``f_target = (tau^2 ddx + D tau dx)/K - (g - x) + (g - x0) s``,
-stacks the rows of all demonstrations (each with its own tau, x0 and g) and solves the ridge problem of
+`learn` then builds the target of docs/design.md ("Learning"),
+``f_target = (tau^2 ddx + D tau dx)/K - (g - x) + (g - x0) s``, stacks the rows of all demonstrations
+(each with its own tau, x0 and g) and solves the ridge problem of
 `dmpd.dmp.fit_weights`. The fit report replays the motion with the online integrator at the control cycle
 and compares with each cleaned demonstration.
 """

@@ -1,4 +1,4 @@
-"""Zenoh key expressions of the dmpd interface (DESIGN.md, "Zenoh interface"), under a configurable prefix."""
+"""Zenoh key expressions of the dmpd interface (docs/design.md, "Zenoh key space"), under a prefix."""
 
 from __future__ import annotations
 
@@ -64,7 +64,7 @@ class Keys:
 
     @property
     def ack(self) -> str:
-        """get: acknowledge a fault so that playing is allowed again (an addition to DESIGN.md's table)."""
+        """get: acknowledge a fault so that playing is allowed again (beyond docs/design.md's key table)."""
         return self._k("ack")
 
     @property

@@ -2,9 +2,10 @@
 
 Notation (mm, rad; robot base frame). Standard Denavit-Hartenberg: link i is
 ``A_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i)`` with ``theta_i = q_i + offset_i`` where q is the joint value
-as the controller reports it. The flange pose is ``T = A_1 ... A_6``. RV-3SB (DESIGN.md): d = 350, 0, 0, 270,
-0, 85; a = 95, 245, 135, 0, 0, 0; alpha = -90, 0, -90, 90, -90, 0 deg; offsets J2 -90 deg and J3 -90 deg (the
-controller's J3 = 90 deg puts the forearm horizontal, which centres the J3 range -20..171 deg), so
+as the controller reports it. The flange pose is ``T = A_1 ... A_6``. RV-3SB (docs/design.md, "MXT"):
+d = 350, 0, 0, 270, 0, 85; a = 95, 245, 135, 0, 0, 0; alpha = -90, 0, -90, 90, -90, 0 deg; offsets J2 -90 deg
+and J3 -90 deg (the controller's J3 = 90 deg puts the forearm horizontal, which centres the J3 range
+-20..171 deg), so
 q = (0, 0, 90, 0, 90, 0) deg is the upright arm with the flange pointing down at (365, 0, 645) mm.
 
 Orientation is MELFA's A, B, C: fixed-axis X-Y-Z angles, ``R = Rz(C) Ry(B) Rx(A)``.
@@ -59,7 +60,7 @@ RV3SB = Arm(
     q_max=(170 * DEG, 135 * DEG, 171 * DEG, 160 * DEG, 120 * DEG, 360 * DEG),
     qd_max=(250 * DEG, 187 * DEG, 250 * DEG, 412 * DEG, 412 * DEG, 660 * DEG),
 )
-"""Mitsubishi RV-3SB (DESIGN.md)."""
+"""Mitsubishi RV-3SB (DH parameters as in docs/design.md and docs/melfa.md)."""
 
 HOME_JOINTS = np.array([0.0, 0.0, 90 * DEG, 0.0, 90 * DEG, 0.0])
 """Upright arm, flange down: (365, 0, 645) mm, A = 180 deg, B = 0, C = 0."""

@@ -4,7 +4,7 @@ Every source iterates ``StereoFrame(left, right, t_left, t_right)``: two BGR ``u
 capture times in seconds (a recording's own clock; live sources use ``time.monotonic()`` from the start).
 Frame rate is not assumed constant.
 
-Recording directory (DESIGN.md, "Vision")::
+Recording directory (docs/design.md, "Vision, in short")::
 
     frames.csv          header ``index,t_left,t_right``; one row per pair, timestamps strictly increasing
     left/NNNNNN.png     (six-digit index) ... or left.mp4
