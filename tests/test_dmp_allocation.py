@@ -3,9 +3,9 @@
 import tracemalloc
 
 import numpy as np
+from motion_helpers import make_motion
 
-from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis
-from dmpd.motion import Motion
+from dmpd.dmp import Integrator, alpha_for_final_phase
 
 ALPHA = alpha_for_final_phase(0.01)
 # a step may create a few Python floats (24 bytes each); one new (3,) array is 120 bytes
@@ -14,17 +14,7 @@ LIMIT = 100
 
 def _integrator() -> Integrator:
     rng = np.random.default_rng(0)
-    m = Motion(
-        "m",
-        rng.normal(0, 0.05, (3, 25)),
-        [150.0] * 3,
-        [24.0] * 3,
-        ALPHA,
-        make_basis(25, ALPHA),
-        [0.0, 0.0, 0.0],
-        [0.3, 0.1, 0.2],
-        3.5,
-    )
+    m = make_motion(rng.normal(0, 0.05, (3, 25)), [0.0, 0.0, 0.0], [0.3, 0.1, 0.2], 3.5, D=24.0)
     return Integrator(m)
 
 

@@ -2,8 +2,9 @@
 
 import numpy as np
 import pytest
+from motion_helpers import make_motion
 
-from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis
+from dmpd.dmp import Integrator, alpha_for_final_phase
 from dmpd.motion import Motion
 
 ALPHA = alpha_for_final_phase(0.01)
@@ -86,14 +87,4 @@ def test_bad_integrator_options(option, value):
 
 
 def integ_motion() -> Motion:
-    return Motion(
-        "m",
-        np.zeros((3, 5)),
-        [150.0] * 3,
-        [24.5] * 3,
-        ALPHA,
-        make_basis(5, ALPHA),
-        [0.0, 0.0, 0.0],
-        [0.3, 0.0, 0.0],
-        2.0,
-    )
+    return make_motion(np.zeros((3, 5)), [0.0, 0.0, 0.0], [0.3, 0.0, 0.0], 2.0)

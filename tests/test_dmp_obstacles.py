@@ -2,8 +2,9 @@
 
 import numpy as np
 import pytest
+from motion_helpers import make_motion
 
-from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis, obstacle_term
+from dmpd.dmp import Integrator, alpha_for_final_phase, obstacle_term
 from dmpd.motion import Motion
 
 ALPHA = alpha_for_final_phase(0.01)
@@ -11,17 +12,7 @@ ALPHA = alpha_for_final_phase(0.01)
 
 def _line() -> Motion:
     # zero weights: a straight, bell-shaped approach from x0 to g
-    return Motion(
-        "line",
-        np.zeros((3, 10)),
-        [150.0] * 3,
-        [24.5] * 3,
-        ALPHA,
-        make_basis(10, ALPHA),
-        [0.0, 0.0, 0.0],
-        [0.5, 0.0, 0.0],
-        3.0,
-    )
+    return make_motion(np.zeros((3, 10)), [0.0, 0.0, 0.0], [0.5, 0.0, 0.0], 3.0, name="line")
 
 
 def _min_distance(obstacles: np.ndarray, points: np.ndarray) -> float:

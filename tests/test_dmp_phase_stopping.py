@@ -3,24 +3,17 @@
 import math
 
 import numpy as np
+from motion_helpers import make_motion
 
-from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis, phase_rate_factor
+from dmpd.dmp import Integrator, alpha_for_final_phase, phase_rate_factor
 from dmpd.motion import Motion
 
 ALPHA = alpha_for_final_phase(0.01)
 
 
 def _motion() -> Motion:
-    return Motion(
-        "m",
-        np.random.default_rng(3).normal(0, 0.05, (3, 12)),
-        [150.0] * 3,
-        [24.5] * 3,
-        ALPHA,
-        make_basis(12, ALPHA),
-        [0.0, 0.0, 0.0],
-        [0.3, 0.1, 0.2],
-        3.0,
+    return make_motion(
+        np.random.default_rng(3).normal(0, 0.05, (3, 12)), [0.0, 0.0, 0.0], [0.3, 0.1, 0.2], 3.0
     )
 
 

@@ -3,6 +3,7 @@
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from motion_helpers import make_motion
 
 from dmpd.dmp import Integrator, alpha_for_final_phase, make_basis
 from dmpd.motion import Motion
@@ -39,17 +40,7 @@ def test_settles_at_goal_and_stays(seed, spacing, scale):
 
 
 def test_not_finished_before_the_phase_has_run():
-    m = Motion(
-        "m",
-        np.zeros((3, 5)),
-        [150.0] * 3,
-        [24.5] * 3,
-        ALPHA,
-        make_basis(5, ALPHA),
-        [0, 0, 0],
-        [0.3, 0, 0],
-        2.0,
-    )
+    m = make_motion(np.zeros((3, 5)), [0, 0, 0], [0.3, 0, 0], 2.0)
     integ = Integrator(m)
     while integ.t < 0.9 * m.tau:
         integ.step()

@@ -10,6 +10,7 @@ import sys
 
 import numpy as np
 import pytest
+from motion_helpers import make_motion
 
 from dmpd.bus.payloads import PayloadError
 from dmpd.config import Config
@@ -23,17 +24,7 @@ ALPHA = alpha_for_final_phase(0.01)
 
 
 def _valid() -> dict:
-    return Motion(
-        "m",
-        np.full((3, 4), 0.01),
-        [150.0] * 3,
-        [24.5] * 3,
-        ALPHA,
-        make_basis(4, ALPHA),
-        [0.3, 0.0, 0.3],
-        [0.4, 0.1, 0.3],
-        2.0,
-    ).to_dict()
+    return make_motion(np.full((3, 4), 0.01), [0.3, 0.0, 0.3], [0.4, 0.1, 0.3], 2.0).to_dict()
 
 
 def _with(**change) -> dict:
