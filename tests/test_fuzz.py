@@ -8,6 +8,7 @@ import json
 import math
 import queue
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from typing import Any
 
 import pytest
@@ -20,8 +21,6 @@ from dmpd.config import Config
 from dmpd.store import MotionStore
 
 WS = Config().workspace
-RUN: dict[str, Any] = {}
-CASES = {"n": 0}
 SETTINGS = settings(deadline=None, suppress_health_check=[HealthCheck.too_slow], database=None)
 
 # -- payload strategies (every one invalid by construction) --------------------------------------------
@@ -169,8 +168,32 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
         yield d
 
 
+BATTERY = {
+    "test_goal",
+    "test_tau",
+    "test_obstacles",
+    "test_motion_import",
+    "test_put_on_get_keys",
+    "test_play",
+    "test_teach",
+    "test_motion_get",
+    "test_recognize",
+}
+"""The tests that send malformed requests (over 500 together)."""
+
+
+@dataclass
+class Fuzz:
+    """The state the fuzz tests share, held by their fixture (not module globals): any order, any subset."""
+
+    queue: queue.Queue[dict[str, Any]]
+    run_id: str = ""
+    goal: list[float] = field(default_factory=list)
+    cases: int = 0
+
+
 @pytest.fixture(scope="module")
-def events(daemon: DaemonProcess) -> Iterator[queue.Queue[dict[str, Any]]]:
+def events(daemon: DaemonProcess, request: pytest.FixtureRequest) -> Iterator[Fuzz]:
     q: queue.Queue[dict[str, Any]] = queue.Queue()
     states: queue.Queue[dict[str, Any]] = queue.Queue()
     subs = [
@@ -183,27 +206,43 @@ def events(daemon: DaemonProcess) -> Iterator[queue.Queue[dict[str, Any]]]:
     assert ok, r
     while (s := states.get(timeout=20))["run_id"] != r["run_id"] or s["mode"] != "PLAYING":
         pass
-    RUN.update(run_id=r["run_id"], goal=s["goal"])
+    fuzz = Fuzz(q, run_id=r["run_id"], goal=s["goal"])
     subs[1].undeclare()
-    yield q
+    yield fuzz
     subs[0].undeclare()
+    ran = {i.name for i in request.session.items if i.module is request.module} & BATTERY
+    if ran == BATTERY:  # the whole battery ran (in whatever order): it was the size it claims
+        print(f"\n{fuzz.cases} malformed requests answered with an error")
+        assert fuzz.cases >= 500, fuzz.cases
+    assert_unharmed(daemon, fuzz)
+    daemon.get("dmp/stop")
 
 
-def put_rejected(daemon: DaemonProcess, q: queue.Queue[dict[str, Any]], key: str, payload: bytes) -> None:
+def assert_unharmed(daemon: DaemonProcess, fuzz: Fuzz) -> None:
+    assert daemon.proc.poll() is None
+    ok, st_ = daemon.get("dmp/status")
+    assert ok and st_["mode"] == "PLAYING" and st_["run_id"] == fuzz.run_id
+    assert st_["goal"] == fuzz.goal
+    assert st_["generator"]["restarts"] == 0
+    assert MotionStore(daemon.config.parent / "motions").names() == ["wave"]
+
+
+def put_rejected(daemon: DaemonProcess, fuzz: Fuzz, key: str, payload: bytes) -> None:
+    q = fuzz.queue
     daemon.session.put(key, payload)
     while True:
         e = q.get(timeout=10)
         if e.get("key") == key and e.get("level") == "error":
             break
-    CASES["n"] += 1
+    fuzz.cases += 1
 
 
-def get_rejected(daemon: DaemonProcess, key: str, payload: bytes) -> None:
+def get_rejected(daemon: DaemonProcess, fuzz: Fuzz, key: str, payload: bytes) -> None:
     replies = list(daemon.session.get(key, payload=payload, timeout=10))
     assert len(replies) == 1, f"{key} {payload[:60]!r}: {len(replies)} replies"
     assert replies[0].err is not None, f"{key} {payload[:60]!r} was accepted"
     assert json.loads(replies[0].err.payload.to_bytes())["error"]
-    CASES["n"] += 1
+    fuzz.cases += 1
 
 
 @SETTINGS
@@ -241,13 +280,13 @@ def test_put_on_get_keys(daemon, events, payload: bytes, key: str) -> None:
 @SETTINGS
 @given(payload=bad_play)
 def test_play(daemon, events, payload: bytes) -> None:
-    get_rejected(daemon, "dmp/play", payload)
+    get_rejected(daemon, events, "dmp/play", payload)
 
 
 @settings(SETTINGS, max_examples=60)
 @given(payload=bad_teach)
 def test_teach(daemon, events, payload: bytes) -> None:
-    get_rejected(daemon, "dmp/teach", payload)
+    get_rejected(daemon, events, "dmp/teach", payload)
 
 
 @settings(SETTINGS, max_examples=25)
@@ -255,7 +294,7 @@ def test_teach(daemon, events, payload: bytes) -> None:
     name=st.one_of(unknown_motion, st.sampled_from(["..", "a/../b", "x" * 70, "a.b", "-x", "wave/x", "_"]))
 )
 def test_motion_get(daemon, events, name: str) -> None:
-    get_rejected(daemon, f"dmp/motions/{name}", b"")
+    get_rejected(daemon, events, f"dmp/motions/{name}", b"")
 
 
 @settings(SETTINGS, max_examples=25)
@@ -270,16 +309,8 @@ def test_motion_get(daemon, events, name: str) -> None:
     ).filter(lambda b: b.strip())  # an empty request asks for the configured camera: valid
 )
 def test_recognize(daemon, events, payload: bytes) -> None:
-    get_rejected(daemon, "dmp/recognize", payload)
+    get_rejected(daemon, events, "dmp/recognize", payload)
 
 
-def test_the_motion_is_unharmed_and_the_daemon_runs(daemon: DaemonProcess, events) -> None:
-    print(f"\n{CASES['n']} malformed requests answered with an error")
-    assert CASES["n"] >= 500, CASES
-    assert daemon.proc.poll() is None
-    ok, st_ = daemon.get("dmp/status")
-    assert ok and st_["mode"] == "PLAYING" and st_["run_id"] == RUN["run_id"]
-    assert st_["goal"] == RUN["goal"]
-    assert st_["generator"]["restarts"] == 0
-    assert MotionStore(daemon.config.parent / "motions").names() == ["wave"]
-    daemon.get("dmp/stop")
+def test_the_motion_is_unharmed_and_the_daemon_runs(daemon: DaemonProcess, events: Fuzz) -> None:
+    assert_unharmed(daemon, events)  # whenever it runs; again after the last of the battery (the fixture)
