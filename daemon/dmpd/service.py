@@ -48,12 +48,11 @@ from typing import Any
 import zenoh
 
 import dmpd
-from dmpd import logs, teaching
+from dmpd import library, logs, teaching
 from dmpd.bus import Keys, PayloadError
 from dmpd.bus.payloads import (
     PlayRequest,
     TeachRequest,
-    check_motion_name,
     decode_json,
     event,
     parse_play,
@@ -63,7 +62,7 @@ from dmpd.bus.session import daemon_config, exposure_problem
 from dmpd.config import Config, ConfigError, load_config
 from dmpd.errors import Cancelled, RequestError, in_thread
 from dmpd.notify import Notifier
-from dmpd.store import MotionExists, MotionStore, StoreError, UnknownMotion
+from dmpd.store import MotionStore, StoreError, UnknownMotion
 from dmpd.supervisor import GeneratorSupervisor
 
 log = logging.getLogger("dmpd")
@@ -141,7 +140,7 @@ class Daemon:
                 log.error("cannot open the Zenoh session on %s: %s (is another dmpd running?)", endpoints, e)
                 return 1
             self._library_ops = asyncio.Queue()
-            self._spawn(self._apply_library_ops())
+            self._spawn(library.apply_samples(self.store, self.keys, self._library_ops, self._event))
             declared = self._declare(self._session)
             self._events_pub = declared[0]
             if self.store.read_only is not None:
@@ -473,33 +472,7 @@ class Daemon:
         return {"acknowledged": True, "fault": cleared, "mode": mode}
 
     async def _on_motions_get(self, query: zenoh.Query) -> None:
-        selector = str(query.key_expr)
-        try:
-            name = self.keys.motion_name(selector)
-        except ValueError:
-            name = "*"  # a wider wildcard (dmp/**): list
-        if any(c in name for c in "*$"):
-            for entry in await asyncio.to_thread(self.store.entries):
-                if zenoh.KeyExpr(self.keys.motion(entry["name"])).intersects(query.key_expr):
-                    try:
-                        text = json.dumps(entry, allow_nan=False)
-                    except (TypeError, ValueError) as e:  # never hide the rest of the library
-                        text = json.dumps(
-                            {"name": entry["name"], "ok": False, "error": f"cannot list it ({e})"}
-                        )
-                    with contextlib.suppress(zenoh.ZError):
-                        query.reply(self.keys.motion(entry["name"]), text)
-            return None
-        check_motion_name(selector, name)
-        try:
-            doc = await asyncio.to_thread(self.store.export, name)
-        except UnknownMotion:
-            raise RequestError(
-                f"{selector}: no motion named {name!r}; `dmpctl list` shows the library"
-            ) from None
-        with contextlib.suppress(zenoh.ZError):
-            query.reply(selector, json.dumps(doc, allow_nan=False))
-        return None
+        await library.answer_get(self.store, self.keys, query)  # replies itself
 
     async def _on_teach(self, query: zenoh.Query) -> dict[str, Any]:
         key = self.keys.teach
@@ -600,33 +573,6 @@ class Daemon:
         that a put followed by a delete of the same motion never ends with the motion stored."""
         if self._library_ops is not None:
             self._library_ops.put_nowait(sample)
-
-    async def _apply_library_ops(self) -> None:
-        assert self._library_ops is not None
-        while True:
-            sample = await self._library_ops.get()
-            await self._motions_sample(sample)
-
-    async def _motions_sample(self, sample: zenoh.Sample) -> None:
-        """Apply one put (import) or delete; the client gets an info event naming the key, or an error event
-        naming the key and the reason (invalid document, exists without overwrite, disk full, read-only)."""
-        key = str(sample.key_expr)
-        try:
-            name = check_motion_name(key, self.keys.motion_name(key))
-            if sample.kind == zenoh.SampleKind.DELETE:
-                await asyncio.to_thread(self.store.delete, name)
-                self._event("info", "store", f"removed motion {name}", key=key, name=name)
-            else:
-                doc = decode_json(key, sample.payload.to_bytes())
-                await asyncio.to_thread(self.store.import_document, doc, name)
-                self._event("info", "store", f"imported motion {name}", key=key, name=name)
-        except MotionExists as e:
-            self._event("error", "store", f"{key}: rejected: {e} (dmpctl import --overwrite)", key=key)
-        except (PayloadError, StoreError, ValueError) as e:
-            self._event("error", "store", f"{key}: rejected: {e}", key=key)
-        except Exception as e:  # never a silent failure: the client waits for a word on its key
-            log.exception("library operation on %s failed", key)
-            self._event("error", "store", f"{key}: failed: internal error ({type(e).__name__}: {e})", key=key)
 
     # -- teaching (worker thread) --------------------------------------------------------------------------
     def _job(self, live_seconds: float) -> teaching.Job:
