@@ -11,6 +11,52 @@ import zenoh
 from dmpd.bus.session import client_config, daemon_config
 from dmpd.config import ZenohConfig
 
+SLOW = {
+    # a daemon, a generator process, a simulated controller process or a cell of them: seconds each
+    "test_ack.py",
+    "test_arm_feedback.py",
+    "test_cell.py",
+    "test_cell_tls.py",
+    "test_client_api.py",
+    "test_daemon_exposure.py",
+    "test_dmpctl.py",
+    "test_dmpctl_hostile.py",
+    "test_dmpctl_motion.py",
+    "test_dmpctl_truthful.py",
+    "test_e2e.py",
+    "test_e2e_arm_fault.py",
+    "test_e2e_daemon_killed.py",
+    "test_e2e_demo.py",
+    "test_e2e_fault.py",
+    "test_forged_telemetry.py",
+    "test_fuzz.py",
+    "test_generator_process.py",
+    "test_generator_threads.py",
+    "test_lost_link_stop.py",
+    "test_robot_factory.py",
+    "test_robot_udp.py",
+    "test_service.py",
+    "test_service_library.py",
+    "test_service_logs.py",
+    "test_service_no_generator.py",
+    "test_service_notify.py",
+    "test_service_reload.py",
+    "test_service_waits_for_controller.py",
+    "test_sim_faults.py",
+    "test_sim_server_cli.py",
+    "test_store_crash.py",
+    "test_systemd.py",
+    "test_teach_sources.py",
+    "test_vision_cli.py",
+}
+"""Test files marked ``slow`` (``make test-fast`` leaves them out: ``pytest -m "not slow"``)."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.path.name in SLOW:
+            item.add_marker(pytest.mark.slow)
+
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
     """A port on 127.0.0.1 that was free a moment ago (bind to 0, read, close)."""

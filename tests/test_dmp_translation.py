@@ -1,6 +1,7 @@
 """Spatial invariance: a translated demonstration gives the translated motion (same weights)."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -11,6 +12,7 @@ DEMO, _ = synthetic_demonstration("s_curve", seed=60)
 MOTION = learn(DEMO, "s", n_bases=15)
 
 
+@pytest.mark.slow
 @settings(max_examples=8, deadline=None)
 @given(shift=st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3))
 def test_translated_demo_gives_translated_motion(shift):

@@ -20,6 +20,7 @@ import dataclasses
 import json
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -72,6 +73,7 @@ def check_stream(p: np.ndarray) -> None:
             assert np.all(d <= limit * (1 + 1e-6) + tol), (stride, k, d, limit, tol)
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     start=points,

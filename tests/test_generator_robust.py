@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_generator_limits import CFG, WS, check_stream
@@ -90,6 +91,7 @@ actions = st.lists(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(motion=motions(), tau=st.one_of(st.none(), taus), start=inner, actions=actions)
 def test_any_valid_motion_and_any_put_sequence_never_crash_the_generator(motion, tau, start, actions):

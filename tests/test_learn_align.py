@@ -21,6 +21,7 @@ def test_dtw_matches_a_path_with_itself_on_the_diagonal() -> None:
     assert np.array_equal(dtw_path(a, a), np.column_stack([np.arange(30), np.arange(30)]))
 
 
+@pytest.mark.slow
 def test_a_demonstration_that_hurries_then_hesitates_is_aligned_onto_the_first() -> None:
     t = np.linspace(0.0, 4.0, 200)
     first = Demonstration(t, arc(t, 0.5, 3.0))

@@ -149,6 +149,7 @@ def test_the_earlier_layout_is_still_read_without_blocking(tmp_path):
     assert demonstration().t.size == 60
 
 
+@pytest.mark.slow
 def test_a_real_full_file_system_keeps_the_old_motion(tmp_path):
     """The same on a real, tiny tmpfs where this machine allows mounting one (root with CAP_SYS_ADMIN):
     the kernel's own ENOSPC, no injection."""

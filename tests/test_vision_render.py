@@ -6,6 +6,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from dmpd.vision import DEMO_SAMPLE_REGION, BallTracker, StereoRig, demo_recording, open_source
 from dmpd.vision.render import DEMO_GOAL, DEMO_START, demo_path, irregular_times, main
@@ -70,6 +71,7 @@ def test_scene_effects_occlusion_dimming_and_distractor() -> None:
     assert frames[-1].left.mean() < 0.8 * frames[0].left.mean()  # the light dimmed to 70 %
 
 
+@pytest.mark.slow
 def test_regeneration_command_reproduces_the_shipped_demo(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     assert main(["--out", str(out)]) == 0
