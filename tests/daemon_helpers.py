@@ -22,6 +22,7 @@ import zenoh
 from dmpd.bus.session import client_config
 from dmpd.learn import Demonstration, learn
 from dmpd.motion import Motion
+from dmpd.store import MotionStore
 from dmpd.testing.synthetic import minimum_jerk
 
 
@@ -173,3 +174,15 @@ def running_daemon(tmp: Path, port: int, **sections: dict[str, Any]) -> Iterator
         yield d
     finally:
         d.stop()
+
+
+@contextmanager
+def daemon_with_wave(tmp: Path, duration: float | None = None) -> Iterator[DaemonProcess]:
+    """A running daemon on a free port whose library holds one motion, ``wave``, its generator running."""
+    from conftest import free_port
+
+    m, demo = motion("wave") if duration is None else motion("wave", duration=duration)
+    MotionStore(tmp / "motions").save(m, [demo])
+    with running_daemon(tmp, free_port()) as d:
+        d.wait_generator()
+        yield d

@@ -10,12 +10,10 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import free_port
-from daemon_helpers import DaemonProcess, motion, running_daemon
+from daemon_helpers import DaemonProcess, daemon_with_wave
 
 from dmpctl.client import Client, DmpdError, GoalStream
 from dmpd.bus.session import client_config
-from dmpd.store import MotionStore
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "stream_goals.py"
 
@@ -23,10 +21,7 @@ EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "stream_goals.py
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     tmp = tmp_path_factory.mktemp("client")
-    m, demo = motion("wave", duration=1.0)
-    MotionStore(tmp / "motions").save(m, [demo])
-    with running_daemon(tmp, free_port()) as d:
-        d.wait_generator()
+    with daemon_with_wave(tmp, duration=1.0) as d:
         yield d
 
 

@@ -11,20 +11,15 @@ import sys
 from collections.abc import Iterator
 
 import pytest
-from conftest import free_port
-from daemon_helpers import DaemonProcess, motion, running_daemon
+from daemon_helpers import DaemonProcess, daemon_with_wave
 
 from dmpctl.cli import main
-from dmpd.store import MotionStore
 
 
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     tmp = tmp_path_factory.mktemp("dmpctl_motion")
-    m, demo = motion("wave", duration=1.0)
-    MotionStore(tmp / "motions").save(m, [demo])
-    with running_daemon(tmp, free_port()) as d:
-        d.wait_generator()
+    with daemon_with_wave(tmp, duration=1.0) as d:
         yield d
 
 

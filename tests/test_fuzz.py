@@ -12,8 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import pytest
-from conftest import free_port
-from daemon_helpers import DaemonProcess, motion, running_daemon
+from daemon_helpers import DaemonProcess, daemon_with_wave
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -161,10 +160,7 @@ bad_motion_doc = encoded(
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     tmp = tmp_path_factory.mktemp("fuzz")
-    m, demo = motion("wave")
-    MotionStore(tmp / "motions").save(m, [demo])
-    with running_daemon(tmp, free_port()) as d:
-        d.wait_generator()
+    with daemon_with_wave(tmp) as d:
         yield d
 
 
