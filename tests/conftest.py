@@ -48,6 +48,10 @@ SLOW = {
     "test_systemd.py",
     "test_teach_sources.py",
     "test_vision_cli.py",
+    # in-process, but whole rendered recordings, calibrations or injected disk faults: seconds each
+    "test_store_faults.py",
+    "test_vision_calibration.py",
+    "test_vision_pipeline.py",
 }
 """Test files marked ``slow`` (``make test-fast`` leaves them out: ``pytest -m "not slow"``)."""
 
