@@ -50,6 +50,7 @@ SLOW = {
     "test_vision_cli.py",
     # in-process, but whole rendered recordings, calibrations or injected disk faults: seconds each
     "test_store_faults.py",
+    "test_generator_temporal_coupling.py",  # whole plays of learned demonstrations, a property over them
     "test_vision_calibration.py",
     "test_vision_pipeline.py",
 }
