@@ -186,3 +186,12 @@ def daemon_with_wave(tmp: Path, duration: float | None = None) -> Iterator[Daemo
     with running_daemon(tmp, free_port()) as d:
         d.wait_generator()
         yield d
+
+
+def ctl(daemon: DaemonProcess, capsys: Any, *args: str) -> tuple[int, str, str]:
+    """Run ``dmpctl ARGS`` in-process against ``daemon``: (exit code, stdout, stderr)."""
+    from dmpctl.cli import main
+
+    code = main(["--connect", daemon.endpoint, *args])
+    out = capsys.readouterr()
+    return code, out.out, out.err

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 from conftest import free_port
-from daemon_helpers import DaemonProcess, motion, running_daemon
+from daemon_helpers import DaemonProcess, ctl, motion, running_daemon
 
 from dmpctl.cli import main
 from dmpd.store import MotionStore
@@ -22,12 +22,6 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     MotionStore(tmp / "motions").save(m, [demo])
     with running_daemon(tmp, free_port()) as d:
         yield d
-
-
-def ctl(daemon: DaemonProcess, capsys, *args: str) -> tuple[int, str, str]:
-    code = main(["--connect", daemon.endpoint, *args])
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def test_help_teaches_with_examples(capsys) -> None:

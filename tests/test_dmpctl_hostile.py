@@ -11,8 +11,8 @@ from collections.abc import Iterator
 import pytest
 from conftest import free_port
 from daemon_helpers import DaemonProcess, motion, running_daemon
+from daemon_helpers import ctl as dmpctl
 
-from dmpctl.cli import main
 from dmpd.bus.payloads import PayloadError, parse_goal, parse_tau, parse_teach
 from dmpd.config import Config
 from dmpd.store import MotionStore
@@ -44,9 +44,7 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
 
 
 def ctl(daemon: DaemonProcess, capsys, *args: str) -> tuple[int, str, str]:
-    code = main(["--connect", daemon.endpoint, "--timeout", "20", *args])
-    out = capsys.readouterr()
-    return code, out.out, out.err
+    return dmpctl(daemon, capsys, "--timeout", "20", *args)
 
 
 def _raw_controls(text: str) -> list[str]:

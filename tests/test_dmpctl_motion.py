@@ -11,9 +11,7 @@ import sys
 from collections.abc import Iterator
 
 import pytest
-from daemon_helpers import DaemonProcess, daemon_with_wave
-
-from dmpctl.cli import main
+from daemon_helpers import DaemonProcess, ctl, daemon_with_wave
 
 
 @pytest.fixture(scope="module")
@@ -21,12 +19,6 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     tmp = tmp_path_factory.mktemp("dmpctl_motion")
     with daemon_with_wave(tmp, duration=1.0) as d:
         yield d
-
-
-def ctl(daemon: DaemonProcess, capsys, *args: str) -> tuple[int, str, str]:
-    code = main(["--connect", daemon.endpoint, *args])
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def test_play_wait_reports_the_end_of_the_run(daemon, capsys) -> None:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 from conftest import free_port
-from daemon_helpers import DaemonProcess, daemon_with_wave
+from daemon_helpers import DaemonProcess, ctl, daemon_with_wave
 
 from dmpctl.cli import BAR_FORMAT, main
 from dmpd.config import Config, StoreConfig
@@ -24,12 +24,6 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     tmp = tmp_path_factory.mktemp("truthful")
     with daemon_with_wave(tmp, duration=1.0) as d:
         yield d
-
-
-def ctl(daemon: DaemonProcess, capsys, *args: str) -> tuple[int, str, str]:
-    code = main(["--connect", daemon.endpoint, *args])
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def test_a_goal_put_while_idle_is_shown_by_status_and_by_the_play_it_applies_to(daemon, capsys) -> None:

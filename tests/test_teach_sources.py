@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from conftest import free_port
 from daemon_helpers import DaemonProcess, running_daemon
+from daemon_helpers import ctl as dmpctl
 
-from dmpctl.cli import main
 from dmpd.vision import demo_recording, open_source
 
 FPS = 12.0
@@ -52,9 +52,7 @@ def daemon(tmp_path_factory: pytest.TempPathFactory, videos) -> Iterator[DaemonP
 
 
 def ctl(daemon: DaemonProcess, capsys, *args: str) -> tuple[int, str, str]:
-    code = main(["--connect", daemon.endpoint, "--timeout", "120", *args])
-    out = capsys.readouterr()
-    return code, out.out, out.err
+    return dmpctl(daemon, capsys, "--timeout", "120", *args)
 
 
 def test_teach_directly_from_a_video_pair_with_its_timestamps(daemon, videos, capsys) -> None:

@@ -15,7 +15,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -622,44 +622,33 @@ def _play(c: Client, args: argparse.Namespace) -> int:
     return 0
 
 
-def _print_line(text: str, done: threading.Event, broken: list[bool]) -> bool:
-    """Print from a subscriber's thread; a reader gone (``| head``) ends the command quietly."""
-    try:
-        print(text, flush=True)
-    except BrokenPipeError:
-        broken[0] = True
-        done.set()
-        return False
-    return True
-
-
-def _watch(c: Client, args: argparse.Namespace) -> int:
+def _follow(
+    c: Client, key: str, line_of: Callable[[dict[str, Any]], str | None], args: argparse.Namespace
+) -> int:
+    """Print ``line_of(sample)`` for each sample on ``key`` (None: skip it) until ``--seconds``,
+    ``--count`` lines or Ctrl-C; the number of lines printed. A reader gone (``| head``) ends the command
+    quietly (BrokenPipeError, handled in main)."""
     done = threading.Event()
-    broken = [False]
-    count = [0]
-    last = [0.0]
+    lock = threading.Lock()  # the subscriber's thread prints; one line at a time
+    count = 0
+    broken = False
 
-    def on_state(s: dict[str, Any]) -> None:
-        now = time.monotonic()
-        if done.is_set() or now - last[0] < 1.0 / args.rate:
-            return
-        last[0] = now
-        if args.json:
-            text = json.dumps(s)
-        else:
-            p = s.get("progress")
-            pct = f"{100 * p + 0.0:5.1f}%" if isinstance(p, int | float) else "     -"
-            text = (
-                f"{s.get('mode', '?'):<9} {s.get('motion') or '-':<16} {pct}  x {_fmt_vec(s.get('x'))}"
-                f"  goal {_fmt_vec(s.get('goal'))}"
-            )
-        if not _print_line(text, done, broken):
-            return
-        count[0] += 1
-        if args.count is not None and count[0] >= args.count:
-            done.set()
+    def on_sample(sample: dict[str, Any]) -> None:
+        nonlocal count, broken
+        with lock:
+            if done.is_set() or (text := line_of(sample)) is None:
+                return
+            try:
+                print(text, flush=True)
+            except BrokenPipeError:
+                broken = True
+                done.set()
+                return
+            count += 1
+            if args.count is not None and count >= args.count:
+                done.set()
 
-    sub = c.subscribe(c.keys.state, on_state)
+    sub = c.subscribe(key, on_sample)
     try:
         done.wait(args.seconds)
     except KeyboardInterrupt:
@@ -667,10 +656,31 @@ def _watch(c: Client, args: argparse.Namespace) -> int:
     finally:
         done.set()
         sub.undeclare()
-    if broken[0]:
+    if broken:
         raise BrokenPipeError
-    if args.count is not None and count[0] < args.count:
-        print(f"dmpctl: only {count[0]} state samples arrived", file=sys.stderr)
+    return count
+
+
+def _watch(c: Client, args: argparse.Namespace) -> int:
+    last = [0.0]
+
+    def line_of(s: dict[str, Any]) -> str | None:
+        now = time.monotonic()
+        if now - last[0] < 1.0 / args.rate:
+            return None
+        last[0] = now
+        if args.json:
+            return json.dumps(s)
+        p = s.get("progress")
+        pct = f"{100 * p + 0.0:5.1f}%" if isinstance(p, int | float) else "     -"
+        return (
+            f"{s.get('mode', '?'):<9} {s.get('motion') or '-':<16} {pct}  x {_fmt_vec(s.get('x'))}"
+            f"  goal {_fmt_vec(s.get('goal'))}"
+        )
+
+    count = _follow(c, c.keys.state, line_of, args)
+    if args.count is not None and count < args.count:
+        print(f"dmpctl: only {count} state samples arrived", file=sys.stderr)
         return 1
     return 0
 
@@ -685,29 +695,7 @@ def _event_text(e: dict[str, Any]) -> str:
 
 
 def _events(c: Client, args: argparse.Namespace) -> int:
-    done = threading.Event()
-    count = [0]
-    broken = [False]
-    lock = threading.Lock()
-
-    def on_event(e: dict[str, Any]) -> None:
-        with lock:
-            if done.is_set() or not _print_line(json.dumps(e) if args.json else _event_text(e), done, broken):
-                return
-            count[0] += 1
-            if args.count is not None and count[0] >= args.count:
-                done.set()
-
-    sub = c.subscribe(c.keys.events, on_event)
-    try:
-        done.wait(args.seconds)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        done.set()
-        sub.undeclare()
-    if broken[0]:
-        raise BrokenPipeError
+    _follow(c, c.keys.events, lambda e: json.dumps(e) if args.json else _event_text(e), args)
     return 0
 
 
