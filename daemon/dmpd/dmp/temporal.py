@@ -21,23 +21,27 @@ DMP is deterministic given its state, goal, tau and obstacles) and the largest a
 
 The profile (:func:`max_time_scaling`), on a grid of nominal time with spacing H, per-axis limits V, A, J:
 
-    b_max  = min(1,  min_i (m V_i / |x'_i|)^2,  min_i alpha A_i / |x''_i|,  min_i (beta J_i / |x'''_i|)^(2/3))
-    |db/dsigma| <= 2 c,    c = (1 - alpha) min_i A_i / |x'_i|
+    b_max  = min(1,  min_i (m V_i / |x'_i|)^2,  MVC,  min_i (beta J_i / |x'''_i|)^(2/3))
+    MVC    = min_(i<j) mu (A_i |x'_j| + A_j |x'_i|) / |x''_i x'_j - x''_j x'_i|
+    |db/dsigma| <= 2 c,    c = kappa min_i max(A_i - b_max max(0, -x''_i sgn x'_i), 0.1 A_i) / |x'_i|
 
-The first bounds keep the velocity, the centripetal part r^2 x'' of the acceleration and the leading term
-r^3 x''' of the jerk within the limits; the slope bound keeps the tangential part rdot x' within the rest of
-the acceleration (alpha = 1/2: half each). The backward pass ``b_k = min(b_max_k, b_{k+1} + 2 c_k H)``
-(one reverse cumulative minimum, vectorised) brakes in time before a curve, a fast stretch or the end of
-what is known: while the reproduction ahead is still being computed its last point gets b = 0, so the
-play can always stop where the knowledge ends. The kinks are rounded (window minimum, then window mean:
-never above b), then a forward pass runs from the play's current b.
+The acceleration a_i = b x''_i + rdot x'_i is a sum (slowing the time takes away some of the DMP's own
+acceleration), so what A bounds is the maximum velocity curve (MVC) of time-optimal path parametrisation:
+the b at which the per-axis intervals of rdot stop overlapping. The slope bound is the braking planned
+with: rdot |x'_i| <= A_i + b x''_i sgn(x'_i), at b's bound where the DMP decelerates by itself. The
+backward pass ``b_k = min(b_max_k, b_{k+1} + 2 c_k H)`` (one reverse cumulative minimum, vectorised) brakes
+in time before a curve, a fast stretch or the end of what is known: while the reproduction ahead is still
+being computed its last point gets b = 0, so the play can always stop where the knowledge ends. The kinks
+are rounded (window minimum, then window mean: never above b) over ``SMOOTH`` points of real time, then a
+forward pass runs from the play's current b.
 
 Per cycle (:meth:`TemporalCoupling.advance`): look b up at the current sigma (linear in the grid), cap it
 by the current velocity (a stale profile), multiply it by the square of the phase-stopping factor
-``1 / (1 + a_e e^2)`` (a lagging arm slows the whole DMP, not only its phase), move r towards sqrt(b) with
-rdot within the slope bound and within ``RAMP_JERK_SHARE`` of J for ``2 r rdot x''``, rddot within
-``RDDOT_JERK_SHARE`` of J for ``rddot x'``, and rdot braked to 0 on arrival (the command gets no jerk
-step); advance sigma by r dt, step the integrator at its fixed nominal step (:func:`nominal_step`) until it
+``1 / (1 + a_e e^2)`` (a lagging arm slows the whole DMP, not only its phase); the wanted r moves towards
+sqrt(b) with rdot braked to 0 on arrival; then r_new is clamped so that the next command's acceleration
+``r_new^2 x'' + ((r_new - r) / dt) x'`` stays within ``ONLINE_ACCEL_SHARE`` of A and changes by at most
+``ONLINE_JERK_SHARE`` of J dt (per axis an interval of r_new, linearised about keeping the rate). Advance
+sigma by r dt, step the integrator at its fixed nominal step (:func:`nominal_step`) until it
 is at or past sigma, and evaluate x, x', x'' at sigma by quintic Hermite interpolation between the last
 two integrator states (position, velocity and acceleration continuous; ~h^6 for the smooth DMP). The
 reproduction ahead is computed by a second integrator (the *scout*) started from the running one's state
@@ -69,19 +73,28 @@ PROFILE_EVERY = 8
 """Cycles between recomputations of the profile while the scout is still running."""
 VELOCITY_MARGIN = 0.97
 """The profile keeps the DMP's velocity within this fraction of V (the limiter clips at 0.999 V)."""
-ACCEL_SPLIT = 0.5
-"""alpha: the share of A given to the centripetal term r^2 x''; the rest bounds rdot x'."""
+MVC_MARGIN = 0.8
+"""mu: the profile stays below this fraction of the maximum velocity curve of the acceleration limit."""
+SLOPE_FLOOR = 0.1
+"""The braking planned with is at least this share of A / |x'| (where b x'' would take nearly all of A)."""
+BRAKE_SHARE = 0.9
+"""kappa: the share of the braking headroom the profile plans with (the online step keeps the limits)."""
 JERK_SHARE = 0.5
 """beta: the share of J given to the leading jerk term r^3 x'''."""
 RDDOT_JERK_SHARE = 0.1
 """Share of J the online change of rdot may spend on the jerk ``rddot x'``."""
-RAMP_JERK_SHARE = 0.05
-"""Share of J the online change of b may spend on the jerk ``db/dt x''`` (a start from rest ramps r up)."""
+ONLINE_ACCEL_SHARE = 0.9
+"""The online step keeps the command's acceleration within this fraction of A."""
+ONLINE_JERK_SHARE = 0.75
+"""... and its change per cycle within this fraction of J dt: the limiter meets the target's position,
+velocity and acceleration within one cycle only with jerk to spare."""
 RATE_FLOOR = 0.25
 """The online step's rddot bound uses at least this fraction of the look-ahead's peak |x'|."""
 SMOOTH = 5
-"""Half-width (grid points, 0.14 s of nominal time) of the erosion-then-average that rounds the profile's
-kinks."""
+"""Half-width of the erosion-then-average that rounds the profile's kinks: grid points of real time (at
+r = 1, 0.14 s), r times that in nominal time."""
+SMOOTH_MIN = 4
+"""... and at least this many points of nominal time."""
 MIN_SCALE = 1e-3
 """r never goes below this outside a phase stop (a profile b = 0 only marks the end of the known path)."""
 
@@ -119,7 +132,18 @@ def max_time_scaling(
     b = axis_min(VELOCITY_MARGIN * velocity / speed)
     b *= b
     np.minimum(b, cap, out=b)
-    np.minimum(b, axis_min(ACCEL_SPLIT * acceleration / np.maximum(np.abs(d2), 1e-12)), out=b)
+    # The acceleration a_i = b x''_i + rdot x'_i: some rdot keeps every axis within A only while the
+    # per-axis intervals of rdot overlap, for each pair of axes (i, j)
+    #     b <= (A_i |x'_j| + A_j |x'_i|) / |x''_i x'_j - x''_j x'_i|
+    # (for x'_i = 0 this is b <= A_i / |x''_i|): the maximum velocity curve of time-optimal path
+    # parametrisation, with a margin.
+    for i, j in ((0, 1), (0, 2), (1, 2)):
+        cross = np.abs(d2[:, i] * d1[:, j] - d2[:, j] * d1[:, i])
+        np.maximum(cross, 1e-12, out=cross)
+        mvc = acceleration[i] * speed[:, j] + acceleration[j] * speed[:, i]
+        mvc *= MVC_MARGIN
+        mvc /= cross
+        np.minimum(b, mvc, out=b)
     if n > 2:
         d3 = np.empty_like(d2)
         d3[1:-1] = d2[2:] - d2[:-2]
@@ -128,8 +152,15 @@ def max_time_scaling(
         np.abs(d3, out=d3)
         np.maximum(d3, 1e-12, out=d3)
         np.minimum(b, axis_min(JERK_SHARE * jerk / d3) ** (2.0 / 3.0), out=b)
-    slope = axis_min(acceleration / speed)
-    slope *= 2.0 * (1.0 - ACCEL_SPLIT)
+    # Braking (rdot < 0) per axis: a_i = b x''_i + rdot x'_i stays >= -A_i along the motion while
+    # rdot |x'_i| <= A_i + b x''_i sgn(x'_i); where the DMP itself decelerates (x''_i sgn(x'_i) < 0) that
+    # is least at b's bound (b only goes lower), else at b = 0.
+    against = -d2 * np.sign(d1)
+    np.maximum(against, 0.0, out=against)
+    headroom = acceleration - b[:, None] * against
+    np.maximum(headroom, SLOPE_FLOOR * acceleration, out=headroom)
+    slope = axis_min(headroom / speed)
+    slope *= 2.0 * BRAKE_SHARE
     if stop_at_end:
         b[-1] = 0.0
     rise = np.empty(n)
@@ -140,18 +171,25 @@ def max_time_scaling(
     b += rise
     b = np.minimum.accumulate(b[::-1])[::-1]
     b -= rise
-    if n > 2 * SMOOTH + 1:
+    w = int(SMOOTH)
+    if n > 2 * w + 1:
         # Where braking meets speeding up, rdot (so the acceleration rdot x') would jump: round the kinks by
-        # the mean over a window of the window minimum, which is <= b at the window centre.
-        padded = np.concatenate([np.full(SMOOTH, b[0]), b, np.full(SMOOTH, b[-1])])
-        eroded = padded[:n].copy()
-        for k in range(1, 2 * SMOOTH + 1):
-            np.minimum(eroded, padded[k : k + n], out=eroded)
-        padded = np.concatenate([np.full(SMOOTH, eroded[0]), eroded, np.full(SMOOTH, eroded[-1])])
-        mean = padded[:n].copy()
-        for k in range(1, 2 * SMOOTH + 1):
-            mean += padded[k : k + n]
-        mean /= 2 * SMOOTH + 1
+        # the mean over a window of the window minimum, which is <= b at the window centre. The window is
+        # SMOOTH points of *real* time: r SMOOTH points of nominal time (at least 1).
+        half = np.sqrt(b)
+        half *= w
+        np.clip(half, SMOOTH_MIN, w, out=half)
+        half = half.astype(np.intp)
+        padded = np.concatenate([np.full(w, b[0]), b, np.full(w, b[-1])])
+        eroded = b.copy()
+        for k in range(1, w + 1):
+            reach = half >= k
+            np.minimum(eroded, np.where(reach, padded[w + k : w + k + n], np.inf), out=eroded)
+            np.minimum(eroded, np.where(reach, padded[w - k : w - k + n], np.inf), out=eroded)
+        cum = np.concatenate([np.full(w, eroded[0]), eroded, np.full(w, eroded[-1])]).cumsum()
+        cum = np.concatenate([[0.0], cum])
+        idx = np.arange(n) + w
+        mean = (cum[idx + half + 1] - cum[idx - half]) / (2 * half + 1)
         np.minimum(b, mean, out=b)
     # forward pass b_k = min(b_k, b_{k-1} + 2 c_{k-1} H) from b_start, a cumulative minimum (after the
     # rounding, which would otherwise spread a start from rest over its window; the online step rounds it)
@@ -218,7 +256,7 @@ class TemporalCoupling:
         self._J = np.asarray(jerk, dtype=float)
         self._A_min = [float(c) for c in acceleration]
         self._V_list = [float(c) for c in velocity]
-        self._jerk_step = [RAMP_JERK_SHARE * float(c) for c in jerk]
+        self._J_list = [float(c) for c in jerk]
         self._jerk_min = RDDOT_JERK_SHARE * min(float(c) for c in jerk)
         self._h = integ.dt
         self._H = SCOUT_STRIDE * self._h
@@ -354,37 +392,67 @@ class TemporalCoupling:
     def advance(self, elapsed: float, stop_factor: float = 1.0) -> None:
         """Advance real time by ``elapsed`` s; ``stop_factor`` in (0, 1] is the phase-stopping slow-down."""
         integ, seg = self.integ, self._seg
-        b_target, slope = self._lookup(self._sigma)
+        b_target, _ = self._lookup(self._sigma)
+        d1, d2 = self.d1, self.d2
         # the velocity right now must stay within V whatever the profile (a stale one after a change)
         for i in range(3):
-            d = abs(float(self.d1[i]))
+            d = abs(float(d1[i]))
             if d > 1e-12:
                 cap = self._V_list[i] * VELOCITY_MARGIN / d
                 if cap * cap < b_target:
                     b_target = cap * cap
         b_target *= stop_factor * stop_factor
-        # The online forward pass: r moves towards sqrt(b_target) with rdot = db/dsigma / 2 within the
-        # slope bound (the tangential acceleration), db/dt x'' (the change of the acceleration b x'') within
-        # RAMP_JERK_SHARE J, rddot within RDDOT_JERK_SHARE J / |x'| (the jerk term x' rddot), and rdot braked
-        # to 0 on arrival (rdot^2 <= 2 rddot_max |r_target - r|): r has no kink, the command no jerk step.
-        r = self.r
+        r, rdot_prev = self.r, self._rdot
         r_target = math.sqrt(b_target)
-        rdot_max = 0.5 * slope
-        for i in range(3):
-            d = abs(float(self.d2[i]))
-            if 2.0 * r * d * rdot_max > self._jerk_step[i]:
-                rdot_max = self._jerk_step[i] / (2.0 * r * d)
-        speed = max(
-            abs(float(self.d1[0])), abs(float(self.d1[1])), abs(float(self.d1[2])), self._d1_floor, 1e-9
-        )
-        rddot_max = self._jerk_min / speed
+        # The wanted rate: towards r_target, braked to rdot = 0 on arrival with rddot at most the
+        # jerk-limited rate at the motion's speed (rdot^2 <= 2 rddot |r_target - r|): r has no kink.
+        speed = max(abs(float(d1[0])), abs(float(d1[1])), abs(float(d1[2])), self._d1_floor, 1e-9)
         gap = r_target - r
-        arrive = math.sqrt(2.0 * rddot_max * abs(gap))
-        rdot = gap / elapsed
-        rdot = min(rdot, rdot_max, arrive) if gap >= 0.0 else max(rdot, -2.0 * rdot_max, -arrive)
-        lo, hi = self._rdot - rddot_max * elapsed, self._rdot + rddot_max * elapsed
-        rdot = lo if rdot < lo else (hi if rdot > hi else rdot)
-        r_new = r + rdot * elapsed
+        arrive = math.sqrt(2.0 * self._jerk_min / speed * abs(gap))
+        rdot_want = gap / elapsed
+        rdot_want = min(rdot_want, arrive) if gap >= 0.0 else max(rdot_want, -arrive)
+        # The command's acceleration next cycle as a function of r_new, linearised about keeping the rate
+        # (r_cont): a_i = r_new^2 x''_i + ((r_new - r) / dt) x'_i with x', x'' extrapolated to where sigma
+        # will be. It must stay within A and change by at most J dt from this cycle's command: per axis an
+        # interval of r_new, intersected over the axes (the exact discrete form of the acceleration
+        # r^2 x'' + rdot x' and the jerk r^3 x''' + 3 r rdot x'' + rddot x').
+        r_cont = r + rdot_prev * elapsed
+        lo, hi = -math.inf, math.inf
+        step = r * elapsed
+        inv_dt = 1.0 / elapsed
+        for i in range(3):
+            v1 = float(d1[i])
+            v2 = float(d2[i])
+            v3 = (float(seg[5, i]) - float(seg[2, i])) / self._h
+            v1n = v1 + v2 * step
+            v2n = v2 + v3 * step
+            a_cont = r_cont * r_cont * v2n + rdot_prev * v1n
+            slope = 2.0 * r_cont * v2n + v1n * inv_dt
+            a_prev = float(self.a[i])
+            jump = ONLINE_JERK_SHARE * self._J_list[i] * elapsed
+            reach = ONLINE_ACCEL_SHARE * self._A_min[i]
+            low = max(-reach, a_prev - jump) - a_cont
+            high = min(reach, a_prev + jump) - a_cont
+            if slope > 1e-9:
+                low, high = low / slope, high / slope
+            elif slope < -1e-9:
+                low, high = high / slope, low / slope
+            else:
+                continue
+            if low > lo:
+                lo = low
+            if high < hi:
+                hi = high
+        delta = r + rdot_want * elapsed - r_cont
+        # clamped into the intersection; if it is empty, the least violating value (the limiter is the net)
+        delta = (lo if delta < lo else (hi if delta > hi else delta)) if lo <= hi else 0.5 * (lo + hi)
+        r_new = r_cont + delta
+        # never above both the target and the present scale: where the DMP brakes harder than A by itself,
+        # the bounds would ask for a faster time (rdot x' against b x''), and that only ends at r = 1 with
+        # more braking still; there the limiter is the net
+        top = r if r > r_target else r_target
+        if r_new > top:
+            r_new = top
         floor = MIN_SCALE * stop_factor
         r_new = 1.0 if r_new > 1.0 else (floor if r_new < floor else r_new)
         rdot = (r_new - r) / elapsed

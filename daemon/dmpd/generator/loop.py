@@ -97,6 +97,10 @@ LAND_SPEED_CAP = 0.048
 LAND_REACH = 0.4
 """s: a slow command (below LAND_SPEED) this close to the goal in time at the landing's speed lands even
 before LAND_PROGRESS (a time-scaled DMP may be slow well before its phase ends)."""
+LAND_TIME_SCALE = 0.5
+"""With temporal coupling, the landing waits while the DMP's time scale is below this ..."""
+LAND_CHORD = 5e-4
+"""... unless the goal is this close (m): the straight landing then stays this close to the path."""
 LAND_ACCELERATION = 0.5
 """m/s^2: the landing brakes at most this hard per axis (or as hard as the command already does)."""
 SCOUT_HORIZON = 4.0
@@ -412,9 +416,13 @@ class GeneratorLoop:
             if mode == Mode.PLAYING and progress >= 1.0:
                 self._enter_settling()
             slow = speed <= LAND_SPEED * self._peak_speed
-            near = _norm3(lim.position, integ.goal_target) <= LAND_REACH * LAND_SPEED_CAP * self._peak_speed
+            dist = _norm3(lim.position, integ.goal_target)
+            near = dist <= LAND_REACH * LAND_SPEED_CAP * self._peak_speed
+            # a DMP slowed by temporal coupling is slow on a stretch it would play fast: the straight landing
+            # would cut that stretch, so it waits for the DMP's own slow end (or the last LAND_CHORD m)
+            braked = self.coupling is not None and self.coupling.r < LAND_TIME_SCALE and dist > LAND_CHORD
             if self.queued is None and (
-                (slow and (progress >= LAND_PROGRESS or near))
+                (slow and not braked and (progress >= LAND_PROGRESS or near))
                 or (self.mode == Mode.SETTLING and self._settled(integ))
             ):
                 self._land(integ)
