@@ -139,7 +139,7 @@ def test_a_tau_put_mid_motion_changes_the_duration(motion, zenoh_pair) -> None:
     h.play(motion)
     h.run_until(lambda: h.loop.mode == Mode.PLAYING and h.loop.integ.progress > 0.3)
     daemon.put("dmp/tau", "6.0")
-    h.run_until(lambda: h.loop.integ.tau == 6.0, WAIT_CYCLES)
+    h.run_until(lambda: h.loop.status()["tau"] == 6.0, WAIT_CYCLES)
     done_at_change = h.loop.integ.progress
     remaining = h.run_until(lambda: h.loop.mode != Mode.PLAYING)
     # the phase runs at 1/tau: the rest of the motion takes (1 - progress) of the new tau, not of the old

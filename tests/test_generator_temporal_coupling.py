@@ -213,6 +213,21 @@ def test_goal_and_tau_changes_mid_motion_converge_without_a_velocity_jump(key, v
     check_limits(p)  # the acceleration bound by differences: no velocity jump anywhere
 
 
+@pytest.mark.parametrize("factor", [0.6, 2.0])
+def test_a_tau_put_plays_the_same_path_in_another_time(factor) -> None:
+    # A DMP's tau is a time scaling of one path: with coupling a tau put changes only r's bound (the
+    # integrator keeps its nominal tau), so the play stays on the reproduction, reaches its new speed
+    # within the limits and needs no new look-ahead. Changing the integrator's tau mid-motion instead keeps
+    # its velocity in the old time: the DMP leaves its path for a while.
+    motion = learn(_demo(7, 0.6), "slow", n_bases=20)
+    roll = reproduce(motion, dt=0.0005, duration=4 * motion.tau)
+    tau = factor * motion.tau
+    p, _, _ = _play(motion, puts=[(0.35, "tau", tau)])
+    assert _distance_to_path(p, roll.x).max() <= 5e-5
+    check_limits(p)
+    check_landing(p, motion.g)
+
+
 def test_the_coupled_step_allocates_no_array() -> None:
     motion = learn(_demo(2, 2.0), "fast", n_bases=20)
     integ, scout = Integrator(motion, DT), Integrator(motion, DT)

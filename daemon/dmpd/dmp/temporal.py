@@ -23,17 +23,18 @@ The profile (:func:`max_time_scaling`), on a grid of nominal time with spacing H
 
     b_max  = min(1,  min_i (m V_i / |x'_i|)^2,  MVC,  min_i (beta J_i / |x'''_i|)^(2/3))
     MVC    = min_(i<j) mu (A_i |x'_j| + A_j |x'_i|) / |x''_i x'_j - x''_j x'_i|
-    |db/dsigma| <= 2 c,    c = kappa min_i max(A_i - b_max max(0, -x''_i sgn x'_i), 0.1 A_i) / |x'_i|
+    |db/dsigma| <= 2 c,    c = kappa min_i (A_i - b max(0, -x''_i sgn x'_i)) / |x'_i|
 
 The acceleration a_i = b x''_i + rdot x'_i is a sum (slowing the time takes away some of the DMP's own
 acceleration), so what A bounds is the maximum velocity curve (MVC) of time-optimal path parametrisation:
 the b at which the per-axis intervals of rdot stop overlapping. The slope bound is the braking planned
-with: rdot |x'_i| <= A_i + b x''_i sgn(x'_i), at b's bound where the DMP decelerates by itself. The
-backward pass ``b_k = min(b_max_k, b_{k+1} + 2 c_k H)`` (one reverse cumulative minimum, vectorised) brakes
-in time before a curve, a fast stretch or the end of what is known: while the reproduction ahead is still
-being computed its last point gets b = 0, so the play can always stop where the knowledge ends. The kinks
-are rounded (window minimum, then window mean: never above b) over ``SMOOTH`` points of real time, then a
-forward pass runs from the play's current b.
+with: rdot |x'_i| <= A_i + b x''_i sgn(x'_i), negative where the DMP brakes harder than A by itself (b
+must be lower before: the time faster). It depends on b: three passes, the slope taken at b_max, at the
+first result, at the second (the first and third are safe, the third closer). Each backward pass
+``b_k = min(b_max_k, b_{k+1} + 2 c_k H)`` (one reverse cumulative minimum, vectorised) brakes in time
+before a curve, a fast stretch or the end of what is known: while the reproduction ahead is still being
+computed its last point gets b = 0, so the play can always stop where the knowledge ends. The kinks are
+rounded (window minimum, then window mean: never above b) over ``SMOOTH`` points of real time.
 
 Per cycle (:meth:`TemporalCoupling.advance`): look b up at the current sigma (linear in the grid), cap it
 by the current velocity (a stale profile), multiply it by the square of the phase-stopping factor
@@ -49,7 +50,9 @@ with a coarse step (``SCOUT_STRIDE`` nominal steps), a few steps per cycle (``SC
 recomputed every ``PROFILE_EVERY`` cycles: the expensive part is amortised and each cycle's cost bounded
 (measured in bench/bench_played.py).
 
-A requested tau is a lower bound on the duration (r <= 1); ``time_scale`` is r and ``tau_eff`` = tau / r.
+A requested tau is a lower bound on the duration: r <= tau_nominal / tau (1 unless a tau was put while
+playing, :meth:`TemporalCoupling.set_tau`); ``time_scale`` is r over that bound and ``tau_eff`` = tau /
+time_scale.
 """
 
 from __future__ import annotations
@@ -75,8 +78,6 @@ VELOCITY_MARGIN = 0.97
 """The profile keeps the DMP's velocity within this fraction of V (the limiter clips at 0.999 V)."""
 MVC_MARGIN = 0.8
 """mu: the profile stays below this fraction of the maximum velocity curve of the acceleration limit."""
-SLOPE_FLOOR = 0.1
-"""The braking planned with is at least this share of A / |x'| (where b x'' would take nearly all of A)."""
 BRAKE_SHARE = 0.9
 """kappa: the share of the braking headroom the profile plans with (the online step keeps the limits)."""
 JERK_SHARE = 0.5
@@ -85,9 +86,12 @@ RDDOT_JERK_SHARE = 0.1
 """Share of J the online change of rdot may spend on the jerk ``rddot x'``."""
 ONLINE_ACCEL_SHARE = 0.9
 """The online step keeps the command's acceleration within this fraction of A."""
-ONLINE_JERK_SHARE = 0.75
+ONLINE_JERK_SHARE = 0.5
 """... and its change per cycle within this fraction of J dt: the limiter meets the target's position,
 velocity and acceleration within one cycle only with jerk to spare."""
+ONLINE_JERK_STEP = 0.25
+"""... and that jerk changes by at most this fraction of J per cycle: the limiter predicts the target
+with the last cycle's jerk, and a jerk step would put it a longer horizon behind."""
 RATE_FLOOR = 0.25
 """The online step's rddot bound uses at least this fraction of the look-ahead's peak |x'|."""
 SMOOTH = 5
@@ -113,14 +117,14 @@ def max_time_scaling(
     acceleration: NDArray[np.float64],
     jerk: NDArray[np.float64],
     stop_at_end: bool,
-    b_start: float = 1.0,
     cap: float = 1.0,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The admissible b = r^2 on a grid of nominal time (module docstring) and its slope bound 2c.
 
     ``d1``, ``d2``: (n, 3) x' and x'' at the grid points, ``spacing`` H (s of nominal time); ``stop_at_end``
-    gives the last point b = 0 (the path beyond it is not known yet); ``b_start``: b at the first point (the
-    forward pass starts there). Returns (b, 2c), both (n,).
+    gives the last point b = 0 (the path beyond it is not known yet); ``cap``: b's bound (the requested tau's,
+    see :meth:`TemporalCoupling.set_tau`). Returns (b, 2c), both (n,); the online step speeds up from the
+    play's own b within the exact limits, so there is no forward pass.
     """
     n = d1.shape[0]
 
@@ -153,24 +157,32 @@ def max_time_scaling(
         np.maximum(d3, 1e-12, out=d3)
         np.minimum(b, axis_min(JERK_SHARE * jerk / d3) ** (2.0 / 3.0), out=b)
     # Braking (rdot < 0) per axis: a_i = b x''_i + rdot x'_i stays >= -A_i along the motion while
-    # rdot |x'_i| <= A_i + b x''_i sgn(x'_i); where the DMP itself decelerates (x''_i sgn(x'_i) < 0) that
-    # is least at b's bound (b only goes lower), else at b = 0.
+    # rdot |x'_i| <= A_i - b x''_i sgn(x'_i)... written with the DMP's own deceleration along the axis,
+    # d_i = max(0, -x''_i sgn(x'_i)):  rdot |x'_i| <= A_i - b d_i  (the braking left at b; negative where
+    # the DMP brakes harder than A by itself: there b must already be lower, the time faster). The slope
+    # bound depends on b: a pass with the slope taken at a b above its result is safe. So: a pass at
+    # b_max (safe), one at its result (optimistic), one at that result (safe again, and closer).
     against = -d2 * np.sign(d1)
     np.maximum(against, 0.0, out=against)
-    headroom = acceleration - b[:, None] * against
-    np.maximum(headroom, SLOPE_FLOOR * acceleration, out=headroom)
-    slope = axis_min(headroom / speed)
-    slope *= 2.0 * BRAKE_SHARE
+    inv_speed = 1.0 / speed
     if stop_at_end:
         b[-1] = 0.0
+    b_max = b
     rise = np.empty(n)
     rise[0] = 0.0
-    np.cumsum(slope[:-1], out=rise[1:])
-    rise *= spacing
-    # backward pass b_k = min(b_k, b_{k+1} + 2 c_k H) as one reverse cumulative minimum
-    b += rise
-    b = np.minimum.accumulate(b[::-1])[::-1]
-    b -= rise
+    at = b_max
+    for _ in range(3):
+        headroom = acceleration - at[:, None] * against
+        slope = axis_min(headroom * inv_speed)
+        slope *= 2.0 * BRAKE_SHARE
+        np.cumsum(slope[:-1], out=rise[1:])
+        rise *= spacing
+        # backward pass b_k = min(b_k, b_{k+1} + 2 c_k H) as one reverse cumulative minimum
+        b = b_max + rise
+        b = np.minimum.accumulate(b[::-1])[::-1]
+        b -= rise
+        np.maximum(b, 0.0, out=b)
+        at = b
     w = int(SMOOTH)
     if n > 2 * w + 1:
         # Where braking meets speeding up, rdot (so the acceleration rdot x') would jump: round the kinks by
@@ -191,13 +203,7 @@ def max_time_scaling(
         idx = np.arange(n) + w
         mean = (cum[idx + half + 1] - cum[idx - half]) / (2 * half + 1)
         np.minimum(b, mean, out=b)
-    # forward pass b_k = min(b_k, b_{k-1} + 2 c_{k-1} H) from b_start, a cumulative minimum (after the
-    # rounding, which would otherwise spread a start from rest over its window; the online step rounds it)
-    b[0] = min(b[0], b_start)
-    b -= rise
-    np.minimum.accumulate(b, out=b)
-    b += rise
-    return np.maximum(b, 0.0), slope
+    return b, slope
 
 
 def _hermite5(w: NDArray[np.float64], lam: float, h: float) -> None:
@@ -272,7 +278,8 @@ class TemporalCoupling:
         self._b_spacing = self._H
         self._b_open = False  # the profile in use ends where the scout stopped (b = 0 there)
         self._since_profile = 0
-        self._b_start = 1.0
+        self._tau_nominal = integ.tau
+        self._r_cap = 1.0
         self._d1_floor = 0.0
         self._pending = False  # a restarted scout whose profile is not in use yet
         # the last two integrator states (rows x, x', x'' each) and their nominal times
@@ -289,6 +296,7 @@ class TemporalCoupling:
         self.v = np.zeros(3)
         self.a = np.zeros(3)
         self._rdot = 0.0
+        self._jerk = [0.0, 0.0, 0.0]
 
     # -- (re)starting --------------------------------------------------------------------------------------
     def begin(self, r0: float = 1.0) -> None:
@@ -302,9 +310,12 @@ class TemporalCoupling:
         seg[0], seg[1], seg[2] = integ.x, integ.xd, integ.xdd
         seg[3], seg[4], seg[5] = integ.x, integ.xd, integ.xdd
         self._out[:] = seg[:3]
+        self._tau_nominal = integ.tau
+        self._r_cap = 1.0
         self.r = max(r0, MIN_SCALE)
         self._b_now = self.r * self.r
         self._rdot = 0.0
+        self._jerk = [0.0, 0.0, 0.0]  # the command's jerk over the last cycle
         self.restart(first=True)
         np.multiply(self.d1, self.r, out=self.v)
         self.a[:] = 0.0
@@ -314,7 +325,6 @@ class TemporalCoupling:
         The old profile stays in use until the new one has ``SCOUT_FIRST`` points."""
         self.scout.copy_state_from(self.integ)
         self._origin = self.integ.t
-        self._b_start = self._b_now  # the forward pass of the first profile starts from the play's b
         self._n = 0
         self._scout_done = False
         self._record()
@@ -351,9 +361,8 @@ class TemporalCoupling:
             self._A,
             self._J,
             not self._scout_done,
-            self._b_start,
+            self._r_cap * self._r_cap,
         )
-        self._b_start = 1.0  # a later profile of the same look-ahead starts behind the play: no forward pass
         self._b, self._slope = b, slope
         # a floor for the online step's rddot: near rest x' is ~0 and would allow any rddot, while a moment
         # later the motion's own speed applies
@@ -401,6 +410,9 @@ class TemporalCoupling:
                 cap = self._V_list[i] * VELOCITY_MARGIN / d
                 if cap * cap < b_target:
                     b_target = cap * cap
+        r_cap = self._r_cap
+        if b_target > r_cap * r_cap:  # the profile of a tau put a moment ago is not in use yet
+            b_target = r_cap * r_cap
         b_target *= stop_factor * stop_factor
         r, rdot_prev = self.r, self._rdot
         r_target = math.sqrt(b_target)
@@ -429,10 +441,15 @@ class TemporalCoupling:
             a_cont = r_cont * r_cont * v2n + rdot_prev * v1n
             slope = 2.0 * r_cont * v2n + v1n * inv_dt
             a_prev = float(self.a[i])
-            jump = ONLINE_JERK_SHARE * self._J_list[i] * elapsed
+            J = self._J_list[i]
+            jerk = self._jerk[i]
+            jump = ONLINE_JERK_SHARE * J
+            step_j = ONLINE_JERK_STEP * J
             reach = ONLINE_ACCEL_SHARE * self._A_min[i]
-            low = max(-reach, a_prev - jump) - a_cont
-            high = min(reach, a_prev + jump) - a_cont
+            j_lo = jerk - step_j if jerk - step_j > -jump else -jump
+            j_hi = jerk + step_j if jerk + step_j < jump else jump
+            low = max(-reach, a_prev + j_lo * elapsed) - a_cont
+            high = min(reach, a_prev + j_hi * elapsed) - a_cont
             if slope > 1e-9:
                 low, high = low / slope, high / slope
             elif slope < -1e-9:
@@ -454,7 +471,11 @@ class TemporalCoupling:
         if r_new > top:
             r_new = top
         floor = MIN_SCALE * stop_factor
-        r_new = 1.0 if r_new > 1.0 else (floor if r_new < floor else r_new)
+        # above r_cap after a longer tau was put: r_target takes it down within the limits
+        if r_new > r_cap and r_new > r:
+            r_new = r if r > r_cap else r_cap
+        elif r_new < floor:
+            r_new = floor
         rdot = (r_new - r) / elapsed
         b_new = r_new * r_new
         self._b_now = b_new
@@ -472,9 +493,12 @@ class TemporalCoupling:
         _hermite5(self._w, lam, h)
         np.dot(self._w, seg, out=self._out)
         np.multiply(self.d1, r_new, out=self.v)
-        np.multiply(self.d2, b_new, out=self.a)
+        a, jerk = self.a, self._jerk
         for i in range(3):
-            self.a[i] += self._rdot * float(self.d1[i])
+            a_old = float(a[i])
+            a_new = b_new * float(self.d2[i]) + rdot * float(self.d1[i])
+            a[i] = a_new
+            jerk[i] = (a_new - a_old) * inv_dt
 
     # -- read-outs -----------------------------------------------------------------------------------------
     @property
@@ -482,10 +506,25 @@ class TemporalCoupling:
         """Nominal time played so far (s of the integrator's own time)."""
         return self._sigma
 
+    def set_tau(self, tau: float) -> None:
+        """A new requested duration while playing. A DMP's tau is a time scaling of one and the same path
+        (phase, transformation system and goal filter all run in t / tau), so the integrator keeps its
+        nominal tau and only r's bound changes, to ``tau_nominal / tau`` (above 1 for a shorter tau): r then
+        moves there within the limits like any other change of the profile, with no step in the command's
+        velocity or acceleration and no new look-ahead (the path ahead is the same)."""
+        self._r_cap = self._tau_nominal / tau
+        self._pending = True
+        self._since_profile = PROFILE_EVERY  # the profile with the new bound on the next work()
+
+    @property
+    def tau(self) -> float:
+        """The requested duration (s): the integrator's nominal tau, or the last :meth:`set_tau`."""
+        return self._tau_nominal / self._r_cap
+
     @property
     def time_scale(self) -> float:
-        """r = dsigma/dt in (0, 1]: 1 plays at the requested tau."""
-        return self.r
+        """r relative to the requested tau, in (0, 1]: 1 plays at the requested tau."""
+        return self.r / self._r_cap
 
     @property
     def ready(self) -> bool:

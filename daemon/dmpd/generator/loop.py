@@ -420,7 +420,9 @@ class GeneratorLoop:
             near = dist <= LAND_REACH * LAND_SPEED_CAP * self._peak_speed
             # a DMP slowed by temporal coupling is slow on a stretch it would play fast: the straight landing
             # would cut that stretch, so it waits for the DMP's own slow end (or the last LAND_CHORD m)
-            braked = self.coupling is not None and self.coupling.r < LAND_TIME_SCALE and dist > LAND_CHORD
+            braked = (
+                self.coupling is not None and self.coupling.time_scale < LAND_TIME_SCALE and dist > LAND_CHORD
+            )
             if self.queued is None and (
                 (slow and not braked and (progress >= LAND_PROGRESS or near))
                 or (self.mode == Mode.SETTLING and self._settled(integ))
@@ -455,7 +457,7 @@ class GeneratorLoop:
         integ = self.integ
         assert integ is not None
         factor = self.config.generator.settle_timeout
-        bound = max(factor * integ.tau, factor)
+        bound = max(factor * self._tau(), factor)
         if (self.cycle_index - self._settle_since) * self.dt > bound:
             goal = integ.goal_target
             error = _norm3(self.limiter.position, goal)
@@ -677,8 +679,11 @@ class GeneratorLoop:
             elif name == "tau":
                 tau = parse_tau(key, value)
                 if self.mode in (Mode.PLAYING, Mode.SETTLING) and self.integ is not None:
-                    self.integ.set_tau(tau)
-                    self._retargeted()
+                    if self.coupling is not None:  # the same path in another time: only r's bound changes
+                        self.coupling.set_tau(tau)
+                    else:
+                        self.integ.set_tau(tau)
+                    self._retargeted(look_ahead=self.coupling is None)
                 elif self.mode == Mode.APPROACH and self.plan is not None:
                     self.plan.tau = tau
                 else:  # a duration belongs to a run: kept for "the next play" it would surprise someone
@@ -701,12 +706,12 @@ class GeneratorLoop:
             return False
         return True
 
-    def _retargeted(self) -> None:
-        """A goal or tau put in PLAYING/SETTLING: follow the DMP again (also while landing), look ahead anew,
-        and give SETTLING its full bound again."""
+    def _retargeted(self, look_ahead: bool = True) -> None:
+        """A goal or tau put in PLAYING/SETTLING: follow the DMP again (also while landing), look ahead anew
+        (unless the path ahead is the same), and give SETTLING its full bound again."""
         self._landing = False
         self._settle_since = self.cycle_index
-        if self.coupling is not None:
+        if self.coupling is not None and look_ahead:
             self.coupling.restart()
 
     def handle(self, msg: Any) -> None:
@@ -905,7 +910,7 @@ class GeneratorLoop:
             "x": list(self.limiter.position),
             "goal": self._goal_shown(),
             "pending_goal": self.bus_goal.tolist() if self.bus_goal is not None else None,
-            "tau": integ.tau if integ is not None else None,
+            "tau": self._tau() if integ is not None else None,
             **self._time_scaling(),
             "link": not self.backend.link_lost and self.mode != Mode.FAULT,
             "fault": self.fault,
@@ -955,7 +960,12 @@ class GeneratorLoop:
         if integ is None or self.mode not in (Mode.PLAYING, Mode.SETTLING):
             return {"time_scale": None, "tau_eff": None}
         r = coupling.time_scale if coupling is not None else 1.0
-        return {"time_scale": r, "tau_eff": integ.tau / r}
+        return {"time_scale": r, "tau_eff": self._tau() / r}
+
+    def _tau(self) -> float:
+        """The requested duration of the running play (s)."""
+        assert self.integ is not None
+        return self.coupling.tau if self.coupling is not None else self.integ.tau
 
     def _emit_status(self) -> None:
         self._emit(self.status())
@@ -996,7 +1006,7 @@ class GeneratorLoop:
             "cmd": list(lim.position),
             "v": list(lim.velocity),
             "goal": self._goal_shown(),
-            "tau": integ.tau if integ is not None else None,
+            "tau": self._tau() if integ is not None else None,
             **self._time_scaling(),
             "limited": lim.limited,
             "pose": robot.feedback_pose.tolist() if robot is not None else None,
