@@ -27,6 +27,7 @@ Columns (per case, with temporal coupling on, and the baseline with it off in th
 from __future__ import annotations
 
 import dataclasses
+import json
 import tempfile
 import time
 from pathlib import Path
@@ -108,7 +109,9 @@ def _seg_dist(points: np.ndarray, line: np.ndarray) -> np.ndarray:
     return out
 
 
-def _play(motion, coupling: bool, server: SimServer) -> dict:
+def _play(motion, coupling: bool, server: SimServer, puts: tuple = ()) -> dict:
+    """Play from motion.x0 through the UDP simulated controller; ``puts``: (progress, key, JSON payload)
+    applied once the DMP's phase passed that progress."""
     cfg = dataclasses.replace(
         Config(),
         workspace=WS,
@@ -126,7 +129,11 @@ def _play(motion, coupling: bool, server: SimServer) -> dict:
         loop.cycle()
     first = len(ctl.received) - 1
     limited = cycles = 0
+    pending = list(puts)
     while loop.mode in (Mode.PLAYING, Mode.SETTLING) and cycles < 20000:
+        if pending and loop.integ is not None and loop.integ.progress >= pending[0][0]:
+            _, key, value = pending.pop(0)
+            assert loop.apply_put(key, value.encode())
         loop.cycle()
         cycles += 1
         limited += bool(loop.limiter.limited)
@@ -256,6 +263,55 @@ def _cost_section(quick: bool) -> dict:
     }
 
 
+def _puts_section(cases: list, limits, dt: float) -> dict:
+    """Goal and tau puts mid-motion (at 40 % of the phase) on the same taught cases, coupling on and off."""
+    rows = []
+    for name, motion in cases:
+        goal = np.asarray(motion.g, dtype=float)
+        shifted = goal + np.array([0.0, 0.03, 0.02])
+        new_goal = np.clip(shifted, np.add(WS.min, 0.01), np.subtract(WS.max, 0.01))
+        roll = reproduce(motion, dt=0.0005, duration=4 * motion.tau)
+        for label, put, target in (
+            ("goal +3 cm y, +2 cm z", ("goal", json.dumps(new_goal.tolist())), new_goal),
+            ("tau x0.7", ("tau", json.dumps(0.7 * motion.tau)), goal),
+            ("tau x2", ("tau", json.dumps(2.0 * motion.tau)), goal),
+        ):
+            for coupling in (True, False):
+                with SimServer(port=0, cycle=dt) as server:
+                    played = _play(motion, coupling, server, puts=((0.4, *put),))
+                p = played["p"]
+                path = f"{_seg_dist(p, roll.x).max() * 1e3:.2f}" if put[0] == "tau" else "-"
+                fd = []
+                for k, lim in ((2, limits.acceleration), (3, limits.jerk)):
+                    d = np.abs(np.diff(p[::4], k, axis=0)).max(axis=0) / (4 * dt) ** k
+                    fd.append(float((d / np.asarray(lim)).max()))
+                rows.append(
+                    [
+                        name,
+                        label,
+                        "on" if coupling else "off (phase stopping)",
+                        path,
+                        f"{np.linalg.norm(p[-1] - target) * 1e3:.3f}",
+                        f"{played['limited']:.3f}",
+                        " / ".join(f"{f:.2f}" for f in fd),
+                    ]
+                )
+                print(" | ".join(str(c) for c in rows[-1]), flush=True)
+    return {
+        "title": "Played vs taught: goal and tau puts mid-motion",
+        "note": (
+            "The same taught cases, a put at 40 % of the phase, through the UDP simulated controller. path: "
+            "the largest distance of a received position from the motion's own reproduction, mm (a tau put "
+            "keeps the path, so it is the figure for tau; a goal put makes another path: '-'). final: "
+            "distance of the last command from the goal, mm. limited: the fraction of cycles in which the "
+            "ruckig limiter changed its target. a / j: the largest per-axis finite differences (stride 4 "
+            "cycles) over the limits: a velocity jump would show as a > 1."
+        ),
+        "columns": ["demonstration", "put", "temporal coupling", "path mm", "final mm", "limited", "a / j"],
+        "rows": rows,
+    }
+
+
 CASES = [
     ("arc, 0.8x V", _arc, 0.8, "v"),
     ("arc, 1.2x V", _arc, 1.2, "v"),
@@ -272,10 +328,12 @@ def run(quick: bool = False) -> list[dict]:
     dt = cfg.robot.cycle
     rows = []
     cases = CASES[1:4:2] if quick else CASES
+    taught = []
     for seed, (name, shape, ratio, kind) in enumerate(cases):
         peak = ratio * (limits.velocity[0] if kind == "v" else limits.acceleration[0])
         path, move = _timed(shape, peak, kind)
         motion = _teach(path, move, seed)
+        taught.append((name, motion))
         taught_v = float(np.abs(reproduce(motion, dt=0.001).xd).max() / limits.velocity[0])
         topp_bound = topp_free = None
         for coupling in (True, False):
@@ -325,4 +383,5 @@ def run(quick: bool = False) -> list[dict]:
             ],
             "rows": rows,
         },
+        _puts_section(taught, limits, dt),
     ]
