@@ -53,6 +53,44 @@ def test_follows_a_feasible_target_to_a_micrometre() -> None:
     assert not lim.limited
 
 
+def test_a_target_within_the_limits_is_sent_as_it_is_and_rejoined_after_a_jump() -> None:
+    # A smooth target within the limits is passed through unchanged (no ruckig plan: a 2-cycle plan would
+    # leave ~1 um of its own); a step the limits forbid goes to ruckig and is flagged, and once the target
+    # is smooth again and reached the command is the target itself again.
+    lim = limiter()
+
+    def target(t: float, offset: float) -> tuple[list[float], list[float], list[float]]:
+        x = [0.35 + 0.05 * math.sin(t), offset + 0.05 * math.sin(2 * t), 0.3 + 0.02 * (1 - math.cos(t))]
+        v = [0.05 * math.cos(t), 0.1 * math.cos(2 * t), 0.02 * math.sin(t)]
+        a = [-0.05 * math.sin(t), -0.2 * math.sin(2 * t), 0.02 * math.cos(t)]
+        return x, v, a
+
+    # at rest on the target's start: its velocity and acceleration begin at the limiter's (0)
+    lim.reset(target(0.0, 0.0)[0])
+    for k in range(400):
+        x, v, a = target(0.0, 0.0) if k < 50 else target((k - 50) * DT, 0.0)
+        if k == 50:
+            lim.reset(lim.position)  # at rest there; the sine starts with v, a != 0: a jump
+        lim.follow(x, v, a)
+    sent = []
+    for k in range(400, 700):
+        x, v, a = target((k - 50) * DT, 0.0)
+        sent.append((list(lim.follow(x, v, a)), x, lim.limited))
+    # long after the start's jump: every command is the target, bit for bit
+    assert all(p == x and not limited for p, x, limited in sent[-200:])
+    # a 2 mm step of the target (a jump in position) is the limiter's business, then rejoined
+    out, flags = [], []
+    for k in range(700, 1600):
+        x, v, a = target((k - 50) * DT, 0.002)
+        out.append(list(lim.follow(x, v, a)))
+        flags.append(lim.limited)
+    assert flags[0] and any(flags)
+    assert not any(flags[-100:])
+    assert out[-1] == target((1599 - 50) * DT, 0.002)[0]
+    for got, limit in zip(fd_max(np.array(out)), (V, A, J), strict=True):
+        assert got <= limit * (1 + REL)
+
+
 def test_an_infeasible_target_never_breaks_a_limit_and_is_flagged() -> None:
     lim = limiter()
     out = []

@@ -92,7 +92,9 @@ def test_random_goal_and_tau_changes_never_break_a_limit_or_leave_the_box(start,
     for wait, (name, value) in changes:
         for _ in range(wait):
             loop.cycle()
-        assert loop.apply_put(name, json.dumps(value).encode())
+        running = loop.mode in (Mode.APPROACH, Mode.PLAYING, Mode.SETTLING)
+        # a tau put once the run has ended is refused by design (a duration belongs to a run)
+        assert loop.apply_put(name, json.dumps(value).encode()) or (name == "tau" and not running)
     for _ in range(700):
         if loop.mode == Mode.IDLE:
             break

@@ -78,20 +78,22 @@ VELOCITY_MARGIN = 0.97
 """The profile keeps the DMP's velocity within this fraction of V (the limiter clips at 0.999 V)."""
 MVC_MARGIN = 0.8
 """mu: the profile stays below this fraction of the maximum velocity curve of the acceleration limit."""
+BRAKE_PASSES = 2
+"""Backward passes of the braking bound, the slope of each taken at the b of the one before (the first at
+b_max): each is safe (b only goes lower than what its slope was taken at) and closer."""
 BRAKE_SHARE = 0.9
 """kappa: the share of the braking headroom the profile plans with (the online step keeps the limits)."""
 JERK_SHARE = 0.5
 """beta: the share of J given to the leading jerk term r^3 x'''."""
 RDDOT_JERK_SHARE = 0.1
 """Share of J the online change of rdot may spend on the jerk ``rddot x'``."""
+ONLINE_RATE = 0.25
+"""omega dt of the critically damped tracking of r_target by rddot (a time constant of 4 cycles)."""
 ONLINE_ACCEL_SHARE = 0.9
 """The online step keeps the command's acceleration within this fraction of A."""
-ONLINE_JERK_SHARE = 0.5
-"""... and its change per cycle within this fraction of J dt: the limiter meets the target's position,
-velocity and acceleration within one cycle only with jerk to spare."""
-ONLINE_JERK_STEP = 0.25
-"""... and that jerk changes by at most this fraction of J per cycle: the limiter predicts the target
-with the last cycle's jerk, and a jerk step would put it a longer horizon behind."""
+ONLINE_JERK_SHARE = 0.75
+"""... and its change per cycle within this fraction of J dt (the limiter passes the DMP's state through
+while the stream of commands stays within the limits; the DMP's own jerk needs the rest)."""
 RATE_FLOOR = 0.25
 """The online step's rddot bound uses at least this fraction of the look-ahead's peak |x'|."""
 SMOOTH = 5
@@ -165,14 +167,20 @@ def max_time_scaling(
     against = -d2 * np.sign(d1)
     np.maximum(against, 0.0, out=against)
     inv_speed = 1.0 / speed
+    # Where the DMP decelerates along an axis faster than A by itself, only a faster time (rdot > 0) would
+    # keep that axis within A, and a faster time decelerates harder still: b d_i <= A_i keeps rdot = 0
+    # enough, and every braking slope below >= 0.
+    reach = ONLINE_ACCEL_SHARE * acceleration
+    np.minimum(b, axis_min(reach / np.maximum(against, 1e-12)), out=b)
     if stop_at_end:
         b[-1] = 0.0
     b_max = b
     rise = np.empty(n)
     rise[0] = 0.0
     at = b_max
-    for _ in range(3):
-        headroom = acceleration - at[:, None] * against
+    for _ in range(BRAKE_PASSES):
+        headroom = reach - at[:, None] * against
+        np.maximum(headroom, 0.0, out=headroom)
         slope = axis_min(headroom * inv_speed)
         slope *= 2.0 * BRAKE_SHARE
         np.cumsum(slope[:-1], out=rise[1:])
@@ -206,7 +214,7 @@ def max_time_scaling(
     return b, slope
 
 
-def _hermite5(w: NDArray[np.float64], lam: float, h: float) -> None:
+def hermite5_weights(w: NDArray[np.float64], lam: float, h: float) -> None:
     """Fill ``w`` (3, 6) with the quintic Hermite weights at ``lam`` in [0, 1] over a segment of length h:
     rows value, first and second derivative; columns x_a, x'_a, x''_a, x_b, x'_b, x''_b."""
     l2 = lam * lam
@@ -296,7 +304,6 @@ class TemporalCoupling:
         self.v = np.zeros(3)
         self.a = np.zeros(3)
         self._rdot = 0.0
-        self._jerk = [0.0, 0.0, 0.0]
 
     # -- (re)starting --------------------------------------------------------------------------------------
     def begin(self, r0: float = 1.0) -> None:
@@ -315,7 +322,6 @@ class TemporalCoupling:
         self.r = max(r0, MIN_SCALE)
         self._b_now = self.r * self.r
         self._rdot = 0.0
-        self._jerk = [0.0, 0.0, 0.0]  # the command's jerk over the last cycle
         self.restart(first=True)
         np.multiply(self.d1, self.r, out=self.v)
         self.a[:] = 0.0
@@ -385,23 +391,23 @@ class TemporalCoupling:
 
     # -- one cycle -----------------------------------------------------------------------------------------
     def _lookup(self, sigma: float) -> tuple[float, float]:
-        """Profile b and its slope bound 2c at nominal time sigma."""
+        """Profile b and its slope db/dsigma at nominal time sigma (linear between grid points)."""
         b = self._b
         f = (sigma - self._b_origin) / self._b_spacing
         last = b.shape[0] - 1
         if f <= 0.0:
-            return float(b[0]), float(self._slope[0])
+            return float(b[0]), 0.0
         if f >= last:
-            return float(b[last]), float(self._slope[last])
+            return float(b[last]), 0.0
         k = int(f)
-        lam = f - k
         b0 = float(b[k])
-        return b0 + lam * (float(b[k + 1]) - b0), float(self._slope[k])
+        rise = float(b[k + 1]) - b0
+        return b0 + (f - k) * rise, rise / self._b_spacing
 
     def advance(self, elapsed: float, stop_factor: float = 1.0) -> None:
         """Advance real time by ``elapsed`` s; ``stop_factor`` in (0, 1] is the phase-stopping slow-down."""
         integ, seg = self.integ, self._seg
-        b_target, _ = self._lookup(self._sigma)
+        b_target, b_slope = self._lookup(self._sigma)
         d1, d2 = self.d1, self.d2
         # the velocity right now must stay within V whatever the profile (a stale one after a change)
         for i in range(3):
@@ -409,79 +415,81 @@ class TemporalCoupling:
             if d > 1e-12:
                 cap = self._V_list[i] * VELOCITY_MARGIN / d
                 if cap * cap < b_target:
-                    b_target = cap * cap
+                    b_target, b_slope = cap * cap, 0.0
         r_cap = self._r_cap
         if b_target > r_cap * r_cap:  # the profile of a tau put a moment ago is not in use yet
-            b_target = r_cap * r_cap
-        b_target *= stop_factor * stop_factor
-        r, rdot_prev = self.r, self._rdot
+            b_target, b_slope = r_cap * r_cap, 0.0
+        factor2 = stop_factor * stop_factor
+        b_target *= factor2
+        r, rdot = self.r, self._rdot
         r_target = math.sqrt(b_target)
-        # The wanted rate: towards r_target, braked to rdot = 0 on arrival with rddot at most the
-        # jerk-limited rate at the motion's speed (rdot^2 <= 2 rddot |r_target - r|): r has no kink.
-        speed = max(abs(float(d1[0])), abs(float(d1[1])), abs(float(d1[2])), self._d1_floor, 1e-9)
-        gap = r_target - r
-        arrive = math.sqrt(2.0 * self._jerk_min / speed * abs(gap))
-        rdot_want = gap / elapsed
-        rdot_want = min(rdot_want, arrive) if gap >= 0.0 else max(rdot_want, -arrive)
-        # The command's acceleration next cycle as a function of r_new, linearised about keeping the rate
-        # (r_cont): a_i = r_new^2 x''_i + ((r_new - r) / dt) x'_i with x', x'' extrapolated to where sigma
-        # will be. It must stay within A and change by at most J dt from this cycle's command: per axis an
-        # interval of r_new, intersected over the axes (the exact discrete form of the acceleration
-        # r^2 x'' + rdot x' and the jerk r^3 x''' + 3 r rdot x'' + rddot x').
-        r_cont = r + rdot_prev * elapsed
-        lo, hi = -math.inf, math.inf
-        step = r * elapsed
-        inv_dt = 1.0 / elapsed
+        # r is C1 (rdot continuous, rddot constant over a cycle): the command's acceleration b x'' + rdot x'
+        # has no step. rddot follows r_target critically damped, with the target's own rate fed forward
+        # (d sqrt(b(sigma)) / dt = (db/dsigma) r / (2 sqrt(b))).
+        rdot_target = b_slope * factor2 * r / (2.0 * r_target) if r_target > 1e-9 else 0.0
+        w = ONLINE_RATE / elapsed
+        rddot_want = w * w * (r_target - r) + 2.0 * w * (rdot_target - rdot)
+        # The command's acceleration at the end of the cycle as a function of rddot (linearised):
+        # a_i = r_new^2 x''_i + rdot_new x'_i with r_new = r + rdot dt + rddot dt^2 / 2, rdot_new = rdot +
+        # rddot dt and x', x'' extrapolated to where sigma will be. It must stay within A and change by at
+        # most J dt from this cycle's command (that jerk itself changing by a bounded step): per axis an
+        # interval of rddot, intersected over the axes.
+        dt = elapsed
+        half_dt2 = 0.5 * dt * dt
+        r_cont = r + rdot * dt
+        lo_a, hi_a = lo_j, hi_j = -math.inf, math.inf
+        step = r * dt
         for i in range(3):
             v1 = float(d1[i])
             v2 = float(d2[i])
             v3 = (float(seg[5, i]) - float(seg[2, i])) / self._h
             v1n = v1 + v2 * step
             v2n = v2 + v3 * step
-            a_cont = r_cont * r_cont * v2n + rdot_prev * v1n
-            slope = 2.0 * r_cont * v2n + v1n * inv_dt
-            a_prev = float(self.a[i])
-            J = self._J_list[i]
-            jerk = self._jerk[i]
-            jump = ONLINE_JERK_SHARE * J
-            step_j = ONLINE_JERK_STEP * J
-            reach = ONLINE_ACCEL_SHARE * self._A_min[i]
-            j_lo = jerk - step_j if jerk - step_j > -jump else -jump
-            j_hi = jerk + step_j if jerk + step_j < jump else jump
-            low = max(-reach, a_prev + j_lo * elapsed) - a_cont
-            high = min(reach, a_prev + j_hi * elapsed) - a_cont
-            if slope > 1e-9:
-                low, high = low / slope, high / slope
-            elif slope < -1e-9:
-                low, high = high / slope, low / slope
-            else:
+            slope = 2.0 * r_cont * v2n * half_dt2 + v1n * dt
+            if -1e-12 < slope < 1e-12:
                 continue
-            if low > lo:
-                lo = low
-            if high < hi:
-                hi = high
-        delta = r + rdot_want * elapsed - r_cont
-        # clamped into the intersection; if it is empty, the least violating value (the limiter is the net)
-        delta = (lo if delta < lo else (hi if delta > hi else delta)) if lo <= hi else 0.5 * (lo + hi)
-        r_new = r_cont + delta
-        # never above both the target and the present scale: where the DMP brakes harder than A by itself,
-        # the bounds would ask for a faster time (rdot x' against b x''), and that only ends at r = 1 with
-        # more braking still; there the limiter is the net
-        top = r if r > r_target else r_target
-        if r_new > top:
-            r_new = top
+            a_cont = r_cont * r_cont * v2n + rdot * v1n
+            a_prev = float(self.a[i])
+            jump = ONLINE_JERK_SHARE * self._J_list[i] * dt
+            reach = ONLINE_ACCEL_SHARE * self._A_min[i]
+            # the jerk bound, then the acceleration bound, each as an interval of rddot
+            for low, high, is_jerk in (
+                (a_prev - jump - a_cont, a_prev + jump - a_cont, True),
+                (-reach - a_cont, reach - a_cont, False),
+            ):
+                if slope < 0.0:
+                    low, high = high / slope, low / slope
+                else:
+                    low, high = low / slope, high / slope
+                if is_jerk:
+                    lo_j = low if low > lo_j else lo_j
+                    hi_j = high if high < hi_j else hi_j
+                else:
+                    lo_a = low if low > lo_a else lo_a
+                    hi_a = high if high < hi_a else hi_a
+        lo = lo_a if lo_a > lo_j else lo_j
+        hi = hi_a if hi_a < hi_j else hi_j
+        rddot = hi if rddot_want > hi else (lo if rddot_want < lo else rddot_want)
+        # Where the bounds conflict, or would make r faster than wanted to above both the target and the
+        # present scale (the DMP braking harder than A by itself asks for a faster time, rdot x' against
+        # b x'', which ends at r = 1 with more braking still), the jerk bound alone is kept: the
+        # acceleration then goes a little past the online share and the limiter is the net.
+        if lo > hi:
+            rddot = 0.5 * (lo + hi)
+        if rddot > rddot_want and r_cont + rddot * half_dt2 > max(r, r_target):
+            rddot = rddot_want
+        r_new = r_cont + rddot * half_dt2
+        rdot_new = rdot + rddot * dt
         floor = MIN_SCALE * stop_factor
-        # above r_cap after a longer tau was put: r_target takes it down within the limits
-        if r_new > r_cap and r_new > r:
-            r_new = r if r > r_cap else r_cap
+        if r_new > r_cap and r_new > r:  # safety only: the target never exceeds the bound
+            r_new, rdot_new = (r if r > r_cap else r_cap), 0.0
         elif r_new < floor:
-            r_new = floor
-        rdot = (r_new - r) / elapsed
+            r_new, rdot_new = floor, 0.0
+        self._sigma += (r + (0.5 * rdot + rddot * dt / 6.0) * dt) * dt
         b_new = r_new * r_new
         self._b_now = b_new
-        self._rdot = rdot
+        self._rdot = rdot_new
         self.r = r_new
-        self._sigma += 0.5 * (r + r_new) * elapsed
         h = self._h
         while integ.t < self._sigma - 1e-12:
             seg[0], seg[1], seg[2] = seg[3], seg[4], seg[5]
@@ -490,15 +498,12 @@ class TemporalCoupling:
             seg[3], seg[4], seg[5] = integ.x, integ.xd, integ.xdd
         lam = (self._sigma - self._sigma_a) / h
         lam = 0.0 if lam < 0.0 else (1.0 if lam > 1.0 else lam)
-        _hermite5(self._w, lam, h)
+        hermite5_weights(self._w, lam, h)
         np.dot(self._w, seg, out=self._out)
         np.multiply(self.d1, r_new, out=self.v)
-        a, jerk = self.a, self._jerk
+        np.multiply(self.d2, b_new, out=self.a)
         for i in range(3):
-            a_old = float(a[i])
-            a_new = b_new * float(self.d2[i]) + rdot * float(self.d1[i])
-            a[i] = a_new
-            jerk[i] = (a_new - a_old) * inv_dt
+            self.a[i] += rdot_new * float(self.d1[i])
 
     # -- read-outs -----------------------------------------------------------------------------------------
     @property

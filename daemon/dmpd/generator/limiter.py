@@ -63,6 +63,7 @@ import math
 from collections.abc import Sequence
 from enum import Enum
 
+import numpy as np
 from ruckig import (
     ControlInterface,
     InputParameter,
@@ -75,6 +76,7 @@ from ruckig import (
 )
 
 from dmpd.config import LimitsConfig, WorkspaceConfig
+from dmpd.dmp.temporal import hermite5_weights
 
 DOF = 3
 HORIZONS = ((2, True), (4, True), (8, True), (8, False))
@@ -86,6 +88,22 @@ HORIZON_SLACK = 1.5
 """A plan is taken when ruckig's duration is within this factor of its horizon."""
 FEASIBILITY_MARGIN = 0.999
 """Target velocities stay within this fraction of V: at exactly V ruckig's profile search can fail."""
+BLEND_JERK_SHARE = 0.1
+"""A plan's last offset from the target decays to 0 along a quintic whose own jerk is within this share of
+J (the target's jerk has the rest of the margin below) ..."""
+BLEND_MIN_CYCLES = 10
+"""... over at least this many cycles ..."""
+BLEND_MAX_CYCLES = 70
+"""... and at most this many (0.5 s): an offset that needs longer is left to the plans."""
+EXACT_MARGIN = 0.9
+"""The DMP state is taken as it is while the stream's differences stay within this fraction of the limits,
+...
+"""
+EXACT_POSITION = 3e-7
+"""... its position is where one cycle of constant jerk from the last state arrives within this (m) ..."""
+EXACT_VELOCITY = 5e-5
+"""... and its velocity within this (m/s): then a plan starting from it next cycle continues the stream
+within the limits (the mismatch adds at most ~1.9 m/s^3 to the third difference, within the margin)."""
 TINY = 1e-9
 """Target accelerations below this (m/s^2) are taken as 0."""
 WALL_EPS = 1e-9
@@ -161,6 +179,13 @@ class Limiter:
         self._followed = False  # the previous cycle was FOLLOW (so _last_xdd is from the same target)
         self._bad_axes = [False] * DOF
         self._level = 0  # index into HORIZONS of the last plan taken
+        self._sent = ([0.0] * DOF, [0.0] * DOF, [0.0] * DOF)  # the last three commands, newest first
+        self._blend_left = 0  # cycles of the blend back onto the target still to go
+        self._blend_k = 0
+        self._blend_n = BLEND_MIN_CYCLES
+        self._blend_offset = ([0.0] * DOF, [0.0] * DOF, [0.0] * DOF)  # position, velocity, acceleration
+        self._cand = ([0.0] * DOF, [0.0] * DOF, [0.0] * DOF)
+        self._w5 = np.zeros((3, 6))
         self.position = [0.0] * DOF
         self.velocity = [0.0] * DOF
         self.acceleration = [0.0] * DOF
@@ -177,6 +202,9 @@ class Limiter:
         self.position[:] = p
         self.velocity[:] = (0.0, 0.0, 0.0)
         self.acceleration[:] = (0.0, 0.0, 0.0)
+        for sent in self._sent:
+            sent[:] = p
+        self._blend_left = 0
         for i in range(DOF):
             self._lo_wall[i] = min(self._lo[i], p[i])
             self._hi_wall[i] = max(self._hi[i], p[i])
@@ -250,6 +278,18 @@ class Limiter:
             J = self._J[i]
             self._jerk[i] = J if ji > J else (-J if ji < -J else ji)
             self._last_xdd[i] = ai if math.isfinite(ai) else 0.0
+        if following:
+            if self._blend_left:
+                if self._blend(x, xd, xdd):
+                    self._level = 0
+                    # the target is reachable: what is left is the last plan's offset (um), as a 2-cycle
+                    # plan would leave its own
+                    self.limited = False
+                    return self._record()
+                self._blend_left = 0
+            elif self._level == 0 and self._exact(x, xd, xdd):
+                self.limited = False
+                return self._record()
         self._load(inp)
         limited = False
         first = max(0, self._level - 1)  # step back down one horizon per cycle, not all at once
@@ -265,13 +305,122 @@ class Limiter:
         else:
             p = v = a = ()
         self.limited = self._commit(result, why, p, v, a) or limited
+        if (
+            self._level >= 1
+            and self.mode == LimiterMode.FOLLOW
+            and result in (Result.Working, Result.Finished)
+        ):
+            self._begin_blend([float(c) for c in x], [float(c) for c in xd], [float(c) for c in xdd])
+        return self._record()
+
+    def _exact(self, x: Sequence[float], xd: Sequence[float], xdd: Sequence[float]) -> bool:
+        """Take the DMP state itself when the command stream stays within the limits with it: its first,
+        second and third differences with the last three commands within V, A and J (the stream the
+        controller sees), the state within V and A and its acceleration within J dt of this one (so that a
+        plan from it is as continuous), and braked to rest inside the box from there. Then the target needs
+        no change and ruckig no call. True if taken."""
+        dt = self.dt
+        p1, p2, p3 = self._sent
+        p, v, a = self.position, self.velocity, self.acceleration
+        V, A, J = self._V, self._A, self._J
+        for i in range(DOF):
+            xi, vi, ai = float(x[i]), float(xd[i]), float(xdd[i])
+            ji = (ai - a[i]) / dt
+            # within V now and after the acceleration is braked to 0 at J (else V is already lost)
+            reach = abs(vi) + (0.5 * ai * ai / J[i] if vi * ai > 0.0 else 0.0)
+            if not (
+                reach <= FEASIBILITY_MARGIN * V[i] and abs(ai) <= A[i] and abs(ji) <= EXACT_MARGIN * J[i]
+            ):
+                return False
+            # the state must be the one a cycle of constant jerk reaches (a plan may start from it next)
+            v_reached = v[i] + (a[i] + 0.5 * ji * dt) * dt
+            x_reached = p[i] + (v[i] + (0.5 * a[i] + ji * dt / 6.0) * dt) * dt
+            if abs(x_reached - xi) > EXACT_POSITION or abs(v_reached - vi) > EXACT_VELOCITY:
+                return False
+            d1 = xi - p1[i]
+            d2 = d1 - (p1[i] - p2[i])
+            d3 = d2 - (p1[i] - 2.0 * p2[i] + p3[i])
+            if not (
+                abs(d1) <= EXACT_MARGIN * V[i] * dt
+                and abs(d2) <= EXACT_MARGIN * A[i] * dt * dt
+                and abs(d3) <= EXACT_MARGIN * J[i] * dt * dt * dt
+            ):
+                return False
+        cand_p = [float(c) for c in x]
+        cand_v = [float(c) for c in xd]
+        cand_a = [float(c) for c in xdd]
+        if self._check_walls(cand_p, cand_v, cand_a):
+            return False
+        self.position[:] = cand_p
+        self.velocity[:] = cand_v
+        self.acceleration[:] = cand_a
+        self._tighten_walls()
+        return True
+
+    def _begin_blend(self, x: list[float], xd: list[float], xdd: list[float]) -> None:
+        """After a plan, close to the target: hand the rest of the offset to a quintic that decays to 0
+        (a plan alone keeps an offset of its own, 1-100 um on a moving target), the command then being the
+        target plus that quintic. Its length makes its own jerk at most ``BLEND_JERK_SHARE`` of J:
+        60 |o| / T^3 + 36 |o'| / T^2 + 9 |o''| / T (the quintic's jerk at its start, where it is largest)."""
+        off = self._blend_offset
+        there = True
+        cycles = BLEND_MIN_CYCLES
+        dt = self.dt
+        for i in range(DOF):
+            o = self.position[i] - x[i]
+            ov = self.velocity[i] - xd[i]
+            oa = self.acceleration[i] - xdd[i]
+            there = there and abs(o) <= EXACT_POSITION and abs(ov) <= EXACT_VELOCITY
+            off[0][i], off[1][i], off[2][i] = o, ov, oa
+            budget = BLEND_JERK_SHARE * self._J[i]
+            n = cycles
+            while n <= BLEND_MAX_CYCLES:
+                span = n * dt
+                if 60.0 * abs(o) / span**3 + 36.0 * abs(ov) / span**2 + 9.0 * abs(oa) / span <= budget:
+                    break
+                n += 5
+            if n > BLEND_MAX_CYCLES:
+                return  # too far for a blend: the plans go on
+            cycles = n
+        if there:  # as close as a passed-through state: the next cycle takes the target itself
+            return
+        self._blend_n = cycles
+        self._blend_left = cycles
+        self._blend_k = 0
+
+    def _blend(self, x: Sequence[float], xd: Sequence[float], xdd: Sequence[float]) -> bool:
+        """One cycle of the blend: the target plus the decaying offset, taken as :meth:`_exact` takes a
+        state (the stream within the limits). True if taken."""
+        k = self._blend_k + 1
+        w = self._w5
+        n = self._blend_n
+        hermite5_weights(w, k / n, n * self.dt)  # the offset's end node is 0: only columns 0-2 count
+        o, ov, oa = self._blend_offset
+        cand = self._cand
+        for row in range(3):
+            w0, w1, w2 = float(w[row, 0]), float(w[row, 1]), float(w[row, 2])
+            base = (x, xd, xdd)[row]
+            for i in range(DOF):
+                cand[row][i] = float(base[i]) + w0 * o[i] + w1 * ov[i] + w2 * oa[i]
+        if not self._exact(cand[0], cand[1], cand[2]):
+            return False
+        self._blend_k = k
+        self._blend_left -= 1
+        return True
+
+    def _record(self) -> list[float]:
+        """Remember the command sent this cycle (the stream's last three); returns it."""
+        p1, p2, p3 = self._sent
+        p3[:] = p2
+        p2[:] = p1
+        p1[:] = self.position
         return self.position
 
     def step(self) -> list[float]:
         """One cycle in the current mode without a new target: APPROACH, STOP, HOLD (FOLLOW stops)."""
         if self.mode == LimiterMode.HOLD:
             self.limited = False
-            return self.position
+            return self._record()
         if self.mode == LimiterMode.APPROACH:
             otg, inp, out = self._otg_approach, self._in_approach, self._out_approach
         elif self.mode == LimiterMode.LAND:
@@ -280,7 +429,7 @@ class Limiter:
             self.mode = LimiterMode.STOP
             otg, inp, out = self._otg_stop, self._in_stop, self._out_stop
         self.limited = self._advance(otg, inp, out)
-        return self.position
+        return self._record()
 
     @staticmethod
     def _calculate(otg: Ruckig, inp: InputParameter, traj: Trajectory) -> tuple[Result, str]:
