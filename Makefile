@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip --disable-pip-version-check -q
 
-.PHONY: install test test-fast lint format bench demo clean
+.PHONY: install test test-fast lint format bench demo graph clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -35,7 +35,10 @@ bench: $(VENV)/.bench-installed
 	$(PY) -m bench
 
 demo: $(VENV)/.installed
-	$(PY) -m dmpd.demo
+	$(PY) examples/demo.py
+
+graph:
+	$(PYTHON) tools/import_graph.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis out

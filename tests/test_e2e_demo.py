@@ -1,5 +1,5 @@
-"""`make demo` (python -m dmpd.demo): the whole story runs, writes the plot and summary, and leaves nothing
-running behind it."""
+"""`make demo` (python examples/demo.py): the whole story runs, writes the plot and summary, and leaves
+nothing running behind it."""
 
 from __future__ import annotations
 
@@ -8,6 +8,8 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+
+DEMO = Path(__file__).resolve().parent.parent / "examples" / "demo.py"
 
 
 def _children_of(pid: int) -> list[str]:
@@ -20,7 +22,7 @@ def _children_of(pid: int) -> list[str]:
 def test_the_demo_runs_and_cleans_up(tmp_path: Path) -> None:
     out = tmp_path / "out"
     r = subprocess.run(
-        [sys.executable, "-m", "dmpd.demo", "--out", str(out), "--keep", str(tmp_path / "run")],
+        [sys.executable, str(DEMO), "--out", str(out), "--keep", str(tmp_path / "run")],
         capture_output=True,
         text=True,
         timeout=120,

@@ -1,5 +1,8 @@
 """``make demo``: the whole story on the simulated controller, in well under a minute.
 
+A program that uses both packages (it drives the daemon through the ``dmpctl`` client API, as any other
+program would), so it lives beside them, not in the daemon's package: ``python examples/demo.py``.
+
 1. start ``dmpd-melfa-sim`` (the simulated MELFA controller over real MXT UDP on loopback) and ``dmpd`` with
    the melfa backend pointing at it, a temporary motion library and config, as subprocesses;
 2. teach a motion from the recording shipped with the package (tracker -> stereo -> learner -> store);
@@ -380,7 +383,7 @@ def _fmt(v: Any) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dmpd.demo", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python examples/demo.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="out", help="directory for the plot and the summary (default out/)")
     p.add_argument("--keep", metavar="DIR", help="keep the config, library and daemon log in DIR")
     args = p.parse_args(argv)
@@ -390,9 +393,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("\ndemo: interrupted; everything it started is stopped", file=sys.stderr)
         return 130
-    except ImportError as e:
-        print(f"demo: a part of dmpd is missing from this build ({e})", file=sys.stderr)
-        return 1
     except Exception as e:  # the demo's promise: a message, never a traceback, everything stopped
         print(f"demo: failed: {type(e).__name__}: {e}", file=sys.stderr)
         return 1
