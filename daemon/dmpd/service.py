@@ -10,7 +10,9 @@ Threads and processes (docs/ARCHITECTURE.md):
   process, is not delayed by that thread's hold on the GIL);
 - the generator process (``dmpd.generator.GeneratorProcess``) owns the robot and the hard-timed loop; its
   supervision (start with back-off, restarts, health) is ``dmpd.supervisor``, the teach and recognize jobs
-  are ``dmpd.teaching``; this module is the bus wiring.
+  are ``dmpd.jobs`` (requests) and ``dmpd.teaching`` (the worker's pipeline), the other answers are
+  ``dmpd.queries``, reload and watchdog health ``dmpd.lifecycle``; this module is the bus wiring: it declares
+  the keys and routes each request.
 
 Every get is answered: a reply with a JSON object, or ``reply_err`` with ``{"error": message}`` a person can
 act on. A put has no reply, so a rejected put publishes an error event naming the key and the reason. The
@@ -32,44 +34,30 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import dataclasses
 import json
 import logging
-import math
-import os
 import signal
 import sys
-import threading
 import time
-import uuid
 from collections.abc import Awaitable, Callable
 from typing import Any
 
 import zenoh
 
 import dmpd
-from dmpd import library, logs, teaching
+from dmpd import library, lifecycle, logs, queries
 from dmpd.bus import Keys, PayloadError
-from dmpd.bus.payloads import (
-    PlayRequest,
-    TeachRequest,
-    decode_json,
-    event,
-    parse_play,
-    parse_teach,
-)
+from dmpd.bus.payloads import event
 from dmpd.bus.session import daemon_config, exposure_problem
 from dmpd.config import Config, ConfigError, load_config
-from dmpd.errors import Cancelled, RequestError, in_thread
+from dmpd.errors import RequestError
+from dmpd.jobs import Jobs
 from dmpd.notify import Notifier
-from dmpd.store import MotionStore, StoreError, UnknownMotion
+from dmpd.queries import permission_denied
+from dmpd.store import MotionStore, StoreError
 from dmpd.supervisor import GeneratorSupervisor
 
 log = logging.getLogger("dmpd")
-
-
-RELOADABLE = ("camera", "teach")
-"""Config sections a SIGHUP applies while running; the others need a restart (see ``Daemon.reload``)."""
 
 
 def _payload(query: zenoh.Query) -> bytes:
@@ -93,8 +81,7 @@ class Daemon:
         self._session: zenoh.Session | None = None
         self._events_pub: zenoh.Publisher | None = None
         self._tasks: set[asyncio.Task[Any]] = set()
-        self._cancel_jobs = threading.Event()
-        self._teaching: dict[str, Any] | None = None
+        self.jobs = Jobs(self.store, self._event, lambda: self._set_status(self._idle_status()))
         self._started = time.monotonic()
         self._status_text = ""
         self.generator = GeneratorSupervisor(
@@ -161,18 +148,18 @@ class Daemon:
                 self.store.path,
             )
             self._event("info", "daemon", "dmpd ready", version=dmpd.__version__)
-            watchdog = self._spawn(self._watchdog())
+            watchdog = self._spawn(lifecycle.watchdog(self.notifier, self._unhealthy))
             await self._stop.wait()
             self.notifier.notify(STOPPING=1, STATUS="stopping: bringing the arm to rest")
             log.info("stopping")
-            self._cancel_jobs.set()
+            self.jobs.cancel()
             supervisor.cancel()
             watchdog.cancel()
             await self.generator.shutdown()
             self._event("info", "daemon", "dmpd stopped")
             return 0
         finally:
-            self._cancel_jobs.set()
+            self.jobs.cancel()
             for t in list(self._tasks):
                 t.cancel()
             self.generator.kill_now()  # when an exception skipped the orderly path
@@ -320,18 +307,8 @@ class Daemon:
             self._event("error", "daemon", f"reload refused, the running configuration is kept: {e}")
             self.notifier.notify(READY=1, STATUS=self._status_text)
             return None
-        applied: list[str] = []
-        restart: list[str] = []
-        for section in dataclasses.fields(Config):
-            old_s, new_s = getattr(self.config, section.name), getattr(new, section.name)
-            for f in dataclasses.fields(old_s):
-                if getattr(old_s, f.name) != getattr(new_s, f.name):
-                    key = f"{section.name}.{f.name}"
-                    (applied if section.name in RELOADABLE else restart).append(key)
-        self.config = dataclasses.replace(self.config, **{k: getattr(new, k) for k in RELOADABLE})
-        message = "configuration reloaded: " + (f"applied {', '.join(applied)}" if applied else "no change")
-        if restart:
-            message += f"; not applied (restart dmpd for these): {', '.join(restart)}"
+        self.config, applied, restart = lifecycle.compare(self.config, new)
+        message = lifecycle.reload_message(applied, restart)
         if not restart:
             log.info("%s", message)  # (a warning is logged by _event)
         self._event(
@@ -340,218 +317,35 @@ class Daemon:
         self.notifier.notify(READY=1, STATUS=self._status_text)
         return {"applied": applied, "restart_needed": restart}
 
-    # -- gets ----------------------------------------------------------------------------------------------
+    # -- gets and actions: each answered by dmpd.queries or dmpd.jobs ------------------------------------
     async def _on_status(self, query: zenoh.Query) -> dict[str, Any]:
-        gen = self.generator
-        st = gen.status  # the generator's newest status message (the pipe), never a bus sample
-        cfg = self.config
-        return {
-            "version": dmpd.__version__,
-            "uptime": round(time.monotonic() - self._started, 3),
-            "mode": st.get("mode", "UNAVAILABLE" if gen.process is None else "STARTING"),
-            "motion": st.get("motion"),
-            "run_id": st.get("run_id"),
-            "progress": st.get("progress"),
-            "phase": st.get("s"),
-            "limited": st.get("limited"),
-            "pose": st.get("pose"),
-            "x": st.get("x"),
-            "goal": st.get("goal"),
-            "pending_goal": st.get("pending_goal"),
-            "tau": st.get("tau"),
-            "time_scale": st.get("time_scale"),
-            "tau_eff": st.get("tau_eff"),
-            "link": st.get("link"),
-            "fault": st.get("fault"),
-            "generator": {
-                "healthy": gen.healthy(),
-                "pid": gen.process.pid if gen.process is not None and gen.alive() else None,
-                "restarts": gen.restarts,
-                "error": gen.error,
-                "failed_starts": gen.failed_starts,
-                "next_start_in": gen.next_start_in(),
-                "stats": st.get("stats"),
-            },
-            "robot": {
-                "backend": cfg.robot.backend,
-                "host": cfg.robot.host,
-                "port": cfg.robot.port,
-                "cycle": cfg.robot.cycle,
-                **(st.get("arm") or {}),
-            },
-            "limits": dataclasses.asdict(cfg.limits),
-            "workspace": dataclasses.asdict(cfg.workspace),
-            "store": {
-                "path": str(self.store.path),
-                "motions": len(self.store.names()),
-                "read_only": self.store.read_only,
-            },
-            "teaching": self._teaching,
-            "status": self._status_text,
-        }
+        uptime = time.monotonic() - self._started
+        return queries.status(
+            self.config, self.store, self.generator, uptime, self.jobs.current, self._status_text
+        )
 
     async def _on_cameras(self, query: zenoh.Query) -> dict[str, Any]:
-        """The V4L2 devices on this machine (path, name, accessible) and the configured cameras, each with
-        what would stop it from opening."""
-        from dmpd.vision.sources import camera_device_path, camera_hint, list_cameras
-
-        cam = self.config.camera
-        configured = []
-        for role, dev in (("left", cam.left), ("right", cam.right)):
-            if not dev or (role == "right" and cam.side_by_side):
-                continue
-            path = camera_device_path(dev)
-            ok = path.exists() and os.access(path, os.R_OK | os.W_OK)
-            configured.append(
-                {"role": role, "device": dev, "path": str(path), "ok": ok, "hint": camera_hint(dev)}
-            )
-        return {
-            "cameras": await asyncio.to_thread(list_cameras),
-            "configured": configured,
-            "source": cam.source,
-            "side_by_side": cam.side_by_side,
-        }
+        return await queries.cameras(self.config.camera)
 
     async def _on_play(self, query: zenoh.Query) -> dict[str, Any]:
-        key = self.keys.play
-        req: PlayRequest = parse_play(key, decode_json(key, _payload(query)), self.config.workspace)
-        self.generator.require(key)
-        # a FAULT is refused by the generator itself (the status here may be a quarter second old)
-        try:
-            motion = await asyncio.to_thread(self.store.load, req.motion)
-        except UnknownMotion:
-            raise RequestError(
-                f"{key}: no motion named {req.motion!r}; `dmpctl list` shows the library"
-            ) from None
-        run_id = uuid.uuid4().hex[:12]
-        start: Any = req.start.tolist() if hasattr(req.start, "tolist") else req.start
-        plan = {
-            "run_id": run_id,
-            "motion": motion.to_dict(),
-            "goal": None if req.goal is None else req.goal.tolist(),
-            "tau": req.tau,
-            "start": start,
-            "queue": req.queue,
-        }
-        goal = plan["goal"] if plan["goal"] is not None else self.generator.status.get("pending_goal")
-        # the generator answers a refusal at once and reports the new run in its next status
-        confirmed = await self.generator.play(key, plan)
-        if confirmed is not None and confirmed.fields.get("goal") is not None:
-            goal = confirmed.fields["goal"]  # the goal it really plays to (a goal put while idle)
-        tau = req.tau if req.tau is not None else motion.tau
-        self._event(
-            "info", "play", f"playing {req.motion}", run_id=run_id, motion=req.motion, tau=tau, goal=goal
+        return await queries.play(
+            self.keys.play, _payload(query), self.config, self.store, self.generator, self._event
         )
-        return {
-            "run_id": run_id,
-            "motion": req.motion,
-            "tau": tau,
-            "expected_duration": tau,
-            "goal": goal,
-            "start": start,
-        }
 
     async def _on_stop(self, query: zenoh.Query) -> dict[str, Any]:
-        self.generator.require(self.keys.stop).stop()
-        return {"stopping": True, "mode": self.generator.status.get("mode")}
+        return queries.stop(self.keys.stop, self.generator)
 
     async def _on_ack(self, query: zenoh.Query) -> dict[str, Any]:
-        """Acknowledge a fault; the reply is the outcome: the mode after it, or an error with the reason the
-        fault remains (the generator asks the robot first, see docs/generator.md)."""
-        key = self.keys.ack
-        outcome = await self.generator.acknowledge(key, uuid.uuid4().hex[:12])
-        if not outcome.ok:
-            reason = outcome.reason
-            self._event("error", "daemon", f"acknowledge: still FAULT ({reason})", fault=reason)
-            raise RequestError(f"{key}: still FAULT: {reason}")
-        cleared = outcome.cleared
-        mode = outcome.mode
-        self._event(
-            "info",
-            "daemon",
-            f"fault acknowledged, now {mode}" if cleared else f"acknowledge: there was no fault ({mode})",
-        )
-        return {"acknowledged": True, "fault": cleared, "mode": mode}
+        return await queries.acknowledge(self.keys.ack, self.generator, self._event)
 
     async def _on_motions_get(self, query: zenoh.Query) -> None:
         await library.answer_get(self.store, self.keys, query)  # replies itself
 
     async def _on_teach(self, query: zenoh.Query) -> dict[str, Any]:
-        key = self.keys.teach
-        req: TeachRequest = parse_teach(key, decode_json(key, _payload(query)))
-        if self._teaching is not None:
-            raise RequestError(f"{key}: already teaching {self._teaching['name']!r}; wait for it to finish")
-        if self.store.read_only is not None:
-            raise RequestError(
-                f"{key}: the motion library {self.store.path} is read-only ({self.store.read_only}); "
-                "nothing can be taught until it is writable"
-            )
-        if not req.overwrite and req.name in self.store:
-            raise RequestError(
-                f"{key}: a motion named {req.name!r} exists; pass overwrite (dmpctl teach --overwrite)"
-            )
-        sources = [teaching.resolve_source(key, one, self.config) for one in (req.sources or (req.source,))]
-        if req.seconds is not None and "live" not in sources:
-            raise PayloadError(
-                key,
-                "seconds",
-                f"only a live recording has a length; {teaching.source_text(sources[0])} is a recording "
-                "(drop --seconds)",
-            )
-        if sources.count("live") > 1:
-            raise PayloadError(key, "source", "one live demonstration per teach; record the others first")
-        what = ", ".join(teaching.source_text(one) for one in sources)
-        self._teaching = {"name": req.name, "source": what, "stage": "starting", "progress": 0.0}
-        self._set_status(f"teaching {req.name}")
-        try:
-            seconds = req.seconds if req.seconds is not None else self.config.teach.seconds
-            job = self._job(seconds)
-            result = await in_thread(lambda: teaching.teach(job, self.store, req, sources))
-        except Cancelled:
-            raise RequestError(f"{key}: dmpd is stopping; {req.name!r} was not stored") from None
-        except (RequestError, StoreError) as e:
-            self._event("error", "teach", f"teach {req.name} failed: {e}", name=req.name, stage="failed")
-            raise
-        except PermissionError as e:
-            message = f"{key}: teaching {req.name!r} failed, nothing stored: {permission_denied(e)}"
-            self._event("error", "teach", message, name=req.name, stage="failed")
-            raise RequestError(message) from None
-        except Exception as e:
-            message = f"{key}: teaching {req.name!r} failed, nothing stored: {type(e).__name__}: {e}"
-            self._event("error", "teach", message, name=req.name, stage="failed")
-            log.exception("teach failed")
-            raise RequestError(message) from None
-        finally:
-            self._teaching = None
-            self._set_status(self._idle_status())
-        self._event(
-            "info", "teach", f"stored motion {req.name}", name=req.name, stage="done", progress=1.0, **result
-        )
-        return {"name": req.name, **result}
+        return await self.jobs.teach(self.keys.teach, _payload(query), self.config)
 
     async def _on_recognize(self, query: zenoh.Query) -> dict[str, Any]:
-        key = self.keys.recognize
-        raw = _payload(query)
-        data = decode_json(key, raw) if raw.strip() else {}
-        if not isinstance(data, dict) or set(data) - {"source"}:
-            raise PayloadError(key, "payload", 'expected {"source"?: "camera" or a recording directory}')
-        source = teaching.resolve_source(key, data.get("source", "camera"), self.config)
-        if self._teaching is not None:
-            raise RequestError(
-                f"{key}: the camera is busy teaching {self._teaching['name']!r}; try again after"
-            )
-        self._teaching = {
-            "name": "(recognize)",
-            "source": teaching.source_text(source),
-            "stage": "starting",
-            "progress": 0.0,
-        }
-        try:
-            job = self._job(self.config.teach.seconds)
-            ranking = await in_thread(lambda: teaching.recognize(job, self.store, key, source))
-        finally:
-            self._teaching = None
-        return {"source": teaching.source_text(source), "ranking": ranking}
+        return await self.jobs.recognize(self.keys.recognize, _payload(query), self.config)
 
     # -- puts ----------------------------------------------------------------------------------------------
     def _on_put_to_get_key(self, sample: zenoh.Sample) -> None:
@@ -576,20 +370,6 @@ class Daemon:
         if self._library_ops is not None:
             self._library_ops.put_nowait(sample)
 
-    # -- teaching (worker thread) --------------------------------------------------------------------------
-    def _job(self, live_seconds: float) -> teaching.Job:
-        return teaching.Job(self.config, self._progress, self._cancel_jobs, live_seconds)
-
-    def _progress(self, name: str, stage: str, fraction: float, message: str, **extra: Any) -> None:
-        """Called from the worker: publish a progress event; raise Cancelled when the daemon stops."""
-        if self._cancel_jobs.is_set():
-            raise Cancelled
-        frac = min(max(float(fraction), 0.0), 1.0) if math.isfinite(fraction) else 0.0
-        current = self._teaching
-        if current is not None:
-            current.update(stage=stage, progress=round(frac, 4))
-        self._event("info", "teach", message, name=name, stage=stage, progress=round(frac, 4), **extra)
-
     # -- status and health ---------------------------------------------------------------------------------
     @property
     def _gp_status(self) -> dict[str, Any]:
@@ -601,62 +381,10 @@ class Daemon:
         self.generator.status = value
 
     def _idle_status(self) -> str:
-        if self._teaching is not None:
-            return f"teaching {self._teaching['name']}"
-        st = self.generator.status
-        mode = st.get("mode", "STARTING")
-        if mode in ("PLAYING", "APPROACH", "SETTLING") and st.get("motion"):
-            p = st.get("progress")
-            pct = f" {100 * p + 0.0:.0f}%" if isinstance(p, int | float) else ""  # + 0.0: never "-0%"
-            return f"{mode.lower()} {st['motion']}{pct}"
-        if mode == "FAULT":
-            return f"FAULT: {st.get('fault')}"
-        return f"{mode.lower()}; link {'up' if st.get('link', True) else 'lost'}"
+        return queries.idle_status(self.jobs.current, self.generator.status)
 
     def _unhealthy(self) -> str | None:
-        """Why dmpd itself is not healthy, or None. dmpd's own health: the bus session is open, the loop runs
-        (this is called from it), the supervisor runs, and a running generator reports. A generator that
-        cannot start because the controller does not answer is *not* dmpd failing: it keeps trying and
-        says so; a restart by systemd would not switch the controller on."""
-        if self._session is None or self._session.is_closed():
-            return "bus closed"
-        sup = self._supervisor
-        if sup is not None and sup.done() and not sup.cancelled() and sup.exception() is not None:
-            return f"generator supervision failed ({sup.exception()!r})"
-        if self.generator.alive() and not self.generator.healthy():
-            return "generator silent (hung)"
-        return None
-
-    async def _watchdog(self) -> None:
-        interval = self.notifier.watchdog_interval
-        if interval is None:
-            return
-        withheld = False
-        while True:
-            await asyncio.sleep(interval)
-            why = self._unhealthy()
-            if why is None:
-                self.notifier.notify(WATCHDOG=1)
-                if withheld:
-                    log.info("watchdog pings again")
-                withheld = False
-            elif not withheld:  # said once per outage; systemd restarts dmpd if it lasts WatchdogSec
-                log.warning("watchdog withheld: %s", why)
-                withheld = True
-
-
-def permission_denied(e: PermissionError) -> str:
-    """A PermissionError as the operator can act on it: the path, and what the service's sandbox allows."""
-    path = e.filename or "(unknown path)"
-    return (
-        f"permission denied: {path} (dmpd runs as uid {_uid()}; under systemd its sandbox lets it read "
-        "the config and its state directory and write only there: put recordings under teach.recordings "
-        "or the state directory, readable by the service)"
-    )
-
-
-def _uid() -> int:
-    return os.getuid()
+        return lifecycle.unhealthy(self._session, self._supervisor, self.generator)
 
 
 def build_parser() -> argparse.ArgumentParser:

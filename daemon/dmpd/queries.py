@@ -1,0 +1,189 @@
+"""The answers to the daemon's gets and actions: status, cameras, play, stop, ack, and the STATUS line.
+
+Plain functions that take what they need as arguments (the config, the store, the generator's supervisor,
+an ``event`` callback) and return the reply as a dict or raise ``RequestError``/``PayloadError`` with the
+message the requester sees. ``dmpd.service.Daemon`` declares the keys and routes each query here;
+teach and recognize are ``dmpd.jobs``. docs/service.md describes the replies.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import os
+import uuid
+from typing import Any
+
+import dmpd
+from dmpd.bus.payloads import PlayRequest, decode_json, parse_play
+from dmpd.config import CameraConfig, Config
+from dmpd.errors import RequestError
+from dmpd.store import MotionStore, UnknownMotion
+from dmpd.supervisor import EventFn, GeneratorSupervisor
+
+
+def status(
+    config: Config,
+    store: MotionStore,
+    gen: GeneratorSupervisor,
+    uptime: float,
+    teaching: dict[str, Any] | None,
+    status_text: str,
+) -> dict[str, Any]:
+    """The reply to a get on ``status``: the generator's newest status (its pipe, never a bus sample), the
+    supervision, the robot, the limits, the library and the job running."""
+    st = gen.status
+    return {
+        "version": dmpd.__version__,
+        "uptime": round(uptime, 3),
+        "mode": st.get("mode", "UNAVAILABLE" if gen.process is None else "STARTING"),
+        "motion": st.get("motion"),
+        "run_id": st.get("run_id"),
+        "progress": st.get("progress"),
+        "phase": st.get("s"),
+        "limited": st.get("limited"),
+        "pose": st.get("pose"),
+        "x": st.get("x"),
+        "goal": st.get("goal"),
+        "pending_goal": st.get("pending_goal"),
+        "tau": st.get("tau"),
+        "time_scale": st.get("time_scale"),
+        "tau_eff": st.get("tau_eff"),
+        "link": st.get("link"),
+        "fault": st.get("fault"),
+        "generator": {
+            "healthy": gen.healthy(),
+            "pid": gen.process.pid if gen.process is not None and gen.alive() else None,
+            "restarts": gen.restarts,
+            "error": gen.error,
+            "failed_starts": gen.failed_starts,
+            "next_start_in": gen.next_start_in(),
+            "stats": st.get("stats"),
+        },
+        "robot": {
+            "backend": config.robot.backend,
+            "host": config.robot.host,
+            "port": config.robot.port,
+            "cycle": config.robot.cycle,
+            **(st.get("arm") or {}),
+        },
+        "limits": dataclasses.asdict(config.limits),
+        "workspace": dataclasses.asdict(config.workspace),
+        "store": {
+            "path": str(store.path),
+            "motions": len(store.names()),
+            "read_only": store.read_only,
+        },
+        "teaching": teaching,
+        "status": status_text,
+    }
+
+
+def idle_status(teaching: dict[str, Any] | None, st: dict[str, Any]) -> str:
+    """The systemd STATUS line: the job running, else the generator's mode (``st``: its newest status)."""
+    if teaching is not None:
+        return f"teaching {teaching['name']}"
+    mode = st.get("mode", "STARTING")
+    if mode in ("PLAYING", "APPROACH", "SETTLING") and st.get("motion"):
+        p = st.get("progress")
+        pct = f" {100 * p + 0.0:.0f}%" if isinstance(p, int | float) else ""  # + 0.0: never "-0%"
+        return f"{mode.lower()} {st['motion']}{pct}"
+    if mode == "FAULT":
+        return f"FAULT: {st.get('fault')}"
+    return f"{mode.lower()}; link {'up' if st.get('link', True) else 'lost'}"
+
+
+async def cameras(cam: CameraConfig) -> dict[str, Any]:
+    """The V4L2 devices on this machine (path, name, accessible) and the configured cameras, each with
+    what would stop it from opening."""
+    from dmpd.vision.sources import camera_device_path, camera_hint, list_cameras
+
+    configured = []
+    for role, dev in (("left", cam.left), ("right", cam.right)):
+        if not dev or (role == "right" and cam.side_by_side):
+            continue
+        path = camera_device_path(dev)
+        ok = path.exists() and os.access(path, os.R_OK | os.W_OK)
+        configured.append(
+            {"role": role, "device": dev, "path": str(path), "ok": ok, "hint": camera_hint(dev)}
+        )
+    return {
+        "cameras": await asyncio.to_thread(list_cameras),
+        "configured": configured,
+        "source": cam.source,
+        "side_by_side": cam.side_by_side,
+    }
+
+
+async def play(
+    key: str, payload: bytes, config: Config, store: MotionStore, gen: GeneratorSupervisor, event: EventFn
+) -> dict[str, Any]:
+    """A get on ``play``: the motion loaded from the library, handed to the generator, the run's reply."""
+    req: PlayRequest = parse_play(key, decode_json(key, payload), config.workspace)
+    gen.require(key)
+    # a FAULT is refused by the generator itself (the status here may be a quarter second old)
+    try:
+        motion = await asyncio.to_thread(store.load, req.motion)
+    except UnknownMotion:
+        raise RequestError(
+            f"{key}: no motion named {req.motion!r}; `dmpctl list` shows the library"
+        ) from None
+    run_id = uuid.uuid4().hex[:12]
+    start: Any = req.start.tolist() if hasattr(req.start, "tolist") else req.start
+    plan = {
+        "run_id": run_id,
+        "motion": motion.to_dict(),
+        "goal": None if req.goal is None else req.goal.tolist(),
+        "tau": req.tau,
+        "start": start,
+        "queue": req.queue,
+    }
+    goal = plan["goal"] if plan["goal"] is not None else gen.status.get("pending_goal")
+    # the generator answers a refusal at once and reports the new run in its next status
+    confirmed = await gen.play(key, plan)
+    if confirmed is not None and confirmed.fields.get("goal") is not None:
+        goal = confirmed.fields["goal"]  # the goal it really plays to (a goal put while idle)
+    tau = req.tau if req.tau is not None else motion.tau
+    event("info", "play", f"playing {req.motion}", run_id=run_id, motion=req.motion, tau=tau, goal=goal)
+    return {
+        "run_id": run_id,
+        "motion": req.motion,
+        "tau": tau,
+        "expected_duration": tau,
+        "goal": goal,
+        "start": start,
+    }
+
+
+def stop(key: str, gen: GeneratorSupervisor) -> dict[str, Any]:
+    """A get on ``stop``: a smooth stop, then hold."""
+    gen.require(key).stop()
+    return {"stopping": True, "mode": gen.status.get("mode")}
+
+
+async def acknowledge(key: str, gen: GeneratorSupervisor, event: EventFn) -> dict[str, Any]:
+    """Acknowledge a fault; the reply is the outcome: the mode after it, or an error with the reason the
+    fault remains (the generator asks the robot first, see docs/generator.md)."""
+    outcome = await gen.acknowledge(key, uuid.uuid4().hex[:12])
+    if not outcome.ok:
+        reason = outcome.reason
+        event("error", "daemon", f"acknowledge: still FAULT ({reason})", fault=reason)
+        raise RequestError(f"{key}: still FAULT: {reason}")
+    cleared = outcome.cleared
+    mode = outcome.mode
+    event(
+        "info",
+        "daemon",
+        f"fault acknowledged, now {mode}" if cleared else f"acknowledge: there was no fault ({mode})",
+    )
+    return {"acknowledged": True, "fault": cleared, "mode": mode}
+
+
+def permission_denied(e: PermissionError) -> str:
+    """A PermissionError as the operator can act on it: the path, and what the service's sandbox allows."""
+    path = e.filename or "(unknown path)"
+    return (
+        f"permission denied: {path} (dmpd runs as uid {os.getuid()}; under systemd its sandbox lets it read "
+        "the config and its state directory and write only there: put recordings under teach.recordings "
+        "or the state directory, readable by the service)"
+    )
