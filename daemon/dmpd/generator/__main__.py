@@ -83,6 +83,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
 
     from dmpd.bus.session import client_config
+    from dmpd.generator import messages
     from dmpd.generator.loop import GeneratorLoop
     from dmpd.generator.process import connect_endpoints, make_backend_for
     from dmpd.generator.timing import RealClock, VirtualClock, configure_realtime
@@ -126,14 +127,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 1
         if motion is not None:
             loop.play(
-                {
-                    "op": "play",
-                    "run_id": "cli",
-                    "motion": motion.to_dict(),
-                    "goal": args.goal,
-                    "tau": args.tau,
-                    "start": _start(args.start),
-                }
+                messages.Play(
+                    {
+                        "run_id": "cli",
+                        "motion": motion.to_dict(),
+                        "goal": args.goal,
+                        "tau": args.tau,
+                        "start": _start(args.start),
+                    }
+                )
             )
         loop.run(stop_after=args.seconds)
         print(json.dumps({"op": "stats", **loop.stats.summary()}), flush=True)

@@ -708,7 +708,7 @@ class GeneratorLoop:
         except messages.UnknownMessage:
             typed = None
         if isinstance(typed, messages.Play):
-            self.play(typed.to_wire())
+            self.play(typed)
         elif isinstance(typed, messages.Stop):
             self.stop("stop from the daemon")
         elif isinstance(typed, messages.Ack):
@@ -719,8 +719,10 @@ class GeneratorLoop:
             self.publish_event("error", f"plan: unknown message {str(msg)[:80]!r}")
 
     # -- commands ------------------------------------------------------------------------------------------
-    def play(self, msg: dict[str, Any]) -> bool:
-        """Validate and start (or queue) a plan; False with a ``rejected`` message when refused."""
+    def play(self, play: messages.Play | dict[str, Any]) -> bool:
+        """Validate and start (or queue) a plan (a :class:`messages.Play`, or its plan as a dict); False with
+        a :class:`messages.Rejected` when refused."""
+        msg = play.plan if isinstance(play, messages.Play) else play
         run_id = msg.get("run_id") if isinstance(msg.get("run_id"), str) else ""
         if self.mode == Mode.FAULT:
             return self._reject(run_id, f"in FAULT ({self.fault}); acknowledge it first")
@@ -860,10 +862,7 @@ class GeneratorLoop:
         goal = self.integ.goal_target if self.integ is not None else plan.goal
         where = self.robot.feedback_pose if self.robot is not None else self.limiter.position
         final_error = _norm3(where, goal) if goal is not None else None
-        msg = {"op": "finished", "run_id": plan.run_id, "final_error": final_error, "stopped": stopped}
-        if fault is not None:
-            msg["fault"] = fault
-        self._emit(msg)
+        self._emit(messages.Finished(plan.run_id, final_error=final_error, stopped=stopped, fault=fault))
 
     # -- outputs -------------------------------------------------------------------------------------------
     def _set_mode(self, mode: Mode, why: str = "") -> None:
@@ -886,10 +885,9 @@ class GeneratorLoop:
         self._emit_status()
 
     def status(self) -> dict[str, Any]:
-        """The status message (also what ``poll`` hands the daemon)."""
+        """The fields of the :class:`messages.Status` the daemon is sent (and reports on ``status``)."""
         integ, plan = self.integ, self.plan
         return {
-            "op": "status",
             "mode": self.mode.value,
             "run_id": plan.run_id if plan is not None else None,
             "motion": plan.motion.name if plan is not None else None,
@@ -950,17 +948,19 @@ class GeneratorLoop:
         return {"time_scale": r, "tau_eff": integ.tau / r}
 
     def _emit_status(self) -> None:
-        self._emit(self.status())
+        self._emit(messages.Status(self.status()))
 
-    def _emit(self, msg: dict[str, Any] | messages.Message) -> None:
-        """Send one message to the daemon (a typed message, or its wire dict as built in the cycle)."""
-        if isinstance(msg, messages.Message):
-            msg = msg.to_wire()
+    def _emit(self, msg: messages.Message | dict[str, Any]) -> None:
+        """Send one message of the protocol to the daemon, as its wire dict. A dict (the form a few callers
+        still build) is turned into its typed message first: one outside the protocol raises
+        :class:`messages.UnknownMessage` here, in the generator, instead of being refused by the daemon."""
+        typed = msg if isinstance(msg, messages.Message) else messages.from_wire(msg)
+        wire = typed.to_wire()
         if self.on_message is not None:
-            self.on_message(msg)
+            self.on_message(wire)
         if self.conn is not None:
             try:
-                self.conn.send(msg)
+                self.conn.send(wire)
             except (OSError, EOFError, BrokenPipeError):
                 self.conn = None
                 self.request_shutdown()

@@ -6,9 +6,10 @@ Generator -> daemon: :class:`Ready`, :class:`Status`, :class:`Finished`, :class:
 
 On the wire (a ``multiprocessing`` Pipe, pickled) every message is a plain dict with an ``op`` naming its
 kind: plain data only, so the two ends need not share class definitions beyond this module, and a message
-from a newer or older end is refused by :func:`from_wire` with the reason, never half-understood. A play's
-plan and the status stay dicts inside their messages: the plan is validated again by the generator
-(``dmpd.generator.loop.parse_plan``), and the status fields are what the generator reports (see
+from a newer or older end is refused by :func:`from_wire` with the reason, never half-understood: an
+unknown ``op``, a field it does not know or one it needs missing (every field without a default here).
+A play's plan and the status stay dicts inside their messages: the plan is validated again by the
+generator (``dmpd.generator.loop.parse_plan``), and the status fields are what the generator reports (see
 ``GeneratorLoop.status``), passed through to ``dmpd/status``.
 """
 
@@ -63,7 +64,7 @@ class Ack(Message):
     """Acknowledge a fault; answered by :class:`Acked` with the same ``id``."""
 
     op: ClassVar[str] = "ack"
-    id: str | None = None
+    id: str | None
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,7 @@ class Ready(Message):
     """The robot session is open; ``pose``: where the arm is."""
 
     op: ClassVar[str] = "ready"
-    pose: list[float] = field(default_factory=list)
+    pose: list[float]
 
 
 @dataclass(frozen=True)
@@ -107,7 +108,7 @@ class Finished(Message):
     """A run ended: finished, ``stopped`` early, or by ``fault``; ``final_error``: the arm to the goal."""
 
     op: ClassVar[str] = "finished"
-    run_id: str = ""
+    run_id: str
     final_error: float | None = None
     stopped: bool = False
     fault: str | None = None
@@ -124,7 +125,7 @@ class Fault(Message):
     """The generator entered FAULT (or could not open the robot) for ``reason``."""
 
     op: ClassVar[str] = "fault"
-    reason: str = ""
+    reason: str
 
 
 @dataclass(frozen=True)
@@ -132,8 +133,8 @@ class Rejected(Message):
     """The play ``run_id`` was refused for ``reason``."""
 
     op: ClassVar[str] = "rejected"
-    run_id: str = ""
-    reason: str = ""
+    run_id: str
+    reason: str
 
 
 @dataclass(frozen=True)
@@ -142,9 +143,9 @@ class Acked(Message):
     ok with the ``reason`` the fault remains; ``mode`` after it."""
 
     op: ClassVar[str] = "acked"
-    id: str | None = None
-    ok: bool = False
-    mode: str = ""
+    id: str | None
+    ok: bool
+    mode: str
     cleared: str | None = None
     reason: str | None = None
 

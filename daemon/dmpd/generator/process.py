@@ -186,8 +186,11 @@ class GeneratorProcess:
         self._send(messages.Ack(ack_id))
 
     def _keep(self, msg: dict[str, Any]) -> None:
-        if msg.get("op") == "status":
-            self.status = msg
+        """Hold one received message for ``poll`` (as received: the supervisor refuses an unknown one, by
+        name); a :class:`messages.Status` is also the newest status."""
+        with contextlib.suppress(messages.UnknownMessage):
+            if isinstance(messages.from_wire(msg), messages.Status):
+                self.status = msg
         self._pending.append(msg)
 
     def poll(self) -> list[dict[str, Any]]:
