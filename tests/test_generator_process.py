@@ -18,6 +18,7 @@ from dmpd.config import Config, GeneratorConfig, RobotConfig, ZenohConfig
 from dmpd.generator import GeneratorError, GeneratorProcess
 from dmpd.learn import Demonstration, learn
 from dmpd.robot.simserver import SimServer
+from dmpd.testing.synthetic import minimum_jerk
 
 DT = 0.0071
 START = [0.30, -0.10, 0.30]
@@ -29,7 +30,7 @@ Q = 0.5e-6 + 2.0**-15 / 1000.0
 @pytest.fixture(scope="module")
 def motion():
     t = np.linspace(0.0, 3.0, 200)
-    s = 10 * (t / 3) ** 3 - 15 * (t / 3) ** 4 + 6 * (t / 3) ** 5
+    s = minimum_jerk(t / 3)
     x = np.array(START) + np.outer(s, [0.15, 0.25, 0.05])
     return learn(Demonstration(t, x), "line", n_bases=10)
 

@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 SPACINGS = ("time", "phase")
 
@@ -127,8 +127,3 @@ def make_basis(n: int, alpha: float, spacing: str = "time", width: float | None 
     if spacing == "phase":
         return phase_spaced_basis(n, alpha, width)
     raise ValueError(f"spacing: must be one of {SPACINGS}, got {spacing!r}")
-
-
-def as_basis(centres: ArrayLike, widths: ArrayLike, spacing: str = "time") -> Basis:
-    """A `Basis` from plain sequences (deserialisation)."""
-    return Basis(np.asarray(centres, dtype=float), np.asarray(widths, dtype=float), spacing)
