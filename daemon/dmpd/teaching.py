@@ -1,6 +1,6 @@
 """Teaching and recognition: recording -> tracker -> stereo -> learner -> store, as plain functions.
 
-They run in a worker thread of the daemon (``dmpd.service``), blocking, and take what they need as
+They run in a worker thread of the daemon (started by ``dmpd.jobs``), blocking, and take what they need as
 arguments: the config, the store, and a :class:`Job` that carries the progress callback (which raises
 :class:`~dmpd.errors.Cancelled` when the daemon stops) and the cancellation event. Requests name their
 recording as a source; :func:`resolve_source` checks it lies inside a recording root before the file
