@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parent.parent
 SCRIPT = REPO / "tools" / "import_graph.py"
 
@@ -17,15 +19,18 @@ import_graph = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(import_graph)
 
 
-def test_this_checkout_has_no_upward_arrow() -> None:
-    arrows = import_graph.graph(REPO)
+@pytest.fixture(scope="module")
+def arrows() -> dict[str, set[str]]:
+    return import_graph.graph(REPO)
+
+
+def test_this_checkout_has_no_upward_arrow(arrows: dict[str, set[str]]) -> None:
     assert {"dmpd.service", "dmpd.dmp", "dmpctl"} <= set(arrows)  # the files were found and read
     assert "dmpd.dmp" in arrows["dmpd.learn"]
     assert import_graph.upward(arrows) == []
 
 
-def test_the_daemon_package_never_imports_the_client_package() -> None:
-    arrows = import_graph.graph(REPO)
+def test_the_daemon_package_never_imports_the_client_package(arrows: dict[str, set[str]]) -> None:
     daemon_parts = [p for p in arrows if p == "dmpd" or p.startswith("dmpd.")]
     assert daemon_parts
     assert [(p, t) for p in daemon_parts for t in arrows[p] if t == "dmpctl"] == []
