@@ -83,8 +83,9 @@ def tier_of(part: str) -> str:
     return PARTS.get(part, "wiring")
 
 
-def imports_of(tree: ast.AST, module: str, is_package: bool) -> set[str]:
-    """The modules one file imports (absolute names; relative imports resolved)."""
+def imports_of(tree: ast.AST, module: str, is_package: bool, known: set[str]) -> set[str]:
+    """The modules one file imports (absolute names; relative imports resolved). ``from pkg import x``
+    imports the module ``pkg.x`` when there is one (``known``: the project's modules), else ``pkg``."""
     found: set[str] = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -96,19 +97,16 @@ def imports_of(tree: ast.AST, module: str, is_package: bool) -> set[str]:
                 name = ".".join(base + ([node.module] if node.module else []))
             else:
                 name = node.module or ""
-            found.add(name)
-            # ``from dmpd.vision import render`` imports the module dmpd.vision.render
-            found.update(f"{name}.{a.name}" for a in node.names if a.name != "*")
+            for a in node.names:
+                found.add(f"{name}.{a.name}" if f"{name}.{a.name}" in known else name)
     return found
 
 
 def graph(root: Path) -> dict[str, set[str]]:
     """Part -> the parts it imports (itself left out)."""
     arrows: dict[str, set[str]] = {}
-    known: set[str] = set()
     files = [p for src in SOURCES if (root / src).is_dir() for p in sorted((root / src).rglob("*.py"))]
-    for path in files:
-        known.add(module_name(root, path))
+    known = {module_name(root, path) for path in files}
     for path in files:
         module = module_name(root, path)
         source = part_of(module)
@@ -116,9 +114,7 @@ def graph(root: Path) -> dict[str, set[str]]:
             continue
         tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
         targets = arrows.setdefault(source, set())
-        for name in imports_of(tree, module, path.name == "__init__.py"):
-            if name not in known and name.rsplit(".", 1)[0] in known and "." in name:
-                name = name.rsplit(".", 1)[0]  # ``from dmpd.bus import Keys``: a name, not a module
+        for name in imports_of(tree, module, path.name == "__init__.py", known):
             target = part_of(name)
             if target is not None and target != source:
                 targets.add(target)
