@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import gc
 import multiprocessing
 import os
 import random
@@ -188,43 +189,128 @@ def _row(period: float, loaded: bool, method: str, r: dict) -> list:
     ]
 
 
-def _compute_back_to_back(motion: dict, cycles: int) -> list[list]:
-    """The cycle's parts timed in-process with the virtual clock (warm caches, no sleeping)."""
-    from dmpd.config import Config, WorkspaceConfig
+def _cycle_loop(motion: dict, cycles: int, coupling: bool, session: Any, conn: Any) -> Any:
+    """A loop as the generator process builds it (bus session, pipe, no record of the commands), playing
+    the bench's slow motion, past its approach."""
+    from dmpd.config import Config, GeneratorConfig, WorkspaceConfig
     from dmpd.generator import GeneratorLoop, VirtualClock, make_backend_for
     from dmpd.generator.stats import CycleStats
+    from dmpd.robot.sim import InProcessSim
 
     cfg = dataclasses.replace(
-        Config(), workspace=WorkspaceConfig(min=(0.30, -0.22, 0.25), max=(0.47, 0.22, 0.52))
+        Config(),
+        workspace=WorkspaceConfig(min=(0.30, -0.22, 0.25), max=(0.47, 0.22, 0.52)),
+        generator=GeneratorConfig(temporal_coupling=coupling),
     )
-    loop = GeneratorLoop(cfg, make_backend_for(cfg), None, VirtualClock(), keep=cycles)
+    backend = make_backend_for(cfg)
+    if isinstance(backend, InProcessSim):
+        backend.controller.record = False
+    loop = GeneratorLoop(cfg, backend, session, VirtualClock(), conn, keep=cycles)
     loop.open()
     loop.play({"op": "play", "run_id": "c", "motion": motion, "start": [0.33, -0.10, 0.32], "tau": 60.0})
     while loop.mode.value != "PLAYING":
         loop.cycle()
     loop.stats = CycleStats(keep=cycles)
-    parts: dict[str, list[int]] = {"DMP step": [], "limiter (follow)": [], "feedback (reply vs model)": []}
-    integ, lim = loop.integ, loop.limiter
-    step, follow, feedback = integ.step, lim.follow, loop._feedback
+    return loop
+
+
+def _cycles(loop: Any, cycles: int, goal_pub: Any, reader: Any, after: Any = None) -> None:
+    """``cycles`` cycles with gc frozen and disabled, as the generator process runs them; a goal put on the
+    bus every 15 cycles (taken by the cycle's own poll), the pipe drained between cycles."""
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        for k in range(cycles):
+            if k % 15 == 0:
+                goal_pub.put(str(GOALS[(k // 15) % 2]))
+            loop.cycle()
+            if after is not None:
+                after()
+            while reader.poll():
+                reader.recv()
+    finally:
+        gc.enable()
+        gc.unfreeze()
+
+
+def _timed_parts(loop: Any) -> tuple[dict[str, list[int]], Any]:
+    """Wrap the cycle's parts of ``loop`` with perf_counter_ns; returns the per-cycle sums (filled by the
+    returned ``collect``, to call after each cycle: a part that did not run in a cycle adds nothing)."""
+    acc: dict[str, int] = {}
+    parts: dict[str, list[int]] = {}
 
     def timed(name: str, fn: Any) -> Any:
+        parts[name] = []
+        acc[name] = 0
+
         def call(*args: Any) -> Any:
             t0 = time.perf_counter_ns()
             out = fn(*args)
-            parts[name].append(time.perf_counter_ns() - t0)
+            acc[name] += time.perf_counter_ns() - t0
             return out
 
         return call
 
-    integ.step = timed("DMP step", step)
-    lim.follow = timed("limiter (follow)", follow)
-    loop._feedback = timed("feedback (reply vs model)", feedback)  # type: ignore[method-assign]
-    for k in range(cycles):
-        if k % 15 == 0:
-            loop.apply_put("goal", str(GOALS[(k // 15) % 2]).encode())
-        loop.cycle()
-    rows = [["whole cycle (no controller model)", *_p(loop.stats.all_compute[:cycles])]]
-    rows += [[name, *_p(np.array(v))] for name, v in parts.items()]
+    integ, lim, stats = loop.integ, loop.limiter, loop.stats
+    loop._poll_bus = timed("bus inputs (poll, goal put applied)", loop._poll_bus)
+    loop.apply_put = timed("goal put applied (set_goal, look-ahead restart)", loop.apply_put)
+    if loop.coupling is not None:
+        cp = loop.coupling
+        cp.work = timed("temporal coupling work (look-ahead, profile)", cp.work)
+        cp.scout.step = timed("look-ahead DMP steps (scout)", cp.scout.step)
+        cp.advance = timed("temporal coupling advance (r, DMP steps, interpolation)", cp.advance)
+    integ.step = timed("DMP step", integ.step)
+    lim.follow = timed("limiter (follow)", lim.follow)
+    loop._tracking_error = timed("tracking error", loop._tracking_error)
+    loop._feedback = timed("feedback (reply vs model)", loop._feedback)
+    loop._publish_state = timed(f"state published (every {loop._state_every} cycles)", loop._publish_state)
+    loop._emit_status = timed(f"status to the daemon (every {loop._status_every} cycles)", loop._emit_status)
+    stats.summary = timed(f"stats summary (every {loop._stats_every} cycles)", stats.summary)
+    stats.record = timed("stats record", stats.record)
+
+    def collect() -> None:
+        for name, ns in acc.items():
+            if ns:
+                parts[name].append(ns)
+                acc[name] = 0
+
+    return parts, collect
+
+
+def _compute_back_to_back(motion: dict, cycles: int) -> list[list]:
+    """The cycle and its parts timed in-process with the virtual clock (warm caches, no sleeping), temporal
+    coupling off and on. The whole cycle is timed by the loop itself in a run without wrappers; the parts in
+    a second run, each wrapped with perf_counter_ns and summed per cycle (over the cycles it ran in)."""
+    import zenoh
+
+    from dmpd.bus.session import daemon_config
+    from dmpd.config import ZenohConfig
+
+    session = zenoh.open(daemon_config(ZenohConfig(listen=(_free_endpoint(),))))
+    reader, conn = multiprocessing.Pipe()
+    rows: list[list] = []
+    try:
+        for coupling in (False, True):
+            on = "on" if coupling else "off"
+            loop = _cycle_loop(motion, cycles, coupling, session, conn)
+            goal_pub = session.declare_publisher(loop.keys.goal)
+            _cycles(loop, cycles, goal_pub, reader)
+            whole = loop.stats.all_compute[:cycles]
+            rows.append([on, "whole cycle (no controller model)", f"{cycles}/{cycles}", *_p(whole)])
+            loop.close()
+            goal_pub.undeclare()
+            loop = _cycle_loop(motion, cycles, coupling, session, conn)
+            parts, collect = _timed_parts(loop)
+            goal_pub = session.declare_publisher(loop.keys.goal)
+            _cycles(loop, cycles, goal_pub, reader, collect)
+            loop.close()
+            goal_pub.undeclare()
+            rows += [[on, name, f"{len(v)}/{cycles}", *_p(np.array(v))] for name, v in parts.items() if v]
+    finally:
+        session.close()
+        reader.close()
+        conn.close()
     return rows
 
 
@@ -299,10 +385,19 @@ def run(quick: bool = False, soak: float | None = None) -> list[dict]:
         },
         {
             "title": "Generator compute per cycle, back to back",
-            "note": "In-process, virtual clock (no sleeping, so caches stay warm), the same loop and plan as "
-            "below with a goal put every 15 cycles; us. The gap to the compute columns below is what "
-            "sleeping between cycles on this shared machine costs (cold caches, frequency).",
-            "columns": ["part", "p50 us", "p99 us"],
+            "note": "In-process, virtual clock (no sleeping, so caches stay warm), the loop built as the "
+            "generator process builds it (a Zenoh session on loopback for the inputs and the state, the pipe "
+            "to the daemon, no record of the commands) and run as the process runs it: gc frozen and "
+            "disabled around the timed cycles. The bench's slow motion, a goal put on the bus every 15 "
+            "cycles (taken by the cycle's own poll), temporal coupling off and on; us. The whole cycle "
+            "(without the simulated controller's model, which runs in the controller on a real robot) is "
+            "timed by the loop in a run of its own; each part in a second run, summed per cycle over the "
+            'cycles it ran in ("cycles"), so a periodic part\'s figures are those of the cycles that carry '
+            "it. Parts nest: the goal put is within the bus inputs, the DMP steps within temporal coupling's "
+            "advance, the look-ahead steps within its work. Budget: the whole cycle p99 <= 100 us. The gap "
+            "to the compute columns of the timing table below is what sleeping between cycles on this "
+            "shared machine costs (cold caches, frequency).",
+            "columns": ["temporal coupling", "part", "cycles", "p50 us", "p99 us"],
             "rows": back_to_back,
         },
         {
