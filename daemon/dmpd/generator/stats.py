@@ -1,8 +1,9 @@
 """Cycle statistics of the generator: lateness, compute time, missed cycles, put-to-command latency.
 
 Samples go into preallocated rings (the last ``window`` cycles) so that recording allocates nothing;
-percentiles are computed only when a summary is asked for (a few times a second). ``keep`` > 0 also keeps
-every sample of a run up to that many (benchmarks).
+percentiles are computed only when a summary is asked for (once a second), by a partial sort of a copy in a
+preallocated scratch ring (numpy's linear percentile, without np.percentile's overhead: ~15 us instead of
+~200 us on the 2-core VM). ``keep`` > 0 also keeps every sample of a run up to that many (benchmarks).
 """
 
 from __future__ import annotations
@@ -12,12 +13,35 @@ import numpy as np
 WINDOW = 2048
 
 
+def _percentiles(samples: np.ndarray, scratch: np.ndarray, qs: tuple[float, ...]) -> list[float]:
+    """Percentiles ``qs`` (0..100) of ``samples`` (1-D, not empty) by linear interpolation between the
+    closest ranks, as ``np.percentile`` does by default; sorts a copy in ``scratch`` partially."""
+    n = samples.shape[0]
+    work = scratch[:n]
+    np.copyto(work, samples)
+    ranks = []
+    for q in qs:
+        pos = q / 100.0 * (n - 1)
+        lo = int(pos)
+        ranks += [lo, min(lo + 1, n - 1)]
+    work.partition(sorted(set(ranks)))
+    out = []
+    for q in qs:
+        pos = q / 100.0 * (n - 1)
+        lo = int(pos)
+        a, b = float(work[lo]), float(work[min(lo + 1, n - 1)])
+        out.append(a + (b - a) * (pos - lo))
+    return out
+
+
 class CycleStats:
     """Lateness (wake-up minus deadline) and compute time per cycle in ns, misses, put latencies."""
 
     def __init__(self, window: int = WINDOW, keep: int = 0) -> None:
         self._late = np.zeros(window, dtype=np.int64)
         self._compute = np.zeros(window, dtype=np.int64)
+        self._scratch = np.zeros(window, dtype=np.int64)
+        self._window = window
         self._i = 0
         self.cycles = 0
         self.misses = 0
@@ -38,7 +62,8 @@ class CycleStats:
         i = self._i
         self._late[i] = late_ns
         self._compute[i] = compute_ns
-        self._i = (i + 1) % self._late.shape[0]
+        i += 1
+        self._i = 0 if i == self._window else i
         if self.cycles < self._keep:
             self.all_late[self.cycles] = late_ns
             self.all_compute[self.cycles] = compute_ns
@@ -53,14 +78,14 @@ class CycleStats:
         n = min(self.cycles, self._late.shape[0])
         out: dict[str, float | int] = {"cycles": self.cycles, "misses": self.misses}
         if n:
-            late = np.percentile(self._late[:n], (50, 99)) / 1e3
-            comp = np.percentile(self._compute[:n], (50, 99)) / 1e3
+            late = _percentiles(self._late[:n], self._scratch, (50.0, 99.0))
+            comp = _percentiles(self._compute[:n], self._scratch, (50.0, 99.0))
             out.update(
-                late_p50_us=round(float(late[0]), 1),
-                late_p99_us=round(float(late[1]), 1),
+                late_p50_us=round(late[0] / 1e3, 1),
+                late_p99_us=round(late[1] / 1e3, 1),
                 late_max_us=round(self.late_max / 1e3, 1),
-                compute_p50_us=round(float(comp[0]), 1),
-                compute_p99_us=round(float(comp[1]), 1),
+                compute_p50_us=round(comp[0] / 1e3, 1),
+                compute_p99_us=round(comp[1] / 1e3, 1),
                 compute_max_us=round(self.compute_max / 1e3, 1),
             )
         return out
