@@ -18,7 +18,8 @@ Each cycle k has the absolute deadline ``t_k = t_0 + k dt``. The loop sleeps to 
    a packet every cycle) and reads the reply; the reply is compared with the healthy-arm model, and a
    divergence beyond ``robot.feedback_tolerance`` for ``robot.feedback_time`` is a FAULT naming it;
 4. publishes ``state`` every ``round(1 / (state_rate dt))`` cycles and a status to the daemon a few times a
-   second and on every mode change.
+   second and on every mode change; the periodic work is spread over cycles (the status and the once-a-second
+   statistics summary each on a cycle of their own, see ``after_wake``).
 
 A wake-up later than one cycle counts ``floor(lateness / dt)`` missed cycles; they are skipped, not caught
 up: the deadlines move on, the DMP steps the whole elapsed time (the phase stays true to the clock) and the
@@ -72,6 +73,7 @@ from dmpd.motion import Motion, check_playable
 from dmpd.robot import Backend, RobotError, RobotState
 
 log = logging.getLogger("dmpd.generator")
+_perf_ns = time.perf_counter_ns
 
 STATUS_PERIOD = 0.25
 """Seconds between status messages to the daemon."""
@@ -217,6 +219,8 @@ class GeneratorLoop:
         self._status_every = max(1, round(STATUS_PERIOD / self.dt))
         self._stats_every = max(1, round(STATS_PERIOD / self.dt))
         self._summary: dict[str, float | int] = {}
+        self._stats_due = False  # the summary / the status is due and waits for a cycle without state
+        self._status_due = False
         self._next_deadline = 0
         self._put_t_ns = 0
         self._subs: list[tuple[str, Any]] = []
@@ -319,16 +323,20 @@ class GeneratorLoop:
         self.after_wake()
 
     def after_wake(self) -> None:
-        """The work of one cycle, once woken at (or after) ``next_deadline`` by whatever slept."""
-        clock = self.clock
+        """The work of one cycle, once woken at (or after) ``next_deadline`` by whatever slept.
+
+        The periodic work is spread: ``state`` keeps its cycles, the statistics summary and the status
+        each run on the first cycle at or after theirs that publishes no state and runs no other of them
+        (at once when every cycle publishes state), so no cycle carries two of them."""
+        clock, stats, dt_ns = self.clock, self.stats, self._dt_ns
         deadline = self._next_deadline
         woke = clock.now_ns()
         late = woke - deadline
-        missed = late // self._dt_ns if late >= self._dt_ns else 0
+        missed = late // dt_ns if late >= dt_ns else 0
         if missed:
-            self.stats.misses += missed
-        self._next_deadline = deadline + (missed + 1) * self._dt_ns
-        t0 = time.perf_counter_ns()
+            stats.misses += missed
+        self._next_deadline = deadline + (missed + 1) * dt_ns
+        t0 = _perf_ns()
         self._poll_pipe()
         self._poll_bus()
         command = self._advance((missed + 1) * self.dt)
@@ -336,26 +344,37 @@ class GeneratorLoop:
         if self.mode == Mode.FAULT:
             io_ns = self._fault_io()
         elif command is not None:
-            t_io = time.perf_counter_ns()
+            t_io = _perf_ns()
+            backend = self.backend
             try:
-                self.backend.send(command)
+                backend.send(command)
                 if self._put_t_ns:
-                    self.stats.record_put(clock.now_ns() - self._put_t_ns)
+                    stats.record_put(clock.now_ns() - self._put_t_ns)
                     self._put_t_ns = 0
-                reply = self.backend.receive()
+                reply = backend.receive()
             except RobotError as e:
                 reply = None
                 self._enter_fault(f"robot: {e}")
-            io_ns = time.perf_counter_ns() - t_io
+            io_ns = _perf_ns() - t_io
             self._feedback(reply, command, missed)
-        self.cycle_index += 1
-        if self.cycle_index % self._state_every == 0:
+        index = self.cycle_index = self.cycle_index + 1
+        state_every = self._state_every
+        busy = index % state_every == 0
+        if busy:
             self._publish_state()
-        if self.cycle_index % self._stats_every == 0:
-            self._summary = self.stats.summary()
-        if self.cycle_index % self._status_every == 0:
-            self._emit_status()
-        self.stats.record(late, time.perf_counter_ns() - t0 - io_ns)
+        if index % self._stats_every == 0:
+            self._stats_due = True
+        if index % self._status_every == 0:
+            self._status_due = True
+        if not busy or state_every == 1:
+            if self._stats_due:
+                self._stats_due = False
+                self._summary = self.stats.summary()
+                busy = state_every > 1
+            if self._status_due and not busy:
+                self._status_due = False
+                self._emit_status()
+        stats.record(late, _perf_ns() - t0 - io_ns)
 
     def _advance(self, elapsed: float) -> list[float] | None:
         """The state machine for one cycle; returns the position to command, or None (FAULT)."""
