@@ -60,8 +60,9 @@ a cycle creates only the short lists the ruckig binding returns and Python float
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from enum import Enum
+from typing import Any
 
 from ruckig import (
     ControlInterface,
@@ -77,6 +78,8 @@ from ruckig import (
 from dmpd.config import LimitsConfig, WorkspaceConfig
 
 DOF = 3
+_WORKING, _FINISHED = Result.Working, Result.Finished
+_PLANNED = (_WORKING, _FINISHED)
 HORIZONS = ((2, True), (4, True), (8, True), (8, False))
 """(H / dt, with the target acceleration) of the plans tried in turn. Measured: 2 cycles follow a smooth
 target to 1 um, 1 cycle lags (ruckig cannot arrive within one cycle once there is any error); the longer
@@ -98,6 +101,30 @@ class LimiterMode(str, Enum):
     STOP = "stop"
     HOLD = "hold"
     LAND = "land"
+
+
+_RESTING = (LimiterMode.APPROACH, LimiterMode.STOP, LimiterMode.LAND)
+"""The modes that end at rest (then HOLD) when their trajectory is finished."""
+
+
+def _floats(values: Sequence[float]) -> list[float]:
+    """The three components as Python floats (one ``tolist`` for a numpy array: indexing one element at a
+    time would make a numpy scalar per read)."""
+    tolist = getattr(values, "tolist", None)
+    return tolist() if tolist is not None else [float(c) for c in values]
+
+
+def _ruckig(
+    call: Callable[[InputParameter, Any], Result], inp: InputParameter, out: Any
+) -> tuple[Result, str]:
+    """The one place a ruckig call is made: ``call(inp, out)`` (``calculate`` or ``update``) and its result;
+    the binding raises RuckigError for invalid input instead of returning an error Result, taken here as
+    ErrorInvalidInput with ruckig's message. The reason is "" for a plan (Working, Finished)."""
+    try:
+        result = call(inp, out)
+    except RuckigError as e:
+        return Result.ErrorInvalidInput, str(e).strip().removeprefix("[ruckig] ")
+    return result, ("" if result in _PLANNED else result.name)
 
 
 def _input(limits: LimitsConfig, interface: ControlInterface, sync: Synchronization) -> InputParameter:
@@ -126,6 +153,7 @@ class Limiter:
         if not dt > 0:
             raise ValueError(f"dt: must be > 0, got {dt!r}")
         self.dt = dt
+        self._workspace = workspace
         self._V = tuple(limits.velocity)
         self._A = tuple(limits.acceleration)
         self._J = tuple(limits.jerk)
@@ -185,8 +213,8 @@ class Limiter:
         self.error = None
 
     def inside(self, position: Sequence[float]) -> bool:
-        """True when the point lies inside the workspace box."""
-        return all(lo <= c <= hi for lo, c, hi in zip(self._lo, position, self._hi, strict=True))
+        """True when the point lies inside the workspace box (the configuration's box test)."""
+        return self._workspace.contains(position)
 
     @property
     def at_rest(self) -> bool:
@@ -242,25 +270,28 @@ class Limiter:
         following = self.mode == LimiterMode.FOLLOW
         self.mode = LimiterMode.FOLLOW
         inp, traj, dt = self._in_follow, self._traj_follow, self.dt
+        xs, vs, accs = _floats(x), _floats(xd), _floats(xdd)
+        last, jerk, Js, isfinite = self._last_xdd, self._jerk, self._J, math.isfinite
         for i in range(DOF):  # the target's jerk over the last cycle (0 when it was not followed then)
-            ai = float(xdd[i])
-            ji = (ai - self._last_xdd[i]) / dt if following else 0.0
-            if not math.isfinite(ji):
+            ai = accs[i]
+            ji = (ai - last[i]) / dt if following else 0.0
+            if not isfinite(ji):
                 ji = 0.0
-            J = self._J[i]
-            self._jerk[i] = J if ji > J else (-J if ji < -J else ji)
-            self._last_xdd[i] = ai if math.isfinite(ai) else 0.0
+            J = Js[i]
+            jerk[i] = J if ji > J else (-J if ji < -J else ji)
+            last[i] = ai if isfinite(ai) else 0.0
         self._load(inp)
         limited = False
         first = max(0, self._level - 1)  # step back down one horizon per cycle, not all at once
+        otg = self._otg_follow
         for n in range(first, len(HORIZONS)):
             cycles, with_acceleration = HORIZONS[n]
-            limited = self._make_target(inp, x, xd, xdd, cycles, with_acceleration) or n > 0
-            result, why = self._calculate(self._otg_follow, inp, traj)
-            if result != Result.Working or traj.duration <= HORIZON_SLACK * cycles * dt:
+            limited = self._make_target(inp, xs, vs, accs, cycles, with_acceleration) or n > 0
+            result, why = self._calculate(otg, inp, traj)
+            if result != _WORKING or traj.duration <= HORIZON_SLACK * cycles * dt:
                 break
         self._level = n
-        if result in (Result.Working, Result.Finished):
+        if result in _PLANNED:
             p, v, a = traj.at_time(dt)
         else:
             p = v = a = ()
@@ -284,57 +315,56 @@ class Limiter:
 
     @staticmethod
     def _calculate(otg: Ruckig, inp: InputParameter, traj: Trajectory) -> tuple[Result, str]:
-        """Plan with time synchronisation; where ruckig finds no synchronised profile (it reports a
-        calculation error for some states), plan the axes independently instead."""
-        for sync in (Synchronization.Time, Synchronization.No):
-            inp.synchronization = sync
-            try:
-                result = otg.calculate(inp, traj)
-            except RuckigError as e:  # the binding raises instead of returning an error Result
-                result, why = Result.ErrorInvalidInput, str(e).strip().removeprefix("[ruckig] ")
-            else:
-                why = result.name
-            if result in (Result.Working, Result.Finished):
-                break
-        inp.synchronization = Synchronization.Time
+        """Plan with time synchronisation (``inp`` is set to it); where ruckig finds no synchronised profile
+        (it reports a calculation error for some states), plan the axes independently instead."""
+        result, why = _ruckig(otg.calculate, inp, traj)
+        if result not in _PLANNED:
+            inp.synchronization = Synchronization.No
+            result, why = _ruckig(otg.calculate, inp, traj)
+            inp.synchronization = Synchronization.Time
         return result, why
 
     def _make_target(
         self,
         inp: InputParameter,
-        x: Sequence[float],
-        xd: Sequence[float],
-        xdd: Sequence[float],
+        x: list[float],
+        xd: list[float],
+        xdd: list[float],
         horizon_cycles: int,
         with_acceleration: bool,
     ) -> bool:
-        """Set ``inp``'s target and minimum duration from the DMP state as the module docstring says;
-        True if the limits or the box changed the prediction."""
+        """Set ``inp``'s target and minimum duration from the DMP state (Python floats) as the module
+        docstring says; True if the limits or the box changed the prediction."""
         changed = False
-        h = (horizon_cycles - 1) * self.dt
-        inp.minimum_duration = horizon_cycles * self.dt
+        dt = self.dt
+        h = (horizon_cycles - 1) * dt
+        inp.minimum_duration = horizon_cycles * dt
+        jerk, pos, xt, vt, at = self._jerk, self.position, self._x_target, self._v_target, self._a_target
+        los, his, Vs, As, Js = self._lo, self._hi, self._V, self._A, self._J
+        isfinite = math.isfinite
         for i in range(DOF):
-            ji = self._jerk[i]
-            ai = float(xdd[i])
-            vi = float(xd[i]) + (ai + 0.5 * ji * h) * h
-            xi = float(x[i]) + (float(xd[i]) + (0.5 * ai + ji * h / 6.0) * h) * h
+            ji = jerk[i]
+            ai = xdd[i]
+            vi = xd[i] + (ai + 0.5 * ji * h) * h
+            xi = x[i] + (xd[i] + (0.5 * ai + ji * h / 6.0) * h) * h
             ai += ji * h
             if not with_acceleration:
                 ai = 0.0
-            if not (math.isfinite(xi) and math.isfinite(vi) and math.isfinite(ai)):
-                xi, vi, ai = self.position[i], 0.0, 0.0  # never hand ruckig a NaN; rest where we are
+            if not (isfinite(xi) and isfinite(vi) and isfinite(ai)):
+                xi, vi, ai = pos[i], 0.0, 0.0  # never hand ruckig a NaN; rest where we are
                 changed = True
-            lo, hi, V, A, J = self._lo[i], self._hi[i], self._V[i], self._A[i], self._J[i]
+            lo, hi = los[i], his[i]
             if xi < lo or xi > hi:
                 xi = lo if xi < lo else hi
                 vi = ai = 0.0
                 changed = True
-            vmax = FEASIBILITY_MARGIN * V
+            vmax = FEASIBILITY_MARGIN * Vs[i]
             if vi > vmax or vi < -vmax:
                 vi = vmax if vi > 0 else -vmax
                 changed = True
             if -TINY < ai < TINY:
                 ai = 0.0  # denormal accelerations make ruckig's root finding fail
+            A = As[i]
             if ai > A or ai < -A:
                 ai = A if ai > 0 else -A
                 changed = True
@@ -342,15 +372,15 @@ class Limiter:
             # the target) and going on to v* + a*|a*|/(2J) at least (else every state near the target
             # overshoots V, and so would the next cycle's plan): both within V.
             room = vmax - abs(vi)
-            if ai * ai > 2.0 * J * room:
-                ai = math.copysign(math.sqrt(2.0 * J * room), ai)
+            if ai * ai > 2.0 * Js[i] * room:
+                ai = math.copysign(math.sqrt(2.0 * Js[i] * room), ai)
                 changed = True
-            self._x_target[i] = xi
-            self._v_target[i] = vi
-            self._a_target[i] = ai
-        inp.target_position = self._x_target
-        inp.target_velocity = self._v_target
-        inp.target_acceleration = self._a_target
+            xt[i] = xi
+            vt[i] = vi
+            at[i] = ai
+        inp.target_position = xt
+        inp.target_velocity = vt
+        inp.target_acceleration = at
         return changed
 
     def _load(self, inp: InputParameter) -> None:
@@ -361,13 +391,8 @@ class Limiter:
     def _advance(self, otg: Ruckig, inp: InputParameter, out: OutputParameter) -> bool:
         """One ruckig cycle from the current state; keeps the box invariant. True when a wall acted."""
         self._load(inp)
-        try:
-            result = otg.update(inp, out)
-        except RuckigError as e:  # the binding raises for invalid input instead of returning a Result
-            result, why = Result.ErrorInvalidInput, str(e).strip().removeprefix("[ruckig] ")
-        else:
-            why = result.name
-        if result not in (Result.Working, Result.Finished):
+        result, why = _ruckig(otg.update, inp, out)
+        if result not in _PLANNED:
             return self._commit(result, why, (), (), ())
         return self._commit(result, why, out.new_position, out.new_velocity, out.new_acceleration)
 
@@ -376,7 +401,7 @@ class Limiter:
     ) -> bool:
         """Take the candidate state (p, v, a) of a plan, keeping the box invariant; on a ruckig error fall
         back to the stop. True when a wall (or the error) acted."""
-        if result not in (Result.Working, Result.Finished):
+        if result not in _PLANNED:
             self.error = f"ruckig in {self.mode.value}: {why}"
             self.mode = LimiterMode.STOP
             return self._brake_cycle(all_axes=True)
@@ -387,20 +412,20 @@ class Limiter:
             self.position[:] = p
             self.velocity[:] = v
             self.acceleration[:] = a
-        resting = (LimiterMode.APPROACH, LimiterMode.STOP, LimiterMode.LAND)
-        if result == Result.Finished and self.mode in resting and not walled:
+        if result == _FINISHED and self.mode in _RESTING and not walled:
             self._rest()
         self._tighten_walls()
         return walled
 
     def _tighten_walls(self) -> None:
         """Narrow the walls towards the box where the state can no longer move outwards."""
+        hi_wall, lo_wall, his, los = self._hi_wall, self._lo_wall, self._hi, self._lo
+        pos, vel, acc = self.position, self.velocity, self.acceleration
         for i in range(DOF):
-            p, v, a = self.position[i], self.velocity[i], self.acceleration[i]
-            if self._hi_wall[i] > self._hi[i] and v <= 0.0 and a <= 0.0:
-                self._hi_wall[i] = max(self._hi[i], p)
-            if self._lo_wall[i] < self._lo[i] and v >= 0.0 and a >= 0.0:
-                self._lo_wall[i] = min(self._lo[i], p)
+            if hi_wall[i] > his[i] and vel[i] <= 0.0 and acc[i] <= 0.0:
+                hi_wall[i] = max(his[i], pos[i])
+            if lo_wall[i] < los[i] and vel[i] >= 0.0 and acc[i] >= 0.0:
+                lo_wall[i] = min(los[i], pos[i])
 
     def _rest(self) -> None:
         self.velocity[:] = (0.0, 0.0, 0.0)
@@ -422,11 +447,8 @@ class Limiter:
         """
         inp, out = self._in_brake, self._out_brake
         self._load(inp)
-        try:
-            result = self._otg_brake.update(inp, out)
-        except RuckigError:
-            result = Result.ErrorInvalidInput
-        if result not in (Result.Working, Result.Finished):  # cannot happen within limits; hold as is
+        result, _ = _ruckig(self._otg_brake.update, inp, out)
+        if result not in _PLANNED:  # cannot happen within limits; hold as is
             self.error = self.error or f"ruckig {result.name} while stopping"
             self._rest()
             return True
@@ -436,7 +458,7 @@ class Limiter:
                 self.position[i], self.velocity[i], self.acceleration[i] = bp[i], bv[i], ba[i]
             else:
                 self.position[i], self.velocity[i], self.acceleration[i] = p[i], v[i], a[i]
-        if all_axes and result == Result.Finished:
+        if all_axes and result == _FINISHED:
             self._rest()
         return True
 
@@ -448,29 +470,28 @@ class Limiter:
         axis within that distance of a wall needs ruckig's exact answer.
         """
         near = False
+        As, Js, lo_wall, hi_wall, bad_axes = self._A, self._J, self._lo_wall, self._hi_wall, self._bad_axes
         for i in range(DOF):
-            vi, ai, A, J = abs(v[i]), abs(a[i]), self._A[i], self._J[i]
+            vi, ai, A, J = abs(v[i]), abs(a[i]), As[i], Js[i]
             w = vi + ai * ai / (2.0 * J)
             reach = w * (ai / J + w / A + A / J) + WALL_EPS
-            if p[i] - reach < self._lo_wall[i] or p[i] + reach > self._hi_wall[i]:
+            pi = p[i]
+            if pi - reach < lo_wall[i] or pi + reach > hi_wall[i]:
                 near = True
-            self._bad_axes[i] = False
+            bad_axes[i] = False
         if not near:
             return False
         inp = self._in_check
         inp.current_position = p
         inp.current_velocity = v
         inp.current_acceleration = a
-        try:
-            result = self._otg_check.calculate(inp, self._traj)
-        except RuckigError:
-            result = Result.ErrorInvalidInput
+        result, _ = _ruckig(self._otg_check.calculate, inp, self._traj)
         traj = self._traj
         bad = False
         for i in range(DOF):
             lo, hi = self._lo_wall[i] - WALL_EPS, self._hi_wall[i] + WALL_EPS
             if (
-                result not in (Result.Working, Result.Finished)
+                result not in _PLANNED
                 or not lo <= p[i] <= hi
                 or self._crosses(traj, i, lo, -1.0)
                 or self._crosses(traj, i, hi, 1.0)
