@@ -75,25 +75,28 @@ class FeedbackModel:
             for i in range(3):
                 f[i] += kf * (held[i] - f[i])
                 p[i] += ks * (f[i] - p[i])
-        for i in range(3):
-            ci = c[i]
-            f[i] += kf * (ci - f[i])
-            p[i] += ks * (f[i] - p[i])
-            held[i] = ci
+        # the three axes written out: a loop over range(3) costs more than the arithmetic (hot cycle)
+        c0, c1, c2 = c[0], c[1], c[2]
+        f0, f1, f2 = f
+        p0, p1, p2 = p
+        f0 += kf * (c0 - f0)
+        f1 += kf * (c1 - f1)
+        f2 += kf * (c2 - f2)
+        p[0] = p0 + ks * (f0 - p0)
+        p[1] = p1 + ks * (f1 - p1)
+        p[2] = p2 + ks * (f2 - p2)
+        f[0], f[1], f[2] = f0, f1, f2
+        held[0], held[1], held[2] = c0, c1, c2
 
     def compare(self, sent: Sequence[float], pose: Sequence[float], feedback: Sequence[float]) -> bool:
         """Compare one reply (command monitor ``pose``, encoder ``feedback``, m) with the model after the
         cycle of ``sent``; True when the divergence has been beyond the tolerance for ``hold_time``."""
         p, lag = self.expected, self.lag
-        dc = df = 0.0
-        for i in range(3):
-            d = pose[i] - sent[i]
-            dc += d * d
-            e = p[i] - feedback[i]
-            lag[i] = e
-            df += e * e
-        self.command_error = dc = math.sqrt(dc)
-        self.feedback_error = df = math.sqrt(df)
+        c0, c1, c2 = pose[0] - sent[0], pose[1] - sent[1], pose[2] - sent[2]
+        e0, e1, e2 = p[0] - feedback[0], p[1] - feedback[1], p[2] - feedback[2]
+        lag[0], lag[1], lag[2] = e0, e1, e2
+        self.command_error = dc = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        self.feedback_error = df = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
         self.divergence = d = dc if dc > df else df
         if d > self.tolerance:
             self.over += 1

@@ -66,7 +66,7 @@ from dmpd.dmp import Integrator
 from dmpd.dmp.temporal import TemporalCoupling, nominal_step
 from dmpd.generator import messages
 from dmpd.generator.feedback import FeedbackModel
-from dmpd.generator.limiter import Limiter
+from dmpd.generator.limiter import Limiter, LimiterMode
 from dmpd.generator.stats import CycleStats
 from dmpd.generator.timing import Clock, RealClock
 from dmpd.motion import Motion, check_playable
@@ -516,10 +516,11 @@ class GeneratorLoop:
         """Phase stopping's error (m): where the DMP wants the arm against where the controller says it is,
         ``|x_dmp - (x_cmd - lag)|`` with ``lag`` the arm's distance behind a healthy arm's (the healthy
         filter delay compensated; the latest reply's). A healthy arm leaves the limiter's own lag."""
-        lag = self.feedback.lag
-        d0 = x[0] - cmd[0] + lag[0]
-        d1 = x[1] - cmd[1] + lag[1]
-        d2 = x[2] - cmd[2] + lag[2]
+        l0, l1, l2 = self.feedback.lag
+        x0, x1, x2 = x.tolist() if isinstance(x, np.ndarray) else x
+        d0 = x0 - cmd[0] + l0
+        d1 = x1 - cmd[1] + l1
+        d2 = x2 - cmd[2] + l2
         return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
     def _feedback(self, reply: RobotState | None, sent: Any, missed: int = 0) -> None:
@@ -529,22 +530,23 @@ class GeneratorLoop:
         fb.command(sent, missed)
         if reply is not None:
             self.robot = reply
-            pose, fbp, last = reply.pose, reply.feedback_pose, self._fb_last
-            p0, p1, p2 = float(fbp[0]), float(fbp[1]), float(fbp[2])
+            last = self._fb_last
+            p0, p1, p2 = reply.feedback_pose.tolist()[:3]  # Python floats: one conversion, not six
             d0, d1, d2 = p0 - last[0], p1 - last[1], p2 - last[2]
             self._fb_step = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             last[0], last[1], last[2] = p0, p1, p2
-            diverged = fb.compare(sent, (float(pose[0]), float(pose[1]), float(pose[2])), last)
+            diverged = fb.compare(sent, reply.pose.tolist(), last)
             if reply.alarm is not None and self.mode != Mode.FAULT:
                 self._enter_fault(f"controller alarm {reply.alarm}")
             elif diverged and self.mode != Mode.FAULT:  # the arm may still be following: stop smoothly
                 self._enter_fault(fb.describe(), blind_stop=True)
         else:
             self.replies_missed += 1
-        if not self.limiter.at_rest:
+        if self.limiter.mode != LimiterMode.HOLD:  # not at rest
             self._arrival_cycles = 0
-        if self.backend.link_lost and self.mode != Mode.FAULT:
-            silent = self.backend.silent_for
+        backend = self.backend
+        if backend.link_lost and self.mode != Mode.FAULT:
+            silent = backend.silent_for
             self._enter_fault(
                 f"robot link lost: no reply for {1000 * silent:.0f} ms (lost_after "
                 f"{1000 * self.backend.lost_after:.0f} ms); stopping blind",
