@@ -189,10 +189,33 @@ def _row(period: float, loaded: bool, method: str, r: dict) -> list:
     ]
 
 
-def _cycle_loop(motion: dict, cycles: int, coupling: bool, session: Any, conn: Any) -> Any:
+def _udp_controller(cycle: float, conn: Any) -> None:
+    """The UDP simulated controller (the MXT protocol on loopback) in a process of its own, as a robot is:
+    its model neither runs in the generator's cycle nor shares its CPU caches. A fresh controller (and port)
+    for each request on ``conn``, until it closes."""
+    from dmpd.robot.simserver import SimServer
+
+    server = None
+    try:
+        while conn.recv():
+            if server is not None:
+                server.stop()
+            server = SimServer(port=0, cycle=cycle).start()
+            conn.send(server.port)
+    except EOFError:
+        pass
+    finally:
+        if server is not None:
+            server.stop()
+
+
+def _cycle_loop(
+    motion: dict, cycles: int, coupling: bool, session: Any, conn: Any, port: int | None = None
+) -> Any:
     """A loop as the generator process builds it (bus session, pipe, no record of the commands), playing
-    the bench's slow motion, past its approach."""
-    from dmpd.config import Config, GeneratorConfig, WorkspaceConfig
+    the bench's slow motion, past its approach; the in-process simulated controller, or with ``port`` the
+    UDP one there."""
+    from dmpd.config import Config, GeneratorConfig, RobotConfig, WorkspaceConfig
     from dmpd.generator import GeneratorLoop, VirtualClock, make_backend_for
     from dmpd.generator.stats import CycleStats
     from dmpd.robot.sim import InProcessSim
@@ -202,6 +225,8 @@ def _cycle_loop(motion: dict, cycles: int, coupling: bool, session: Any, conn: A
         workspace=WorkspaceConfig(min=(0.30, -0.22, 0.25), max=(0.47, 0.22, 0.52)),
         generator=GeneratorConfig(temporal_coupling=coupling),
     )
+    if port is not None:
+        cfg = dataclasses.replace(cfg, robot=RobotConfig(backend="melfa", port=port))
     backend = make_backend_for(cfg)
     if isinstance(backend, InProcessSim):
         backend.controller.record = False
@@ -279,35 +304,60 @@ def _timed_parts(loop: Any) -> tuple[dict[str, list[int]], Any]:
 
 
 def _compute_back_to_back(motion: dict, cycles: int) -> list[list]:
-    """The cycle and its parts timed in-process with the virtual clock (warm caches, no sleeping), temporal
-    coupling off and on. The whole cycle is timed by the loop itself in a run without wrappers; the parts in
-    a second run, each wrapped with perf_counter_ns and summed per cycle (over the cycles it ran in)."""
+    """The cycle and its parts timed in-process with the virtual clock (no sleeping), temporal coupling off
+    and on. The whole cycle is timed by the loop itself in a run without wrappers, with the in-process
+    simulated controller (warm: the reply is there at once) and with the UDP one in another process (the
+    cycle waits for each reply as with a robot); the parts in a second run with the in-process one, each
+    wrapped with perf_counter_ns and summed per cycle (over the cycles it ran in)."""
     import zenoh
 
     from dmpd.bus.session import daemon_config
-    from dmpd.config import ZenohConfig
+    from dmpd.config import RobotConfig, ZenohConfig
 
     session = zenoh.open(daemon_config(ZenohConfig(listen=(_free_endpoint(),))))
     reader, conn = multiprocessing.Pipe()
+    ctx = multiprocessing.get_context("spawn")
+    sim_end, sim_child = ctx.Pipe()
+    sim = ctx.Process(target=_udp_controller, args=(RobotConfig().cycle, sim_child), daemon=True)
+    sim.start()
     rows: list[list] = []
+
+    def controller_port() -> int:
+        sim_end.send(True)
+        if not sim_end.poll(60):
+            raise RuntimeError("the UDP simulated controller did not start")
+        return sim_end.recv()
+
     try:
-        for coupling in (False, True):
-            on = "on" if coupling else "off"
-            loop = _cycle_loop(motion, cycles, coupling, session, conn)
-            goal_pub = session.declare_publisher(loop.keys.goal)
-            _cycles(loop, cycles, goal_pub, reader)
-            whole = loop.stats.all_compute[:cycles]
-            rows.append([on, "whole cycle (no controller model)", f"{cycles}/{cycles}", *_p(whole)])
-            loop.close()
-            goal_pub.undeclare()
-            loop = _cycle_loop(motion, cycles, coupling, session, conn)
-            parts, collect = _timed_parts(loop)
-            goal_pub = session.declare_publisher(loop.keys.goal)
-            _cycles(loop, cycles, goal_pub, reader, collect)
-            loop.close()
-            goal_pub.undeclare()
-            rows += [[on, name, f"{len(v)}/{cycles}", *_p(np.array(v))] for name, v in parts.items() if v]
+        for where, udp in (("in-process simulator", False), ("UDP simulator (another process)", True)):
+            for coupling in (False, True):
+                on = "on" if coupling else "off"
+                p = controller_port() if udp else None
+                loop = _cycle_loop(motion, cycles, coupling, session, conn, p)
+                goal_pub = session.declare_publisher(loop.keys.goal)
+                _cycles(loop, cycles, goal_pub, reader)
+                whole = loop.stats.all_compute[:cycles]
+                rows.append(
+                    [where, on, "whole cycle (no controller model)", f"{cycles}/{cycles}", *_p(whole)]
+                )
+                loop.finish()
+                loop.close()
+                goal_pub.undeclare()
+                if udp:
+                    continue  # the parts once, warm (the in-process simulator: no wait for a reply)
+                loop = _cycle_loop(motion, cycles, coupling, session, conn)
+                parts, collect = _timed_parts(loop)
+                goal_pub = session.declare_publisher(loop.keys.goal)
+                _cycles(loop, cycles, goal_pub, reader, collect)
+                loop.finish()
+                loop.close()
+                goal_pub.undeclare()
+                rows += [
+                    [where, on, k, f"{len(v)}/{cycles}", *_p(np.array(v))] for k, v in parts.items() if v
+                ]
     finally:
+        sim_end.close()
+        sim.join(10)
         session.close()
         reader.close()
         conn.close()
@@ -385,19 +435,21 @@ def run(quick: bool = False, soak: float | None = None) -> list[dict]:
         },
         {
             "title": "Generator compute per cycle, back to back",
-            "note": "In-process, virtual clock (no sleeping, so caches stay warm), the loop built as the "
-            "generator process builds it (a Zenoh session on loopback for the inputs and the state, the pipe "
-            "to the daemon, no record of the commands) and run as the process runs it: gc frozen and "
-            "disabled around the timed cycles. The bench's slow motion, a goal put on the bus every 15 "
-            "cycles (taken by the cycle's own poll), temporal coupling off and on; us. The whole cycle "
-            "(without the simulated controller's model, which runs in the controller on a real robot) is "
-            "timed by the loop in a run of its own; each part in a second run, summed per cycle over the "
-            'cycles it ran in ("cycles"), so a periodic part\'s figures are those of the cycles that carry '
-            "it. Parts nest: the goal put is within the bus inputs, the DMP steps within temporal coupling's "
-            "advance, the look-ahead steps within its work. Budget: the whole cycle p99 <= 100 us. The gap "
-            "to the compute columns of the timing table below is what sleeping between cycles on this "
-            "shared machine costs (cold caches, frequency).",
-            "columns": ["temporal coupling", "part", "cycles", "p50 us", "p99 us"],
+            "note": "In-process, virtual clock (no sleeping between cycles), the loop built as the generator "
+            "process builds it (a Zenoh session on loopback for the inputs and the state, the pipe to the"
+            " daemon, no record of the commands) and run as the process runs it: gc frozen and disabled "
+            "around the timed cycles. The bench's slow motion, a goal put on the bus every 15 cycles "
+            "(taken by the cycle's own poll), temporal coupling off and on; us. The whole cycle (without "
+            "the controller's model or the wait for its reply) is timed by the loop in a run of its own, "
+            "with the in-process simulated controller (warm: its reply is there at once) and with the UDP"
+            " simulated controller in another process (the cycle blocks on each reply as with a robot, so"
+            " it resumes with colder caches). Each part is timed in a second run (in-process controller),"
+            ' summed per cycle over the cycles it ran in ("cycles"), so a periodic part\'s figures are '
+            "those of the cycles that carry it. Parts nest: the goal put is within the bus inputs, the "
+            "DMP steps within temporal coupling's advance, the look-ahead steps within its work. Budget: "
+            "the whole cycle p99 <= 100 us warm. The gap to the compute columns of the timing table below"
+            " is what sleeping between cycles on this shared machine costs (cold caches, frequency).",
+            "columns": ["controller", "temporal coupling", "part", "cycles", "p50 us", "p99 us"],
             "rows": back_to_back,
         },
         {
