@@ -17,11 +17,12 @@ the curvature of u within one cycle (O(h^2) globally, tiny because u varies on t
 is measured against a 0.1 ms reference in bench/bench_dmp.py. The phase is a state, never recomputed
 from elapsed time, so phase stopping and tau changes compose.
 
-Everything one cycle needs is packed into one vector ``V = [x, xd, xdd, u, psi', g_target, e, s(x0-g), p/K]``
-(``psi' = s psi / sum psi``, ``e = g - g_target``): the inputs at the end of the cycle are written into V,
-then one matrix product ``G V`` gives the new x, xd, xdd and u, copied back into V's head (x, xd, xdd are
-views of it). A change of tau or dt loads G for the new pair; the first time a pair is seen it is computed
-(that call allocates), then it is kept.
+Everything one cycle needs is packed into one vector ``V = [x, xd, xdd, u, psi', s(x0-g), g_target, e, p/K]``
+(``psi' = s psi / sum psi``, ``e = g - g_target``): the inputs at the end of the cycle are written into V
+(psi' and s (x0 - g) side by side, so that one product with a scale vector normalises both), then one matrix
+product ``G V`` gives the new x, xd, xdd and u, copied back into V's head (x, xd, xdd are views of it). A
+change of tau or dt loads G for the new pair; the first time a pair is seen it is computed (that call
+allocates), then it is kept.
 """
 
 from __future__ import annotations
@@ -83,8 +84,9 @@ def _vector(value: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
         raise ValueError(f"{name}: expected {n} numbers, got {value!r}") from None
     if arr.shape != (n,):
         raise ValueError(f"{name}: expected shape ({n},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: must be finite, got {arr.tolist()}")
+    values = arr.tolist()
+    if not all(map(math.isfinite, values)):  # a few Python floats: cheaper than np.isfinite and np.all
+        raise ValueError(f"{name}: must be finite, got {values}")
     return arr.copy()
 
 
@@ -108,16 +110,17 @@ def _positive(value: float, name: str) -> float:
 class _Slots:
     """Named views into the packed cycle vector (see the module docstring)."""
 
-    __slots__ = ("buf", "e", "gt", "head", "pk", "psi", "sd", "u")
+    __slots__ = ("buf", "e", "gt", "head", "pk", "psi", "scaled", "sd", "u")
 
     def __init__(self, n: int, m: int) -> None:
         self.buf = np.zeros(8 * n + m)
         self.head = self.buf[: 4 * n]
         self.u = self.buf[3 * n : 4 * n]
         self.psi = self.buf[4 * n : 4 * n + m]
-        self.gt = self.buf[4 * n + m : 5 * n + m]
-        self.e = self.buf[5 * n + m : 6 * n + m]
-        self.sd = self.buf[6 * n + m : 7 * n + m]
+        self.sd = self.buf[4 * n + m : 5 * n + m]
+        self.scaled = self.buf[4 * n : 5 * n + m]  # psi and sd: scaled by one product per cycle
+        self.gt = self.buf[5 * n + m : 6 * n + m]
+        self.e = self.buf[6 * n + m : 7 * n + m]
         self.pk = self.buf[7 * n + m : 8 * n + m]
 
 
@@ -178,9 +181,11 @@ class Integrator:
         self._exponent_cut = np.full((), EXPONENT_CUT)
         self._ones_row = np.ones((1, m))
         self._psi_sum = np.zeros(1)
+        # the factors of psi (s / sum psi) and of x0 - g (s), filled per cycle: one product scales both
+        self._scale = np.zeros(m + n)
+        self._scale_psi = self._scale[:m]
+        self._scale_sd = self._scale[m:]
         # 0-d arrays hold the per-cycle scalars: a ufunc given a Python float would allocate a 0-d array
-        self._psi_scale = np.zeros(())
-        self._phase0 = np.zeros(())
         self._goal_decay = np.zeros(())
 
         self._kw = self._K[:, None] * w  # K_d w_di
@@ -229,7 +234,7 @@ class Integrator:
         """G, the phase decay ``exp(-alpha dt / tau)`` and the goal-filter factor for the current tau, dt."""
         n, m = self._n, self._m
         G = np.zeros_like(self._G)
-        psi0, gt0, e0, sd0, pk0 = 4 * n, 4 * n + m, 5 * n + m, 6 * n + m, 7 * n + m
+        psi0, sd0, gt0, e0, pk0 = 4 * n, 4 * n + m, 5 * n + m, 6 * n + m, 7 * n + m
         for d in range(n):
             md = discretise(self._K[d], self._D[d], self._tau, self._dt)
             rows = [(k * n + d, md[k]) for k in range(3)] + [(3 * n + d, np.array([0.0, 0.0, 0.0, 1.0]))]
@@ -248,18 +253,17 @@ class Integrator:
 
         Reads the state x, xd still in ``slots`` (the obstacle term uses the start of the cycle)."""
         s_eval = s if s > self._c_min else self._c_min
-        q = self._q
+        q, exponent, psi_sum = self._q, self._exponent, self._psi_sum
         q[1] = s_eval
         q[2] = s_eval * s_eval
-        np.dot(self._poly, q, out=self._exponent)
-        np.maximum(self._exponent, self._exponent_cut, out=self._exponent)  # as `activations` does
-        np.exp(self._exponent, out=slots.psi)
-        np.dot(self._ones_row, slots.psi, out=self._psi_sum)
-        self._psi_scale.fill(s / self._psi_sum[0])
-        np.multiply(slots.psi, self._psi_scale, out=slots.psi)
+        np.dot(self._poly, q, out=exponent)
+        np.maximum(exponent, self._exponent_cut, out=exponent)  # as `activations` does
+        np.exp(exponent, out=slots.psi)
+        np.dot(self._ones_row, slots.psi, out=psi_sum)
         np.subtract(self._x0_minus_gt, slots.e, out=slots.sd)
-        self._phase0.fill(s)
-        np.multiply(slots.sd, self._phase0, out=slots.sd)
+        self._scale_psi.fill(s / psi_sum[0])
+        self._scale_sd.fill(s)
+        np.multiply(slots.scaled, self._scale, out=slots.scaled)  # psi' = s psi / sum psi, s (x0 - g)
         if self._field.count:
             np.multiply(self.xd, self._tau0, out=self._v_scaled)
             self._field.term(self.x, self._v_scaled, self._p)
@@ -302,10 +306,10 @@ class Integrator:
         """New target of the goal filter; the DMP's goal follows it from its current value."""
         new = _vector(g, self._n, "goal")
         v = self._v
-        current_goal = self._g_target + v.e
+        np.add(self._g_target, v.e, out=v.e)  # the current goal, in place
+        np.subtract(v.e, new, out=v.e)
         np.copyto(self._g_target, new)
         np.copyto(v.gt, new)
-        np.subtract(current_goal, new, out=v.e)
         np.subtract(self._x0, new, out=self._x0_minus_gt)
 
     def set_tau(self, tau: float) -> None:
