@@ -161,6 +161,8 @@ class Limiter:
         self._hi = tuple(workspace.max)
         self._lo_wall = list(self._lo)
         self._hi_wall = list(self._hi)
+        self._widened = False  # some wall is still wider than the box (see _tighten_walls)
+        self._vmax = tuple(FEASIBILITY_MARGIN * V for V in self._V)
         self._otg_follow = Ruckig(DOF, dt)
         # One Ruckig, input and output per use: ruckig keeps the last input in the Ruckig and the trajectory
         # in the OutputParameter, and continues that trajectory when it sees the same input again.
@@ -208,6 +210,7 @@ class Limiter:
         for i in range(DOF):
             self._lo_wall[i] = min(self._lo[i], p[i])
             self._hi_wall[i] = max(self._hi[i], p[i])
+        self._widened = self._lo_wall != list(self._lo) or self._hi_wall != list(self._hi)
         self.mode = LimiterMode.HOLD
         self.limited = False
         self.error = None
@@ -340,8 +343,7 @@ class Limiter:
         h = (horizon_cycles - 1) * dt
         inp.minimum_duration = horizon_cycles * dt
         jerk, pos, xt, vt, at = self._jerk, self.position, self._x_target, self._v_target, self._a_target
-        los, his, Vs, As, Js = self._lo, self._hi, self._V, self._A, self._J
-        isfinite = math.isfinite
+        los, his, vmaxs, As, Js = self._lo, self._hi, self._vmax, self._A, self._J
         for i in range(DOF):
             ji = jerk[i]
             ai = xdd[i]
@@ -350,7 +352,7 @@ class Limiter:
             ai += ji * h
             if not with_acceleration:
                 ai = 0.0
-            if not (isfinite(xi) and isfinite(vi) and isfinite(ai)):
+            if xi * 0.0 + vi * 0.0 + ai * 0.0 != 0.0:  # exactly "not all finite": inf * 0 and NaN * 0 are NaN
                 xi, vi, ai = pos[i], 0.0, 0.0  # never hand ruckig a NaN; rest where we are
                 changed = True
             lo, hi = los[i], his[i]
@@ -358,7 +360,7 @@ class Limiter:
                 xi = lo if xi < lo else hi
                 vi = ai = 0.0
                 changed = True
-            vmax = FEASIBILITY_MARGIN * Vs[i]
+            vmax = vmaxs[i]
             if vi > vmax or vi < -vmax:
                 vi = vmax if vi > 0 else -vmax
                 changed = True
@@ -419,13 +421,18 @@ class Limiter:
 
     def _tighten_walls(self) -> None:
         """Narrow the walls towards the box where the state can no longer move outwards."""
+        if not self._widened:  # the walls are the box (the usual case): nothing to narrow
+            return
         hi_wall, lo_wall, his, los = self._hi_wall, self._lo_wall, self._hi, self._lo
         pos, vel, acc = self.position, self.velocity, self.acceleration
+        widened = False
         for i in range(DOF):
             if hi_wall[i] > his[i] and vel[i] <= 0.0 and acc[i] <= 0.0:
                 hi_wall[i] = max(his[i], pos[i])
             if lo_wall[i] < los[i] and vel[i] >= 0.0 and acc[i] >= 0.0:
                 lo_wall[i] = min(los[i], pos[i])
+            widened = widened or hi_wall[i] > his[i] or lo_wall[i] < los[i]
+        self._widened = widened
 
     def _rest(self) -> None:
         self.velocity[:] = (0.0, 0.0, 0.0)
