@@ -40,6 +40,7 @@ from dmpd.generator import GeneratorLoop, Mode, VirtualClock
 from dmpd.learn import Demonstration, learn, reproduce
 from dmpd.robot import MelfaDriver
 from dmpd.robot.simserver import SimServer
+from dmpd.testing.synthetic import distance_to_path, minimum_jerk
 from dmpd.vision.render import Scene, demo_rig, irregular_times, render_recording
 
 WS = WorkspaceConfig(min=(0.30, -0.22, 0.25), max=(0.47, 0.22, 0.52))
@@ -68,7 +69,7 @@ def _timed(shape, peak: float, kind: str):
     """A path function of time: minimum-jerk timing whose peak axis speed (``kind`` "v") or peak axis
     acceleration ("a") is ``peak``, with REST s of rest at both ends; returns (path(t), move seconds)."""
     u = np.linspace(0.0, 1.0, 4001)
-    s = 10 * u**3 - 15 * u**4 + 6 * u**5
+    s = minimum_jerk(u)
     p = shape(s)
     d1 = np.gradient(p, u, axis=0)
     if kind == "v":
@@ -78,7 +79,7 @@ def _timed(shape, peak: float, kind: str):
 
     def path(t: np.ndarray) -> np.ndarray:
         tau = np.clip((np.asarray(t, dtype=float) - REST) / move, 0.0, 1.0)
-        return shape(tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2))
+        return shape(minimum_jerk(tau))
 
     return path, move
 
@@ -95,18 +96,6 @@ def _teach(path, move: float, seed: int) -> object:
             tracker = vision.BallTracker(vision.HsvThresholds(*RED))
             t, x, _ = vision.track_recording(src, None, tracker)
     return learn(Demonstration(t, x), f"case{seed}")
-
-
-def _seg_dist(points: np.ndarray, line: np.ndarray) -> np.ndarray:
-    """Distance of each point from the polyline ``line``."""
-    a = line[:-1]
-    d = line[1:] - a
-    length2 = np.maximum((d * d).sum(axis=1), 1e-30)
-    out = np.empty(len(points))
-    for k, p in enumerate(points):
-        u = np.clip(((p - a) * d).sum(axis=1) / length2, 0.0, 1.0)
-        out[k] = np.sqrt(((a + u[:, None] * d - p) ** 2).sum(axis=1)).min()
-    return out
 
 
 def _play(motion, coupling: bool, server: SimServer, puts: tuple = ()) -> dict:
@@ -146,7 +135,7 @@ def _play(motion, coupling: bool, server: SimServer, puts: tuple = ()) -> dict:
 
 def _metrics(motion, p: np.ndarray, dt: float, limits) -> dict:
     roll = reproduce(motion, dt=0.0005, duration=4 * motion.tau)
-    dist = _seg_dist(p, roll.x)
+    dist = distance_to_path(p, roll.x)
     speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / dt
     peak = float(speed.max())
     k_peak = int(speed.argmax())
@@ -209,7 +198,7 @@ def _cost_section(quick: bool) -> dict:
     from dmpd.generator import make_backend_for
 
     t = np.linspace(0.0, 1.0, 300)
-    s = 10 * t**3 - 15 * t**4 + 6 * t**5
+    s = minimum_jerk(t)
     motion = learn(Demonstration(t * 0.8, _arc(s)), "cost", n_bases=20)
     rows = []
     repeats = 2 if quick else 6
@@ -280,7 +269,7 @@ def _puts_section(cases: list, limits, dt: float) -> dict:
                 with SimServer(port=0, cycle=dt) as server:
                     played = _play(motion, coupling, server, puts=((0.4, *put),))
                 p = played["p"]
-                path = f"{_seg_dist(p, roll.x).max() * 1e3:.2f}" if put[0] == "tau" else "-"
+                path = f"{distance_to_path(p, roll.x).max() * 1e3:.2f}" if put[0] == "tau" else "-"
                 fd = []
                 for k, lim in ((2, limits.acceleration), (3, limits.jerk)):
                     d = np.abs(np.diff(p[::4], k, axis=0)).max(axis=0) / (4 * dt) ** k

@@ -301,20 +301,10 @@ def run(out_dir: Path, keep: Path | None = None) -> dict[str, Any]:
     return summary
 
 
-def _distance_to_path(points: np.ndarray, line: np.ndarray) -> np.ndarray:
-    """Distance of each point from the polyline ``line``."""
-    a, d = line[:-1], np.diff(line, axis=0)
-    length2 = np.maximum((d * d).sum(axis=1), 1e-30)
-    out = np.empty(len(points))
-    for k, p in enumerate(points):
-        u = np.clip(((p - a) * d).sum(axis=1) / length2, 0.0, 1.0)
-        out[k] = np.sqrt(((a + u[:, None] * d - p) ** 2).sum(axis=1)).min()
-    return out
-
-
 def _fast_summary(motion: Any, tau: float, states: list[dict[str, Any]], run_id: str, limits: Any) -> dict:
     """The fast play against its own unconstrained reproduction (from the dmp/state stream)."""
     from dmpd.learn import reproduce
+    from dmpd.testing.synthetic import distance_to_path
 
     run = [s for s in states if s.get("run_id") == run_id and s["mode"] in ("PLAYING", "SETTLING")]
     if not run:
@@ -333,7 +323,7 @@ def _fast_summary(motion: Any, tau: float, states: list[dict[str, Any]], run_id:
         "taught_peak_over_limit": float(np.abs(roll.xd).max() / max(limits.velocity)),
         "played_duration_s": float(run[-1]["t"] - run[0]["t"]),
         "min_time_scale": float(min(scales)) if scales else 1.0,
-        "path_vs_reproduction_mm": float(1000 * _distance_to_path(cmd, roll.x).max()),
+        "path_vs_reproduction_mm": float(1000 * distance_to_path(cmd, roll.x).max()),
         "_cmd": cmd,
         "_t": np.array([s["t"] for s in run]) - run[0]["t"],
         "_roll": roll,

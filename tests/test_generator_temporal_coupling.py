@@ -23,6 +23,7 @@ from dmpd.dmp import Integrator
 from dmpd.dmp.temporal import TemporalCoupling
 from dmpd.generator import GeneratorLoop, Mode, VirtualClock, make_backend_for
 from dmpd.learn import Demonstration, learn, reproduce
+from dmpd.testing.synthetic import distance_to_path
 
 WS = WorkspaceConfig(min=(0.30, -0.22, 0.25), max=(0.47, 0.22, 0.52))
 CFG = dataclasses.replace(Config(), workspace=WS)
@@ -79,16 +80,6 @@ def _play(motion, config: Config = CFG, puts=()):
         loop.cycle()
     assert sim.controller.alarm is None
     return sim.controller.received[first:], limited / cycles, loop
-
-
-def _distance_to_path(points: np.ndarray, line: np.ndarray) -> np.ndarray:
-    a, d = line[:-1], np.diff(line, axis=0)
-    length2 = np.maximum((d * d).sum(axis=1), 1e-30)
-    out = np.empty(len(points))
-    for k, p in enumerate(points):
-        u = np.clip(((p - a) * d).sum(axis=1) / length2, 0.0, 1.0)
-        out[k] = np.sqrt(((a + u[:, None] * d - p) ** 2).sum(axis=1)).min()
-    return out
 
 
 def _overshoot(x: np.ndarray, goal: np.ndarray) -> float:
@@ -149,7 +140,7 @@ def test_a_demonstration_is_played_on_its_path_within_the_limits_and_lands(seed,
     # it cannot be played on its path and meet the landing rule (docs/generator.md, "The landing").
     assume(_overshoot(roll.x, motion.g) <= 1e-3)
     p, _, _ = _play(motion)
-    assert _distance_to_path(p, roll.x).max() <= 1e-3
+    assert distance_to_path(p, roll.x).max() <= 1e-3
     check_limits(p)
     check_no_stall(p)
     check_landing(p, motion.g)
@@ -163,8 +154,8 @@ def test_without_temporal_coupling_a_fast_demonstration_leaves_its_path() -> Non
     roll = reproduce(motion, dt=0.0005, duration=4 * motion.tau)
     p_on, _, _ = _play(motion)
     p_off, _, _ = _play(motion, OFF)
-    assert _distance_to_path(p_on, roll.x).max() <= 1e-3
-    assert _distance_to_path(p_off, roll.x).max() > 3e-3
+    assert distance_to_path(p_on, roll.x).max() <= 1e-3
+    assert distance_to_path(p_off, roll.x).max() > 3e-3
 
 
 def test_the_time_scaling_is_in_the_status_and_below_one_for_a_fast_demonstration() -> None:
@@ -223,7 +214,7 @@ def test_a_tau_put_plays_the_same_path_in_another_time(factor) -> None:
     roll = reproduce(motion, dt=0.0005, duration=4 * motion.tau)
     tau = factor * motion.tau
     p, _, _ = _play(motion, puts=[(0.35, "tau", tau)])
-    assert _distance_to_path(p, roll.x).max() <= 5e-5
+    assert distance_to_path(p, roll.x).max() <= 5e-5
     check_limits(p)
     check_landing(p, motion.g)
 

@@ -38,17 +38,21 @@ rounded (window minimum, then window mean: never above b) over ``SMOOTH`` points
 
 Per cycle (:meth:`TemporalCoupling.advance`): look b up at the current sigma (linear in the grid), cap it
 by the current velocity (a stale profile), multiply it by the square of the phase-stopping factor
-``1 / (1 + a_e e^2)`` (a lagging arm slows the whole DMP, not only its phase); the wanted r moves towards
-sqrt(b) with rdot braked to 0 on arrival; then r_new is clamped so that the next command's acceleration
-``r_new^2 x'' + ((r_new - r) / dt) x'`` stays within ``ONLINE_ACCEL_SHARE`` of A and changes by at most
-``ONLINE_JERK_SHARE`` of J dt (per axis an interval of r_new, linearised about keeping the rate). Advance
-sigma by r dt, step the integrator at its fixed nominal step (:func:`nominal_step`) until it
+``1 / (1 + a_e e^2)`` (a lagging arm slows the whole DMP, not only its phase). r is C1: each cycle has a
+constant rddot, so the command's acceleration ``r^2 x'' + rdot x'`` has no step. The wanted rddot tracks
+r* = sqrt(b) critically damped (``ONLINE_RATE`` = omega dt) with r*'s own rate fed forward
+(``d r*/dt = (db/dsigma) r / (2 r*)``); then it is clamped so that the command's acceleration at the end of
+the cycle, ``r_new^2 x'' + rdot_new x'`` (x', x'' extrapolated to the new sigma), stays within
+``ONLINE_ACCEL_SHARE`` of A and changes by at most ``ONLINE_JERK_SHARE`` of J dt (per axis an interval of
+rddot, linearised; intersected over the axes), and never makes r faster than wanted above both r* and
+its present value (where the DMP brakes harder than A by itself). Advance sigma by the integral of r,
+step the integrator at its fixed nominal step (:func:`nominal_step`) until it
 is at or past sigma, and evaluate x, x', x'' at sigma by quintic Hermite interpolation between the last
 two integrator states (position, velocity and acceleration continuous; ~h^6 for the smooth DMP). The
 reproduction ahead is computed by a second integrator (the *scout*) started from the running one's state
 with a coarse step (``SCOUT_STRIDE`` nominal steps), a few steps per cycle (``SCOUT_STEPS``), the profile
-recomputed every ``PROFILE_EVERY`` cycles: the expensive part is amortised and each cycle's cost bounded
-(measured in bench/bench_played.py).
+recomputed every ``PROFILE_EVERY`` cycles over at most ``PROFILE_POINTS`` points from the play on: the
+expensive part is amortised and each cycle's cost bounded (measured in bench/bench_generator.py).
 
 A requested tau is a lower bound on the duration: r <= tau_nominal / tau (1 unless a tau was put while
 playing, :meth:`TemporalCoupling.set_tau`); ``time_scale`` is r over that bound and ``tau_eff`` = tau /
@@ -71,7 +75,11 @@ SCOUT_STRIDE = 4
 SCOUT_STEPS = 4
 """Scout steps per cycle: 4 x 4 = 16 nominal cycles computed per real cycle."""
 SCOUT_FIRST = 24
-"""Scout steps done at once when a profile is (re)started (bounded work, ~0.1 ms)."""
+"""Scout points a profile needs before it is used: computed at once at a play's start, over the next cycles
+after a change (the old profile in use meanwhile)."""
+PROFILE_POINTS = 192
+"""The profile covers at most this many look-ahead points from the play on (5.5 s of nominal time at the
+default cycle): a bounded cost per recomputation."""
 PROFILE_EVERY = 8
 """Cycles between recomputations of the profile while the scout is still running."""
 VELOCITY_MARGIN = 0.97
@@ -85,8 +93,6 @@ BRAKE_SHARE = 0.9
 """kappa: the share of the braking headroom the profile plans with (the online step keeps the limits)."""
 JERK_SHARE = 0.5
 """beta: the share of J given to the leading jerk term r^3 x'''."""
-RDDOT_JERK_SHARE = 0.1
-"""Share of J the online change of rdot may spend on the jerk ``rddot x'``."""
 ONLINE_RATE = 0.25
 """omega dt of the critically damped tracking of r_target by rddot (a time constant of 4 cycles)."""
 ONLINE_ACCEL_SHARE = 0.9
@@ -94,8 +100,6 @@ ONLINE_ACCEL_SHARE = 0.9
 ONLINE_JERK_SHARE = 0.75
 """... and its change per cycle within this fraction of J dt (the limiter passes the DMP's state through
 while the stream of commands stays within the limits; the DMP's own jerk needs the rest)."""
-RATE_FLOOR = 0.25
-"""The online step's rddot bound uses at least this fraction of the look-ahead's peak |x'|."""
 SMOOTH = 5
 """Half-width of the erosion-then-average that rounds the profile's kinks: grid points of real time (at
 r = 1, 0.14 s), r times that in nominal time."""
@@ -268,10 +272,9 @@ class TemporalCoupling:
         self._V = np.asarray(velocity, dtype=float)
         self._A = np.asarray(acceleration, dtype=float)
         self._J = np.asarray(jerk, dtype=float)
-        self._A_min = [float(c) for c in acceleration]
+        self._A_list = [float(c) for c in acceleration]
         self._V_list = [float(c) for c in velocity]
         self._J_list = [float(c) for c in jerk]
-        self._jerk_min = RDDOT_JERK_SHARE * min(float(c) for c in jerk)
         self._h = integ.dt
         self._H = SCOUT_STRIDE * self._h
         cap = math.ceil(horizon / self._H) + 2
@@ -285,10 +288,10 @@ class TemporalCoupling:
         self._b_origin = 0.0
         self._b_spacing = self._H
         self._b_open = False  # the profile in use ends where the scout stopped (b = 0 there)
+        self._b_final = False  # the profile in use was computed from the complete look-ahead
         self._since_profile = 0
         self._tau_nominal = integ.tau
         self._r_cap = 1.0
-        self._d1_floor = 0.0
         self._pending = False  # a restarted scout whose profile is not in use yet
         # the last two integrator states (rows x, x', x'' each) and their nominal times
         self._seg = np.zeros((6, 3))
@@ -296,7 +299,6 @@ class TemporalCoupling:
         self._out = np.zeros((3, 3))
         self._sigma_a = 0.0
         self._sigma = 0.0
-        self._b_now = 1.0
         self.r = 1.0
         self.x = self._out[0]
         self.d1 = self._out[1]  # dx/dsigma
@@ -320,26 +322,28 @@ class TemporalCoupling:
         self._tau_nominal = integ.tau
         self._r_cap = 1.0
         self.r = max(r0, MIN_SCALE)
-        self._b_now = self.r * self.r
         self._rdot = 0.0
         self.restart(first=True)
         np.multiply(self.d1, self.r, out=self.v)
         self.a[:] = 0.0
 
     def restart(self, first: bool = False) -> None:
-        """The reproduction ahead changed (goal, tau, obstacles): start the scout again from ``integ``.
-        The old profile stays in use until the new one has ``SCOUT_FIRST`` points."""
+        """The reproduction ahead changed (goal, obstacles): start the scout again from ``integ``. At a
+        play's start its first ``SCOUT_FIRST`` points and the profile are computed at once; after a change
+        the old profile stays in use (the velocity cap of :meth:`advance` guards it) while the new look-ahead
+        grows by ``SCOUT_STEPS`` points a cycle, and the new profile is taken once it has ``SCOUT_FIRST``:
+        a put costs a cycle no more than a look-ahead cycle does."""
         self.scout.copy_state_from(self.integ)
         self._origin = self.integ.t
         self._n = 0
         self._scout_done = False
         self._record()
-        self._scout(SCOUT_FIRST)
         if first:
+            self._scout(SCOUT_FIRST)
             self._profile()
         else:
             self._pending = True
-            self._since_profile = PROFILE_EVERY  # take the new profile on the next work()
+            self._since_profile = 0
 
     def _record(self) -> None:
         s = self.scout
@@ -358,23 +362,27 @@ class TemporalCoupling:
                 self._scout_done = True
 
     def _profile(self) -> None:
+        """The profile from just behind the play's sigma over at most ``PROFILE_POINTS`` points: the part
+        played is not needed, and the cost stays bounded for a long motion (a window that ends before the
+        look-ahead does ends with b = 0 like an unfinished look-ahead, and is moved on as the play goes)."""
         n = self._n
+        start = int((self._sigma - self._origin) / self._H) - 1
+        start = 0 if start < 0 else (n - 1 if start > n - 1 else start)
+        end = n if n - start <= PROFILE_POINTS else start + PROFILE_POINTS
         b, slope = max_time_scaling(
-            self._d1[:n],
-            self._d2[:n],
+            self._d1[start:end],
+            self._d2[start:end],
             self._H,
             self._V,
             self._A,
             self._J,
-            not self._scout_done,
+            not self._scout_done or end < n,
             self._r_cap * self._r_cap,
         )
         self._b, self._slope = b, slope
-        # a floor for the online step's rddot: near rest x' is ~0 and would allow any rddot, while a moment
-        # later the motion's own speed applies
-        self._d1_floor = RATE_FLOOR * float(np.abs(self._d1[:n]).max())
-        self._b_origin = self._origin
-        self._b_open = not self._scout_done
+        self._b_origin = self._origin + start * self._H
+        self._b_open = not self._scout_done or end < n
+        self._b_final = self._scout_done
         self._pending = False
         self._since_profile = 0
 
@@ -384,8 +392,12 @@ class TemporalCoupling:
         if self._scout_done and not (self._pending or self._b_open):
             return
         self._since_profile += 1
-        if self._since_profile >= PROFILE_EVERY or (self._scout_done and self._since_profile > 1):
-            self._profile()
+        if self._pending and not self._scout_done and self._n < SCOUT_FIRST:
+            self._scout(SCOUT_STEPS)  # a new look-ahead: grow it to SCOUT_FIRST points first
+        elif self._since_profile >= PROFILE_EVERY or (
+            self._scout_done and not self._b_final and self._since_profile > 1
+        ):
+            self._profile()  # every PROFILE_EVERY cycles, and soon once the look-ahead is complete
         else:
             self._scout(SCOUT_STEPS)
 
@@ -451,7 +463,7 @@ class TemporalCoupling:
             a_cont = r_cont * r_cont * v2n + rdot * v1n
             a_prev = float(self.a[i])
             jump = ONLINE_JERK_SHARE * self._J_list[i] * dt
-            reach = ONLINE_ACCEL_SHARE * self._A_min[i]
+            reach = ONLINE_ACCEL_SHARE * self._A_list[i]
             # the jerk bound, then the acceleration bound, each as an interval of rddot
             for low, high, is_jerk in (
                 (a_prev - jump - a_cont, a_prev + jump - a_cont, True),
@@ -487,7 +499,6 @@ class TemporalCoupling:
             r_new, rdot_new = floor, 0.0
         self._sigma += (r + (0.5 * rdot + rddot * dt / 6.0) * dt) * dt
         b_new = r_new * r_new
-        self._b_now = b_new
         self._rdot = rdot_new
         self.r = r_new
         h = self._h

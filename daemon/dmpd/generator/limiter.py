@@ -27,6 +27,15 @@ starts one horizon shorter than the last one taken (a lagging cycle costs two pl
 an acceleration step of 0.2 m/s^2 is followed to 0.1 mm and back to 1 um within 100 cycles. A DMP faster
 than the limits is not reachable at all: the command lags at the limits and the phase stopping term waits.
 
+A target within the limits is sent as it is (:meth:`Limiter._exact`): when the command stream with it stays
+within the limits (its first, second and third differences with the last three commands within 0.9 of V,
+A and J), its velocity stays within V after its acceleration is braked at J, and the state is the one a
+cycle of constant jerk from the last one reaches (0.3 um, 50 um/s: so that a plan may start from it). Then
+no plan is made, and the command is the DMP's own, bit for bit (a 2-cycle plan would leave ~1 um of its
+own). After a limited stretch, a plan that ends close to the target hands the rest of its offset to a
+quintic that decays to 0 over 10-70 cycles (its own jerk within 0.1 J), each cycle checked like a target
+sent as it is; a plan alone keeps 1-100 um of offset on a moving target for seconds.
+
 The state is continuous in position, velocity and acceleration across cycles and the jerk between is
 piecewise constant with |j| <= J, so the commanded positions satisfy the limits also by finite
 differences (a k-th difference over k cycles divided by dt^k is a weighted mean of the k-th derivative).

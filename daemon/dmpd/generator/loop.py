@@ -245,7 +245,7 @@ class GeneratorLoop:
         self.feedback.reset(state.feedback_pose[:3], state.filtered_pose[:3])
         self._set_mode(Mode.IDLE)
         self._next_deadline = self.clock.now_ns() + self._dt_ns
-        self._emit({"op": "ready", "pose": [float(v) for v in state.pose]})
+        self._emit(messages.Ready([float(v) for v in state.pose]))
         self._emit_status()  # what the arm reported, at once (not a status period later)
         if state.alarm is not None:  # open, but nothing may move until the alarm is reset and acknowledged
             self._enter_fault(f"controller alarm {state.alarm}")
@@ -285,7 +285,7 @@ class GeneratorLoop:
         other part of the cycle runs), then END. Never raises; the session is closed whatever happens."""
         try:
             self.fault = self._fault_cause = reason
-            self._emit({"op": "fault", "reason": reason})
+            self._emit(messages.Fault(reason))
             self.publish_event("error", f"FAULT: {reason}", fault=reason)
         except Exception:
             log.exception("abort: reporting the fault failed")
@@ -653,7 +653,7 @@ class GeneratorLoop:
         self.feedback.reset(reply.feedback_pose[:3], reply.filtered_pose[:3])
         self.fault = None
         self._set_mode(Mode.IDLE, "fault acknowledged")
-        self._emit({"op": "acked", "id": ack_id, "ok": True, "mode": self.mode.value, "cleared": cleared})
+        self._emit(messages.Acked(ack_id, ok=True, mode=self.mode.value, cleared=cleared))
 
     # -- inputs --------------------------------------------------------------------------------------------
     def _poll_pipe(self) -> None:
@@ -853,7 +853,7 @@ class GeneratorLoop:
         FAULT with the reason. After a lost link the blind stop ends first. Without a FAULT: answered at
         once, nothing changes (a healthy session is not touched)."""
         if self.mode != Mode.FAULT:
-            self._emit({"op": "acked", "id": ack_id, "ok": True, "mode": self.mode.value, "cleared": None})
+            self._emit(messages.Acked(ack_id, ok=True, mode=self.mode.value, cleared=None))
             return
         timeout_ns = round(self.config.robot.open_timeout * 1e9)
         self._ack = (ack_id, self.clock.now_ns() + timeout_ns)
@@ -861,9 +861,9 @@ class GeneratorLoop:
 
     def _refault(self, reason: str, ack_id: Any) -> None:
         self.fault = reason
-        self._emit({"op": "fault", "reason": reason})
+        self._emit(messages.Fault(reason))
         self.publish_event("error", f"FAULT: {reason}", fault=reason)
-        self._emit({"op": "acked", "id": ack_id, "ok": False, "mode": self.mode.value, "reason": reason})
+        self._emit(messages.Acked(ack_id, ok=False, mode=self.mode.value, reason=reason))
         self._emit_status()
 
     def _enter_fault(self, reason: str, blind_stop: bool = False, end_session: bool = False) -> None:
@@ -878,12 +878,12 @@ class GeneratorLoop:
         self._end_after_stop = end_session
         if self._blind_stop:
             self.limiter.stop()
-        self._emit({"op": "fault", "reason": reason})
+        self._emit(messages.Fault(reason))
         self.publish_event("error", f"FAULT: {reason}", fault=reason)
         self._set_mode(Mode.FAULT, reason)
 
     def _reject(self, run_id: str, reason: str) -> bool:
-        self._emit({"op": "rejected", "run_id": run_id, "reason": reason})
+        self._emit(messages.Rejected(run_id, reason))
         self.publish_event("error", f"play refused: {reason}", key="plan", run_id=run_id)
         return False
 

@@ -83,3 +83,17 @@ def synthetic_demonstration(
         direction = rng.normal(size=3)
         x[i] += direction / np.linalg.norm(direction) * rng.uniform(0.05, 0.15)
     return Demonstration(t, x, source=f"synthetic:{shape}"), truth
+
+
+def distance_to_path(points: ArrayLike, polyline: ArrayLike) -> NDArray[np.float64]:
+    """Distance of each of ``points`` (n, d) from the polyline through ``polyline`` (m, d): how far a played
+    path is from a reproduction sampled finely (the segments' nearest points, not only the vertices)."""
+    pts = np.asarray(points, dtype=float)
+    line = np.asarray(polyline, dtype=float)
+    a, d = line[:-1], np.diff(line, axis=0)
+    length2 = np.maximum((d * d).sum(axis=1), 1e-30)
+    out = np.empty(len(pts))
+    for k, p in enumerate(pts):
+        u = np.clip(((p - a) * d).sum(axis=1) / length2, 0.0, 1.0)
+        out[k] = np.sqrt(((a + u[:, None] * d - p) ** 2).sum(axis=1)).min()
+    return out
