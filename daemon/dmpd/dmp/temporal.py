@@ -77,8 +77,8 @@ SCOUT_STEPS = 4
 SCOUT_FIRST = 24
 """Scout points a profile needs before it is used: computed at once at a play's start, over the next cycles
 after a change (the old profile in use meanwhile)."""
-PROFILE_POINTS = 192
-"""The profile covers at most this many look-ahead points from the play on (5.5 s of nominal time at the
+PROFILE_POINTS = 96
+"""The profile covers at most this many look-ahead points from the play on (2.7 s of nominal time at the
 default cycle): a bounded cost per recomputation."""
 PROFILE_EVERY = 8
 """Cycles between recomputations of the profile while the scout is still running."""
