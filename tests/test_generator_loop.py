@@ -14,7 +14,7 @@ import pytest
 import zenoh
 from arm_helpers import arc_motion
 
-from dmpd.config import Config, RobotConfig
+from dmpd.config import Config, GeneratorConfig, RobotConfig
 from dmpd.generator import GeneratorLoop, Mode, VirtualClock, make_backend_for
 from dmpd.robot import Alarm, InProcessSim
 from dmpd.robot.kinematics import RV3SB
@@ -307,11 +307,17 @@ def test_a_queued_motion_takes_over_position_and_velocity(motion) -> None:
     assert v <= 0.25 + V_TOL and a <= 2.0 + A_TOL and j <= 20.0 + J_TOL
 
 
-def test_missed_cycles_are_counted_and_skipped_and_the_phase_stays_true(motion) -> None:
-    h = Harness()
+@pytest.mark.parametrize("coupling", [False, True])
+def test_missed_cycles_are_counted_and_skipped(motion, coupling) -> None:
+    # Without temporal coupling the phase stays true to the clock (the DMP steps the whole elapsed time);
+    # with it the DMP's time is the command stream's: one cycle per packet sent, the play delayed by the
+    # missed ones, so the command does not jump ahead of the arm (which held while a packet was missing).
+    config = CFG if coupling else dataclasses.replace(CFG, generator=GeneratorConfig(temporal_coupling=False))
+    h = Harness(config=config)
     h.play(motion, start=None)
     h.run_until(lambda: h.loop.mode == Mode.PLAYING and h.loop.integ.progress > 0.2)
-    t_dmp, t_clock = h.loop.integ.t, h.loop.clock.now_ns()
+    sigma = (lambda: h.loop.coupling.sigma) if coupling else (lambda: h.loop.integ.t)
+    t_dmp, t_clock = sigma(), h.loop.clock.now_ns()
     h.loop.clock.stall(round(3.5 * DT * 1e9))  # descheduled: the next deadline is missed by 2.5 cycles
     h.sim.skip(2)
     n = len(h.received)
@@ -321,7 +327,12 @@ def test_missed_cycles_are_counted_and_skipped_and_the_phase_stays_true(motion) 
     for _ in range(10):
         h.loop.cycle()
     elapsed = (h.loop.clock.now_ns() - t_clock) / 1e9
-    assert h.loop.integ.t - t_dmp == pytest.approx(elapsed, abs=1e-9)
+    if coupling:  # the slow arc plays at its taught speed here (r = 1): 11 cycles of nominal time
+        assert sigma() - t_dmp == pytest.approx(11 * DT, rel=1e-4)  # not the 13.5 cycles that passed
+        check = np.asarray(h.received[n - 3 :])
+        assert np.abs(np.diff(check, 3, axis=0)).max() / DT**3 <= 20.0 + J_TOL
+    else:
+        assert sigma() - t_dmp == pytest.approx(elapsed, abs=1e-9)
 
 
 def test_state_is_published_at_about_50_hz(motion, zenoh_pair) -> None:

@@ -455,7 +455,11 @@ class GeneratorLoop:
         """Advance the DMP by ``elapsed`` real seconds; its (x, dx/dt, d^2x/dt^2) to command.
 
         With temporal coupling the phase-stopping factor ``1 / (1 + a_e e^2)`` slows the DMP's whole time
-        (phase and transformation system), else only its phase (inside the integrator)."""
+        (phase and transformation system), else only its phase (inside the integrator). With temporal
+        coupling the DMP's time is also the command stream's: after missed cycles it advances one cycle,
+        as the stream does (the controller saw a missing packet and the arm held), so the play is delayed
+        by them instead of jumping ahead of the command, which the limiter would then chase off the path.
+        Without it the DMP steps the whole elapsed time (the phase stays true to the clock)."""
         coupling = self.coupling
         integ = self.integ
         assert integ is not None
@@ -464,7 +468,7 @@ class GeneratorLoop:
             return integ.x, integ.xd, integ.xdd
         coupling.work()
         a_e = self.config.generator.phase_stop_gain
-        coupling.advance(elapsed, 1.0 / (1.0 + a_e * tracking_error * tracking_error))
+        coupling.advance(self.dt, 1.0 / (1.0 + a_e * tracking_error * tracking_error))
         return coupling.x, coupling.v, coupling.a
 
     def _enter_settling(self) -> None:
