@@ -488,8 +488,9 @@ class TemporalCoupling:
         # acceleration then goes a little past the online share and the limiter is the net.
         if lo > hi:
             rddot = 0.5 * (lo + hi)
-        if rddot > rddot_want and r_cont + rddot * half_dt2 > max(r, r_target):
-            rddot = rddot_want
+        if lo_a > rddot_want and rddot > rddot_want and r_cont + rddot * half_dt2 > max(r, r_target):
+            # the acceleration bound asks for a faster time above the target: keep the jerk bound only
+            rddot = hi_j if rddot_want > hi_j else (lo_j if rddot_want < lo_j else rddot_want)
         r_new = r_cont + rddot * half_dt2
         rdot_new = rdot + rddot * dt
         floor = MIN_SCALE * stop_factor
