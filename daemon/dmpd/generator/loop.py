@@ -41,6 +41,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import select
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -185,6 +186,13 @@ class GeneratorLoop:
         self.backend = backend
         self.clock: Clock = clock if clock is not None else RealClock()
         self.conn = conn
+        # the pipe's readiness by one poll object registered once (Connection.poll builds a selector per
+        # call: 2.6-4.8 us a cycle against 0.3 us)
+        self._pipe_ready: Callable[[], Any] = conn.poll if conn is not None else (lambda: False)
+        if conn is not None and hasattr(conn, "fileno"):
+            poller = select.poll()
+            poller.register(conn.fileno(), select.POLLIN)
+            self._pipe_ready = lambda: poller.poll(0)
         self.on_message = on_message
         self.dt = config.robot.cycle
         self._dt_ns = round(self.dt * 1e9)
@@ -665,7 +673,7 @@ class GeneratorLoop:
         if conn is None:
             return
         try:
-            while conn.poll():
+            while self._pipe_ready():
                 self.handle(conn.recv())
         except (EOFError, OSError):  # the daemon is gone: stop smoothly and exit
             self.conn = None
