@@ -18,20 +18,26 @@ def _integrator() -> Integrator:
     return Integrator(m)
 
 
-def _transient_peak(fn, calls: int = 500) -> int:
+def _transient_peak(fn, calls: int = 500, runs: int = 3) -> int:
+    """The worst rise of the traced memory over ``calls`` calls, the least of ``runs`` such measures:
+    tracemalloc traces every thread, and one left running by another test (a Zenoh session, a simulated
+    controller) may allocate during one measure; an allocation of ``fn``'s own shows in every one."""
     fn()  # warm up
-    tracemalloc.start()
-    try:
-        worst = 0
-        for _ in range(calls):
-            base, _ = tracemalloc.get_traced_memory()
-            tracemalloc.reset_peak()
-            fn()
-            _, peak = tracemalloc.get_traced_memory()
-            worst = max(worst, peak - base)
-    finally:
-        tracemalloc.stop()
-    return worst
+    measures = []
+    for _ in range(runs):
+        tracemalloc.start()
+        try:
+            worst = 0
+            for _ in range(calls):
+                base, _ = tracemalloc.get_traced_memory()
+                tracemalloc.reset_peak()
+                fn()
+                _, peak = tracemalloc.get_traced_memory()
+                worst = max(worst, peak - base)
+        finally:
+            tracemalloc.stop()
+        measures.append(worst)
+    return min(measures)
 
 
 def test_the_measure_sees_one_small_array():
