@@ -29,8 +29,8 @@ The acceleration a_i = b x''_i + rdot x'_i is a sum (slowing the time takes away
 acceleration), so what A bounds is the maximum velocity curve (MVC) of time-optimal path parametrisation:
 the b at which the per-axis intervals of rdot stop overlapping. The slope bound is the braking planned
 with: rdot |x'_i| <= A_i + b x''_i sgn(x'_i), negative where the DMP brakes harder than A by itself (b
-must be lower before: the time faster). It depends on b: three passes, the slope taken at b_max, at the
-first result, at the second (the first and third are safe, the third closer). Each backward pass
+must be lower before: the time faster). It depends on b: ``BRAKE_PASSES`` passes, the first with the slope
+taken at b_max, each next at the b of the one before (each safe, as b only goes lower). Each backward pass
 ``b_k = min(b_max_k, b_{k+1} + 2 c_k H)`` (one reverse cumulative minimum, vectorised) brakes in time
 before a curve, a fast stretch or the end of what is known: while the reproduction ahead is still being
 computed its last point gets b = 0, so the play can always stop where the knowledge ends. The kinks are
@@ -124,12 +124,12 @@ def max_time_scaling(
     jerk: NDArray[np.float64],
     stop_at_end: bool,
     cap: float = 1.0,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The admissible b = r^2 on a grid of nominal time (module docstring) and its slope bound 2c.
+) -> NDArray[np.float64]:
+    """The admissible b = r^2 on a grid of nominal time (module docstring).
 
     ``d1``, ``d2``: (n, 3) x' and x'' at the grid points, ``spacing`` H (s of nominal time); ``stop_at_end``
     gives the last point b = 0 (the path beyond it is not known yet); ``cap``: b's bound (the requested tau's,
-    see :meth:`TemporalCoupling.set_tau`). Returns (b, 2c), both (n,); the online step speeds up from the
+    see :meth:`TemporalCoupling.set_tau`). Returns b, (n,); the online step speeds up from the
     play's own b within the exact limits, so there is no forward pass.
     """
     n = d1.shape[0]
@@ -215,7 +215,7 @@ def max_time_scaling(
         idx = np.arange(n) + w
         mean = (cum[idx + half + 1] - cum[idx - half]) / (2 * half + 1)
         np.minimum(b, mean, out=b)
-    return b, slope
+    return b
 
 
 def hermite5_weights(w: NDArray[np.float64], lam: float, h: float) -> None:
@@ -284,7 +284,6 @@ class TemporalCoupling:
         self._scout_done = False
         self._origin = 0.0  # nominal time of scout point 0
         self._b = np.ones(1)  # the profile in use
-        self._slope = np.zeros(1)
         self._b_origin = 0.0
         self._b_spacing = self._H
         self._b_open = False  # the profile in use ends where the scout stopped (b = 0 there)
@@ -369,7 +368,7 @@ class TemporalCoupling:
         start = int((self._sigma - self._origin) / self._H) - 1
         start = 0 if start < 0 else (n - 1 if start > n - 1 else start)
         end = n if n - start <= PROFILE_POINTS else start + PROFILE_POINTS
-        b, slope = max_time_scaling(
+        b = max_time_scaling(
             self._d1[start:end],
             self._d2[start:end],
             self._H,
@@ -379,7 +378,7 @@ class TemporalCoupling:
             not self._scout_done or end < n,
             self._r_cap * self._r_cap,
         )
-        self._b, self._slope = b, slope
+        self._b = b
         self._b_origin = self._origin + start * self._H
         self._b_open = not self._scout_done or end < n
         self._b_final = self._scout_done

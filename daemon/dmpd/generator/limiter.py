@@ -219,9 +219,8 @@ class Limiter:
         self._bad_axes = [False] * DOF
         self._level = 0  # index into HORIZONS of the last plan taken
         self._sent = ([0.0] * DOF, [0.0] * DOF, [0.0] * DOF)  # the last three commands, newest first
-        self._blend_left = 0  # cycles of the blend back onto the target still to go
-        self._blend_k = 0
-        self._blend_n = BLEND_MIN_CYCLES
+        self._blend_n = 0  # cycles of the blend back onto the target (0: none) ...
+        self._blend_k = 0  # ... of which done
         self._blend_offset = ([0.0] * DOF, [0.0] * DOF, [0.0] * DOF)  # position, velocity, acceleration
         self._cand = ([0.0] * DOF, [0.0] * DOF, [0.0] * DOF)
         self._w5 = np.zeros((3, 6))
@@ -243,7 +242,7 @@ class Limiter:
         self.acceleration[:] = (0.0, 0.0, 0.0)
         for sent in self._sent:
             sent[:] = p
-        self._blend_left = 0
+        self._blend_n = 0
         for i in range(DOF):
             self._lo_wall[i] = min(self._lo[i], p[i])
             self._hi_wall[i] = max(self._hi[i], p[i])
@@ -320,18 +319,19 @@ class Limiter:
             J = Js[i]
             jerk[i] = J if ji > J else (-J if ji < -J else ji)
             last[i] = ai if isfinite(ai) else 0.0
-        if following:
-            if self._blend_left:
-                if self._blend(xs, vs, accs):
-                    self._level = 0
-                    # the target is reachable: what is left is the last plan's offset (um), as a 2-cycle
-                    # plan would leave its own
-                    self.limited = False
-                    return self._record()
-                self._blend_left = 0
-            elif self._level == 0 and self._exact(xs, vs, accs):
+        if not following:
+            self._blend_n = 0  # a blend belongs to the stretch of following it started in
+        elif self._blend_n:
+            if self._blend(xs, vs, accs):
+                self._level = 0
+                # the target is reachable: what is left is the last plan's offset (um), as a 2-cycle plan
+                # would leave its own
                 self.limited = False
                 return self._record()
+            self._blend_n = 0
+        elif self._level == 0 and self._exact(xs, vs, accs):
+            self.limited = False
+            return self._record()
         self._load(inp)
         limited = False
         first = max(0, self._level - 1)  # step back down one horizon per cycle, not all at once
@@ -421,7 +421,6 @@ class Limiter:
         if there:  # as close as a passed-through state: the next cycle takes the target itself
             return
         self._blend_n = cycles
-        self._blend_left = cycles
         self._blend_k = 0
 
     def _blend(self, x: list[float], xd: list[float], xdd: list[float]) -> bool:
@@ -441,7 +440,8 @@ class Limiter:
         if not self._exact(cand[0], cand[1], cand[2]):
             return False
         self._blend_k = k
-        self._blend_left -= 1
+        if k == n:
+            self._blend_n = 0  # the offset is gone: the target itself from the next cycle on
         return True
 
     def _record(self) -> list[float]:
