@@ -136,3 +136,15 @@ class ControllerClock:
             "cycles": self._j,
             "last_event_cycle": self.events[-1][0] if self.events else -1,
         }
+
+
+def stream_counters(clock: ControllerClock | None, controller: SimController) -> dict[str, int]:
+    """:meth:`ControllerClock.counters` and the controller's TCount; zeros for an immediate controller (it
+    has no cycle of its own), which counts TCount only."""
+    counts = (
+        clock.counters()
+        if clock is not None
+        else {"taken": 0, "doubles": 0, "empty": 0, "longest_gap": 0, "cycles": 0, "last_event_cycle": -1}
+    )
+    counts["tcount"] = controller.tcount
+    return counts

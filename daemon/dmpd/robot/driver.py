@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike
 
 from . import arrival, codec
 from .session import MxtSession
-from .state import RobotError, RobotState
+from .state import LinkSilence, RobotError, RobotState
 
 log = logging.getLogger("dmpd.robot.driver")
 
@@ -110,9 +110,7 @@ class MelfaDriver:
         self._view = memoryview(self._buf)
         self._probing = False
         self.opened_sent_ns = 0
-        self._sent_ns = 0  # the newest packet's send time
-        self._unanswered_ns = 0  # the first packet sent after the newest reply (0: none outstanding)
-        self._last_arrival_ns = 0
+        self._silence = LinkSilence(self._cycle_ns)
         self._newest_ccount: int | None = None
         self._logged: set[str] = set()
         self._now_ns = time.monotonic_ns
@@ -134,12 +132,8 @@ class MelfaDriver:
 
     @property
     def silent_for(self) -> float:
-        """Seconds since the newest reply arrived, while a packet sent after it is unanswered (0 otherwise);
-        counted from a cycle before the first such packet when the sending paused."""
-        if not self._unanswered_ns:
-            return 0.0
-        since = max(self._last_arrival_ns, self._unanswered_ns - self._cycle_ns)
-        return max(0.0, (self._now_ns() - since) / 1e9)
+        """Seconds without a reply while packets go out (:class:`~dmpd.robot.state.LinkSilence`)."""
+        return self._silence.seconds(self._now_ns())
 
     @property
     def link_lost(self) -> bool:
@@ -164,7 +158,7 @@ class MelfaDriver:
         try:
             while time.monotonic() < give_up:
                 self._send(self._session.null())
-                sent = self._sent_ns
+                sent = self._silence.sent_ns
                 state = self._await(self._session.hold_from, OPEN_WAIT_CYCLES * self.cycle, give_up)
                 if state is not None:
                     self.opened_sent_ns = sent
@@ -193,7 +187,7 @@ class MelfaDriver:
         self._poller = select.poll()
         self._poller.register(sock.fileno(), select.POLLIN)
         self._session = MxtSession(alarm_bit_top=self.alarm_bit_top)
-        self._unanswered_ns = 0
+        self._silence.unanswered_ns = 0
         self._newest_ccount = None
 
     def probe(self) -> None:
@@ -218,7 +212,7 @@ class MelfaDriver:
             return None
         parse = self._session.hold_from if self._probing else self._session.parse
         state = self._read(parse)
-        if state is None and wait > 0 and self._unanswered_ns:
+        if state is None and wait > 0 and self._silence.unanswered_ns:
             state = self._await(parse, wait, time.monotonic() + wait)
         if state is None and self.link_lost and "lost" not in self._logged:
             self._logged.add("lost")
@@ -248,7 +242,7 @@ class MelfaDriver:
     def _close_socket(self) -> None:
         sock, self._sock = self._sock, None
         self._poller = None
-        self._unanswered_ns = 0
+        self._silence.unanswered_ns = 0
         if sock is not None:
             sock.close()
 
@@ -260,9 +254,7 @@ class MelfaDriver:
             log.warning("send to %s:%d would block: packet dropped", *self.peer)
         except OSError as exc:
             raise RobotError(f"send to {self.peer[0]}:{self.peer[1]} failed: {exc}") from exc
-        self._sent_ns = now = self._now_ns()
-        if not self._unanswered_ns:
-            self._unanswered_ns = now
+        self._silence.sent(self._now_ns())
 
     def _refuse(self, reason: str, key: str) -> None:
         self.refused += 1
@@ -323,8 +315,7 @@ class MelfaDriver:
             self._newest_ccount = state.ccount
             state.arrival_ns = arrived
             self.replies += 1
-            self._last_arrival_ns = arrived
-            self._unanswered_ns = self._sent_ns if self._sent_ns > arrived else 0
+            self._silence.answered(arrived)
             self._logged.discard("lost")
             newest = state
 

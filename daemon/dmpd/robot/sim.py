@@ -23,10 +23,10 @@ from typing import Any
 from numpy.typing import ArrayLike
 
 from . import codec
-from .clocked import ControllerClock
+from .clocked import ControllerClock, stream_counters
 from .controller import SimConfig, SimController
 from .session import MxtSession
-from .state import RobotError, RobotState
+from .state import LinkSilence, RobotError, RobotState
 
 log = logging.getLogger("dmpd.robot.sim")
 
@@ -69,9 +69,7 @@ class InProcessSim:
         self._open = False
         self.connected = True
         self.missed = 0  # immediate: consecutive packets without a reply
-        self._sent_ns = 0
-        self._unanswered_ns = 0
-        self._last_arrival_ns = 0
+        self._silence = LinkSilence(round(self.cycle * 1e9))
         self.opened_sent_ns = 0
         self.refused = 0
         self.refusal: str | None = None
@@ -87,10 +85,7 @@ class InProcessSim:
         """Seconds without a reply while packets go out (immediate: the controller's cycles)."""
         if not self.clocked:
             return self.missed * self.cycle
-        if not self._unanswered_ns:
-            return 0.0
-        since = max(self._last_arrival_ns, self._unanswered_ns - round(self.cycle * 1e9))
-        return max(0.0, (self._now_ns() - since) / 1e9)
+        return self._silence.seconds(self._now_ns())
 
     @property
     def link_lost(self) -> bool:
@@ -103,11 +98,7 @@ class InProcessSim:
     @property
     def counters(self) -> dict[str, int]:
         """What the controller saw of the stream (see :meth:`dmpd.robot.simserver.SimServer.counters`)."""
-        counts = {"taken": 0, "doubles": 0, "empty": 0, "longest_gap": 0, "cycles": 0, "last_event_cycle": -1}
-        if self.clock is not None:
-            counts = self.clock.counters()
-        counts["tcount"] = self.controller.tcount
-        return counts
+        return stream_counters(self.clock, self.controller)
 
     def open(self) -> RobotState:
         """NULL through the codec; the reply's pose is held. RobotError if the controller does not answer."""
@@ -116,20 +107,20 @@ class InProcessSim:
         self._session = MxtSession(alarm_bit_top=self.controller.config.alarm_bit_top)
         self._probing = True
         if not self.clocked:
-            self._sent_ns = self.opened_sent_ns = self._now_ns()
+            self._silence.sent_ns = self.opened_sent_ns = self._now_ns()
             reply = self._exchange(self._session.null())
             if reply is None:
                 raise RobotError(
                     "open: the simulated controller did not answer NULL (Mxt not running; reset it)"
                 )
             state = self._session.hold_from(reply)
-            state.arrival_ns = self._sent_ns
+            state.arrival_ns = self.opened_sent_ns
         else:
             state = self._open_clocked()
         self._open = True
         self.missed = 0
         self._reply = None
-        self._unanswered_ns = 0
+        self._silence.unanswered_ns = 0
         return state
 
     def _open_clocked(self) -> RobotState:
@@ -148,7 +139,7 @@ class InProcessSim:
             for due, reply, _ in clock.due(t):
                 state = self._session.hold_from(reply)
                 state.arrival_ns = due
-                self._last_arrival_ns = due
+                self._silence.last_arrival_ns = due
                 self._settle(due)
                 return state
             t += 1
@@ -186,9 +177,7 @@ class InProcessSim:
 
     def _transmit(self, data: bytes) -> None:
         now = self._now_ns()
-        self._sent_ns = now
-        if not self._unanswered_ns:
-            self._unanswered_ns = now
+        self._silence.sent(now)
         if self.clocked:
             if self.connected:
                 assert self.clock is not None
@@ -210,7 +199,7 @@ class InProcessSim:
         if self.clocked:
             reply, arrived = self._due()
         else:
-            reply, arrived, self._reply = self._reply, self._sent_ns, None
+            reply, arrived, self._reply = self._reply, self._silence.sent_ns, None
         if reply is None:
             return None
         try:
@@ -222,8 +211,7 @@ class InProcessSim:
             return None
         self.missed = 0
         state.arrival_ns = arrived
-        self._last_arrival_ns = arrived
-        self._unanswered_ns = self._sent_ns if self._sent_ns > arrived else 0
+        self._silence.answered(arrived)
         latched = self.controller.alarm
         if state.alarm is not None and latched is not None and latched.code == state.alarm.code:
             state.alarm = latched  # same alarm, with the controller's detailed message
@@ -276,7 +264,7 @@ class InProcessSim:
         if not self._open:
             return
         self._open = False
-        self._unanswered_ns = 0
+        self._silence.unanswered_ns = 0
         if self.connected:
             if self.clocked:  # taken at the controller's next boundary: the program ends there
                 clock = self.clock

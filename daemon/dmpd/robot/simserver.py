@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from . import arrival
-from .clocked import ControllerClock
+from .clocked import ControllerClock, stream_counters
 from .controller import DEFAULT_ALARM_BIT_TOP, SimConfig, SimController, check_faults, parse_faults
 
 log = logging.getLogger("dmpd.robot.sim")
@@ -104,11 +104,7 @@ class SimServer:
         """What the controller saw of the stream: ``taken``, ``doubles`` (a packet overwritten by a later one
         of the same cycle), ``empty`` (cycles without one while the client moves), ``longest_gap`` (cycles),
         ``tcount``; zeros for the immediate controller but TCount."""
-        counts = {"taken": 0, "doubles": 0, "empty": 0, "longest_gap": 0, "cycles": 0, "last_event_cycle": -1}
-        if self.clock is not None:
-            counts = self.clock.counters()
-        counts["tcount"] = self.controller.tcount
-        return counts
+        return stream_counters(self.clock, self.controller)
 
     @property
     def arrived(self) -> np.ndarray:

@@ -71,6 +71,36 @@ class RobotState:
         return self.pose[:3]
 
 
+class LinkSilence:
+    """How long a link has been silent, for both backends: from the newest reply's arrival while a packet
+    sent after it is unanswered; counted from a cycle before the first such packet when the sending paused
+    (the controller had nothing to answer meanwhile). Times in ns of the backend's clock."""
+
+    __slots__ = ("cycle_ns", "last_arrival_ns", "sent_ns", "unanswered_ns")
+
+    def __init__(self, cycle_ns: int) -> None:
+        self.cycle_ns = cycle_ns
+        self.sent_ns = 0  # the newest packet's send time
+        self.unanswered_ns = 0  # the first packet sent after the newest reply (0: none outstanding)
+        self.last_arrival_ns = 0
+
+    def sent(self, t_ns: int) -> None:
+        self.sent_ns = t_ns
+        if not self.unanswered_ns:
+            self.unanswered_ns = t_ns
+
+    def answered(self, arrival_ns: int) -> None:
+        """A reply arrived at ``arrival_ns``: packets sent after it are the unanswered ones."""
+        self.last_arrival_ns = arrival_ns
+        self.unanswered_ns = self.sent_ns if self.sent_ns > arrival_ns else 0
+
+    def seconds(self, now_ns: int) -> float:
+        if not self.unanswered_ns:
+            return 0.0
+        since = max(self.last_arrival_ns, self.unanswered_ns - self.cycle_ns)
+        return max(0.0, (now_ns - since) / 1e9)
+
+
 @runtime_checkable
 class Backend(Protocol):
     """What the generator drives: the MELFA UDP driver or the simulated controller, interchangeably.
