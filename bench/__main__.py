@@ -50,8 +50,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("only", nargs="*", help="run only modules whose name contains one of these")
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")
     ap.add_argument("--soak", type=float, default=None, help="generator soak duration in seconds")
+    ap.add_argument("--seeds", type=int, default=None, help="render seeds per case (played's sweep)")
     ap.add_argument("--out", type=Path, default=HERE / "results", help="report directory")
     args = ap.parse_args(argv)
+    if args.seeds is not None and args.seeds < 1:
+        ap.error(f"--seeds: must be >= 1, got {args.seeds}")
     sections: list[dict] = []
     for name in _modules(args.only):
         mod = importlib.import_module(f"bench.{name}")
@@ -59,6 +62,8 @@ def main(argv: list[str] | None = None) -> int:
         kwargs = {"quick": args.quick}
         if args.soak is not None and "soak" in mod.run.__code__.co_varnames:
             kwargs["soak"] = args.soak
+        if args.seeds is not None and "seeds" in mod.run.__code__.co_varnames:
+            kwargs["seeds"] = args.seeds
         sections += mod.run(**kwargs)
     args.out.mkdir(parents=True, exist_ok=True)
     md = _markdown(sections)

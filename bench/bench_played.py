@@ -17,6 +17,10 @@ Columns (per case, with temporal coupling on, and the baseline with it off in th
   per-axis velocity and acceleration limits and nowhere faster than taught (path velocity <= 1 in the
   reproduction's own time), by ``toppra``; play / TOPP-RA has the goal <= 1.05. Beside it the pure
   time-optimal duration (no taught-speed bound), for reference.
+- optimum: the jerk-limited minimum-time play of the same segment with all three limits and the same bound
+  (``bench.optimum``, direct collocation solved by IPOPT, independent of the daemon's time scaling); play /
+  optimum has the goal <= 1.05. The section "over render seeds" reports it, worst and median, over several
+  renderings of each case.
 - limited: the fraction of cycles in which the ruckig limiter changed its target.
 - landing: seconds from the 5 % point to the command at rest within 0.01 mm of the goal (rule: <= 0.5 s,
   and the speed never above 5 % again: "rises" counts the cycles where it was).
@@ -34,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.optimum import reproduction_optimum
 from dmpd import vision
 from dmpd.config import Config, GeneratorConfig, RobotConfig, WorkspaceConfig
 from dmpd.generator import GeneratorLoop, Mode, VirtualClock
@@ -311,7 +316,70 @@ CASES = [
 ]
 
 
-def run(quick: bool = False) -> list[dict]:
+def _seeds_section(cases: list, limits, dt: float, seeds: int) -> dict:
+    """Each case rendered, taught and played (coupling on) with render seeds 0 .. seeds - 1: the play against
+    the jerk-limited optimum and TOPP-RA of its own reproduction, median and worst over the seeds."""
+    rows = []
+    for name, shape, ratio, kind in cases:
+        peak = ratio * (limits.velocity[0] if kind == "v" else limits.acceleration[0])
+        path, move = _timed(shape, peak, kind)
+        per_seed = []
+        for seed in range(seeds):
+            motion = _teach(path, move, seed)
+            with SimServer(port=0, cycle=dt) as server:
+                played = _play(motion, True, server)
+            m = _metrics(motion, played["p"], dt, limits)
+            optimum = reproduction_optimum(m["roll"], limits).duration
+            topp = _topp(m["roll"], limits, True)
+            per_seed.append((m["play"] / optimum, m["play"] / topp, optimum, m, played["limited"]))
+            print(
+                f"{name} seed {seed}: play {m['play']:.2f} s, optimum {optimum:.2f} s, "
+                f"TOPP-RA {topp:.2f} s, path {m['path_mm']:.2f} mm, stalls {m['stalls']}",
+                flush=True,
+            )
+        by_opt = np.array([r[0] for r in per_seed])
+        by_topp = np.array([r[1] for r in per_seed])
+        worst = int(by_opt.argmax())
+        rows.append(
+            [
+                name,
+                seeds,
+                f"{np.median([r[2] for r in per_seed]):.2f}",
+                f"{np.median(by_opt):.3f}",
+                f"{by_opt.max():.3f} (seed {worst})",
+                f"{np.median(by_topp):.3f}",
+                f"{by_topp.max():.3f}",
+                f"{max(r[3]['path_mm'] for r in per_seed):.2f}",
+                sum(r[3]["stalls"] for r in per_seed),
+                f"{max(r[4] for r in per_seed):.3f}",
+            ]
+        )
+        print(" | ".join(str(c) for c in rows[-1]), flush=True)
+    return {
+        "title": "Played vs the jerk-limited optimum, over render seeds",
+        "note": " ".join(_seeds_section.__doc__.split())
+        + " optimum: bench.optimum's minimum time (per-axis v, a, j and the taught path speed as bounds, "
+        "rest to rest up to the reproduction's 5 % point, as TOPP-RA's column); play: to the play's own 5 % "
+        "point; path: the largest distance from the reproduction, mm; stalls: summed over the seeds; "
+        "limited: the largest fraction of cycles in which the ruckig limiter changed its target.",
+        "columns": [
+            "demonstration",
+            "seeds",
+            "optimum s, median",
+            "play / optimum, median",
+            "play / optimum, worst",
+            "play / TOPP-RA, median",
+            "play / TOPP-RA, worst",
+            "path max mm, worst",
+            "stalls",
+            "limited, worst",
+        ],
+        "rows": rows,
+    }
+
+
+def run(quick: bool = False, seeds: int | None = None) -> list[dict]:
+    """``seeds``: render seeds per case in the section "over render seeds" (default 8, 3 with ``quick``)."""
     cfg = Config()
     limits = cfg.limits
     dt = cfg.robot.cycle
@@ -324,7 +392,7 @@ def run(quick: bool = False) -> list[dict]:
         motion = _teach(path, move, seed)
         taught.append((name, motion))
         taught_v = float(np.abs(reproduce(motion, dt=0.001).xd).max() / limits.velocity[0])
-        topp_bound = topp_free = None
+        topp_bound = topp_free = optimum = None
         for coupling in (True, False):
             with SimServer(port=0, cycle=dt) as server:
                 played = _play(motion, coupling, server)
@@ -332,6 +400,7 @@ def run(quick: bool = False) -> list[dict]:
             if topp_bound is None:
                 topp_bound = _topp(m["roll"], limits, True)
                 topp_free = _topp(m["roll"], limits, False)
+                optimum = reproduction_optimum(m["roll"], limits).duration
             rows.append(
                 [
                     name,
@@ -347,6 +416,8 @@ def run(quick: bool = False) -> list[dict]:
                     f"{m['landing']:.3f}",
                     m["rises"],
                     " / ".join(f"{f:.2f}" for f in m["fd"]),
+                    f"{optimum:.2f}",
+                    f"{m['play'] / optimum:.3f}",
                 ]
             )
             print(" | ".join(str(c) for c in rows[-1]), flush=True)
@@ -369,8 +440,11 @@ def run(quick: bool = False) -> list[dict]:
                 "landing s",
                 "rises",
                 "v / a / j (of limits)",
+                "jerk-limited optimum s",
+                "play / optimum",
             ],
             "rows": rows,
         },
         _puts_section(taught, limits, dt),
+        _seeds_section(cases, limits, dt, (3 if quick else 8) if seeds is None else seeds),
     ]
