@@ -30,11 +30,12 @@ Estimation Using Nonlinear Programming", SIAM 2010), with IPOPT (Waechter and Bi
   x'' and x''' are read at that sigma from cubic B-splines through the sampled path (x''' by finite
   differences of the samples of x''). Between these points a limit can still be exceeded a little: on a
   straight line only v, by at most J h^2 / 8; on the bench's DMP paths at 300 intervals, sampled every 0.2 ms
-  (``limits_used``), v and a by < 0.2 % and j by 1-3 % (with the nodes alone j went 10-40 % over J: the
+  (``limits_used``), v and a by < 0.1 % and j by 0.7-3 % (with the nodes alone j went 10-40 % over J: the
   solver put short bursts of sigmaddot between them).
 - The grid's own cost: the optimum on N intervals is a little longer than the continuous one (the switches
-  of sigmadddot fall on nodes): 200 -> 400 intervals shortened the bench's cases by 0.2-0.5 %, 300 -> 400 by
-  0.1-0.2 %. At 100x J (no jerk limit in effect) 300 intervals are 0.2-0.6 % above TOPP-RA.
+  of sigmadddot fall on nodes), by about c / N: 200 -> 400 intervals shortened the bench's cases by
+  0.2-0.5 %, 300 -> 400 by 0.07-0.17 %, so at the default 300 it is 0.3-0.7 % above the continuous optimum.
+  At 100x J (no jerk limit in effect) 300 intervals are 0.2-0.6 % above TOPP-RA.
 - The start is a feasible play: the minimum-jerk time law sigma = S (10 u^3 - 15 u^4 + 6 u^5), u = t / T0,
   with T0 the smallest duration at which it keeps every limit (v, a and j scale as 1 / T0, 1 / T0^2 and
   1 / T0^3).

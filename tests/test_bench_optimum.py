@@ -96,6 +96,7 @@ def test_approaches_topp_ra_from_above_as_the_jerk_limit_grows() -> None:
     """A learned arc taught at 2x the velocity limit (bench_played's case, without the renderer): the
     jerk-limited optimum is above the TOPP-RA time (bench_played's column, same segment and limits, no jerk
     limit), falls as J grows, and at 100x J is within 1 % of it."""
+    pytest.importorskip("toppra", reason="the TOPP-RA reference needs the bench extra")
     from bench.bench_played import _arc, _timed, _topp
 
     limits = LimitsConfig()
