@@ -20,31 +20,33 @@ here as a non-linear program by direct collocation in time (Betts, "Practical Me
 Estimation Using Nonlinear Programming", SIAM 2010), with IPOPT (Waechter and Biegler, Math. Prog. 106(1),
 2006) through CasADi (Andersson et al., Math. Prog. Comp. 11(1), 2019):
 
-- The unknowns are the duration T and, on N intervals of equal length h = T / N, the state (sigma, sigmadot,
-  sigmaddot) at the N + 1 nodes and a constant sigmadddot on each interval. The state moves by the exact
-  solution of the triple integrator (sigma_{k+1} = sigma_k + h sigmadot_k + h^2/2 sigmaddot_k + h^3/6
-  sigmadddot_k, and so on), so sigma(t) is a C2 piecewise cubic, the form of every jerk-limited profile
-  (ruckig's too). The objective is T itself.
+- The unknowns are the duration T and, on N intervals of lengths h_k = f_k T (fixed fractions f_k: 1/20 of
+  the others at both ends, growing to them over ~30 intervals, ``interval_fractions``), the state (sigma,
+  sigmadot, sigmaddot) at the N + 1 nodes and a constant sigmadddot on each interval. The state moves by the
+  exact solution of the triple integrator (sigma_{k+1} = sigma_k + h_k sigmadot_k + h_k^2/2 sigmaddot_k +
+  h_k^3/6 sigmadddot_k, and so on), so sigma(t) is a C2 piecewise cubic, the form of every jerk-limited
+  profile (ruckig's too). The objective is T itself.
 - The limits are imposed where the solver can see them: v and a at the nodes; j at both ends of each
   interval (with that interval's sigmadddot), and a and j at its midpoint (the cubic's own state there). x',
   x'' and x''' are read at that sigma from cubic B-splines through the sampled path (x''' by finite
   differences of the samples of x''). Between these points a limit can still be exceeded a little: on a
   straight line only v, by at most J h^2 / 8; on the bench's DMP paths at 300 intervals, sampled every 0.2 ms
-  (``limits_used``), v and a by < 0.1 % and j by 0.7-3 % (with the nodes alone j went 10-40 % over J: the
-  solver put short bursts of sigmaddot between them).
+  (``limits_used``), v and a by < 0.1 % and j by 0.5-1.2 % (with the nodes alone j went 10-40 % over J: the
+  solver put short bursts of sigmaddot between them; on equal intervals up to 17 % in the first few ms).
 - The grid's own cost: the optimum on N intervals is a little longer than the continuous one (the switches
-  of sigmadddot fall on nodes), by about c / N: 200 -> 400 intervals shortened the bench's cases by
-  0.2-0.5 %, 300 -> 400 by 0.07-0.17 %, so at the default 300 it is 0.3-0.7 % above the continuous optimum.
-  At 100x J (no jerk limit in effect) 300 intervals are 0.2-0.6 % above TOPP-RA.
+  of sigmadddot fall on nodes), by about c / N: 300 -> 600 intervals shortened the bench's cases by
+  0.02-0.15 % (200 -> 600 by 0.04-0.3 %), so at the default 300 it is ~0.05-0.3 % above the continuous
+  optimum. At 100x J (no jerk limit in effect) it is within 0.4 % of TOPP-RA, on either side (TOPP-RA has
+  a grid of its own, 400 points of sigma).
 - The start is a feasible play: the minimum-jerk time law sigma = S (10 u^3 - 15 u^4 + 6 u^5), u = t / T0,
   with T0 the smallest duration at which it keeps every limit (v, a and j scale as 1 / T0, 1 / T0^2 and
   1 / T0^3).
 
 Independent of dmpd's own time scaling (``dmpd.dmp.temporal``): nothing of it is used. Validated in
 tests/test_bench_optimum.py against ruckig (rest to rest on straight lines, one and three axes, with and
-without the taught-speed bound: within 1 %) and against TOPP-RA as J grows (from above, falling, and within
-1 % at 100x J). A solve takes 1-9 s on the bench's paths (40-70 IPOPT iterations, most of the time in the
-sparse linear solves).
+without the taught-speed bound: within 1 %) and against TOPP-RA as J grows (falling towards it, and within
+1 % of it at 100x J). A solve takes 1-9 s on the bench's paths (40-80 IPOPT iterations, most of the time in
+the sparse linear solves).
 """
 
 from __future__ import annotations
@@ -76,9 +78,8 @@ def sample(opt: Optimum, dt: float) -> tuple[Vec, Vec, Vec, Vec]:
     """sigma(t) and its first three derivatives every ``dt`` from 0 to the end (the exact piecewise cubic
     between the nodes)."""
     t = np.arange(0.0, opt.duration, dt)
-    h = opt.duration / len(opt.sigma_ddd)
-    k = np.minimum((t / h).astype(int), len(opt.sigma_ddd) - 1)
-    e = t - k * h
+    k = np.clip(np.searchsorted(opt.t, t, side="right") - 1, 0, len(opt.sigma_ddd) - 1)
+    e = t - opt.t[k]
     u = opt.sigma_ddd[k]
     s0, v0, a0 = opt.sigma[k], opt.sigma_d[k], opt.sigma_dd[k]
     return (
@@ -117,6 +118,16 @@ def limits_used(
         float((np.abs(q) / np.asarray(lim, dtype=float)).max())
         for q, lim in ((v, velocity), (a, acceleration), (j, jerk))
     )
+
+
+def interval_fractions(n: int) -> Vec:
+    """The intervals' lengths as fractions of the duration: 1/20 of the others' at the start and the end,
+    growing to them over ~30 intervals. A taught motion may start with a jerk above J (the DMP's
+    acceleration ramps up from 0): the play's sigmadot then rises to its bound within a few ms, and on equal
+    intervals of T / 300 the jerk between the first nodes went up to 17 % over J (1.1 % graded)."""
+    k = np.arange(n)
+    w = 1.0 - 0.95 * np.exp(-k / 12.0) - 0.95 * np.exp(-(n - 1 - k) / 12.0)
+    return w / w.sum()
 
 
 def _check_path(sigma: Vec, x: Vec) -> None:
@@ -210,7 +221,8 @@ def minimum_time(
     qd = opti.variable(n + 1)  # sigmadot (1/s of the scaled parameter: sigmadot = span qd)
     qdd = opti.variable(n + 1)
     qddd = opti.variable(n)
-    h = duration / n
+    fractions = interval_fractions(n)
+    h = duration * ca.DM(fractions)
     opti.subject_to(q[1:] == q[:-1] + h * qd[:-1] + h**2 / 2 * qdd[:-1] + h**3 / 6 * qddd)
     opti.subject_to(qd[1:] == qd[:-1] + h * qdd[:-1] + h**2 / 2 * qddd)
     opti.subject_to(qdd[1:] == qdd[:-1] + h * qddd)
@@ -262,7 +274,7 @@ def minimum_time(
     opti.minimize(duration)
 
     t0 = _start_duration(sg, d, lim, vmax)
-    u = np.linspace(0.0, 1.0, n + 1)
+    u = np.concatenate([[0.0], np.cumsum(fractions)])  # the nodes' times over T0
     um = (u[:-1] + u[1:]) / 2
     opti.set_initial(duration, t0)
     opti.set_initial(q, u**3 * (10 - 15 * u + 6 * u**2))
@@ -289,7 +301,7 @@ def minimum_time(
     dur = float(sol.value(duration))
     return Optimum(
         duration=dur,
-        t=np.linspace(0.0, dur, n + 1),
+        t=np.concatenate([[0.0], np.cumsum(dur * fractions)]),
         sigma=s0 + span * np.asarray(sol.value(q), dtype=float),
         sigma_d=span * np.asarray(sol.value(qd), dtype=float),
         sigma_dd=span * np.asarray(sol.value(qdd), dtype=float),

@@ -95,7 +95,7 @@ def test_the_taught_speed_bounds_the_play() -> None:
 def test_approaches_topp_ra_from_above_as_the_jerk_limit_grows() -> None:
     """A learned arc taught at 2x the velocity limit (bench_played's case, without the renderer): the
     jerk-limited optimum is above the TOPP-RA time (bench_played's column, same segment and limits, no jerk
-    limit), falls as J grows, and at 100x J is within 1 % of it."""
+    limit), falls towards it as J grows, and at 100x J is within 1 % of it."""
     pytest.importorskip("toppra", reason="the TOPP-RA reference needs the bench extra")
     from bench.bench_played import _arc, _timed, _topp
 
@@ -116,9 +116,10 @@ def test_approaches_topp_ra_from_above_as_the_jerk_limit_grows() -> None:
             k5 = int(speed.argmax()) + int(np.nonzero(speed[speed.argmax() :] < 0.05 * speed.max())[0][0])
             used = limits_used(opt, roll.t[: k5 + 1], roll.x[: k5 + 1], V, A, J, xd=roll.xd[: k5 + 1])
             assert used[0] <= 1.002 and used[1] <= 1.002 and used[2] <= 1.05
-    assert times[0] > times[1] > times[2] >= 0.998 * topp
+    assert times[0] > times[1] > times[2]
     assert times[0] >= 1.02 * topp  # the jerk limit costs time on this arc
-    assert times[2] <= 1.01 * topp
+    # within the two grids' errors (each a few 0.1 %) of TOPP-RA at 100x J, and never clearly below it
+    assert 0.995 * topp <= times[2] <= 1.01 * topp
 
 
 def test_minimum_jerk_start_is_feasible_and_optimum_is_faster() -> None:
