@@ -17,10 +17,10 @@ $(VENV)/.bench-installed: $(VENV)/.installed
 
 install: $(VENV)/.installed
 
-test: $(VENV)/.installed
-	$(PY) -m pytest -q
+test: $(VENV)/.bench-installed
+	$(PY) -m pytest -q --durations=25
 
-test-fast: $(VENV)/.installed
+test-fast: $(VENV)/.bench-installed
 	$(PY) -m pytest -q -m "not slow"
 
 lint: $(VENV)/.installed
