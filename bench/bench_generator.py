@@ -8,6 +8,7 @@ the goal was applied (the first changed command: the goal filter moves the DMP's
 
 Loops compared in the same run, same code per cycle, only the wait differs:
 - ``ours``: clock_nanosleep(TIMER_ABSTIME) to 100 us before the deadline, then spin;
+- ``ours, run record on``: the same, the cycle also packing its record into the run record's ring;
 - ``time.sleep``: time.sleep to the same absolute deadline;
 - ``asyncio.sleep``: an asyncio loop awaiting asyncio.sleep to the deadline, as if the loop ran in the daemon.
 Load: none, or the daemon's tracking of a recording at full rate in another process (the shipped
@@ -33,7 +34,7 @@ from typing import Any
 import numpy as np
 
 PERIODS = (0.0071, 0.0035)
-METHODS = ("ours", "time.sleep", "asyncio.sleep")
+METHODS = ("ours", "ours, run record on", "time.sleep", "asyncio.sleep")
 GOALS = ([0.40, 0.10, 0.40], [0.33, -0.10, 0.32])
 
 
@@ -61,6 +62,7 @@ def _child(period: float, method: str, seconds: float, endpoint: str, motion: di
     from dmpd.bus.session import client_config
     from dmpd.config import Config, GeneratorConfig, RobotConfig, WorkspaceConfig
     from dmpd.generator import GeneratorLoop, make_backend_for
+    from dmpd.generator.record import CycleRing, ring_size
     from dmpd.generator.stats import CycleStats
     from dmpd.generator.timing import RealClock, configure_realtime
 
@@ -73,8 +75,10 @@ def _child(period: float, method: str, seconds: float, endpoint: str, motion: di
     warnings = configure_realtime(cfg.generator.priority, cfg.generator.cpu)
     session = zenoh.open(client_config([endpoint]))
     n = int(seconds / period) + 10
-    clock = RealClock() if method == "ours" else RealClock(spin_ns=0, use_nanosleep=False)
-    loop = GeneratorLoop(cfg, make_backend_for(cfg), session, clock, keep=n)
+    ours = method.startswith("ours")
+    clock = RealClock() if ours else RealClock(spin_ns=0, use_nanosleep=False)
+    ring = CycleRing(bytearray(ring_size()), init=True) if method == "ours, run record on" else None
+    loop = GeneratorLoop(cfg, make_backend_for(cfg), session, clock, keep=n, ring=ring)
     loop.open()
     start = [0.33, -0.10, 0.32]
     loop.play({"op": "play", "run_id": "bench", "motion": motion, "start": start, "tau": seconds + 30.0})
@@ -210,13 +214,21 @@ def _udp_controller(cycle: float, conn: Any) -> None:
 
 
 def _cycle_loop(
-    motion: dict, cycles: int, coupling: bool, session: Any, conn: Any, port: int | None = None
+    motion: dict,
+    cycles: int,
+    coupling: bool,
+    session: Any,
+    conn: Any,
+    port: int | None = None,
+    record: bool = False,
 ) -> Any:
     """A loop as the generator process builds it (bus session, pipe, no record of the commands), playing
     the bench's slow motion, past its approach; the in-process simulated controller, or with ``port`` the
-    UDP one there."""
+    UDP one there. ``record``: with the run record's ring (as the daemon gives it; nobody drains it here,
+    the cycle's side costs the same either way)."""
     from dmpd.config import Config, GeneratorConfig, RobotConfig, WorkspaceConfig
     from dmpd.generator import GeneratorLoop, VirtualClock, make_backend_for
+    from dmpd.generator.record import CycleRing, ring_size
     from dmpd.generator.stats import CycleStats
     from dmpd.robot.sim import InProcessSim
 
@@ -230,7 +242,8 @@ def _cycle_loop(
     backend = make_backend_for(cfg)
     if isinstance(backend, InProcessSim):
         backend.controller.record = False
-    loop = GeneratorLoop(cfg, backend, session, VirtualClock(), conn, keep=cycles)
+    ring = CycleRing(bytearray(ring_size()), init=True) if record else None
+    loop = GeneratorLoop(cfg, backend, session, VirtualClock(), conn, keep=cycles, ring=ring)
     loop.open()
     loop.play({"op": "play", "run_id": "c", "motion": motion, "start": [0.33, -0.10, 0.32], "tau": 60.0})
     while loop.mode.value != "PLAYING":
@@ -293,6 +306,8 @@ def _timed_parts(loop: Any) -> tuple[dict[str, list[int]], Any]:
     loop._emit_status = timed(f"status to the daemon (every {loop._status_every} cycles)", loop._emit_status)
     stats.summary = timed(f"stats summary (every {loop._stats_every} cycles)", stats.summary)
     stats.record = timed("stats record", stats.record)
+    if loop.ring is not None:
+        loop._record_cycle = timed("run record (packed into the ring)", loop._record_cycle)
 
     def collect() -> None:
         for name, ns in acc.items():
@@ -332,20 +347,29 @@ def _compute_back_to_back(motion: dict, cycles: int) -> list[list]:
         for where, udp in (("in-process simulator", False), ("UDP simulator (another process)", True)):
             for coupling in (False, True):
                 on = "on" if coupling else "off"
-                p = controller_port() if udp else None
-                loop = _cycle_loop(motion, cycles, coupling, session, conn, p)
-                goal_pub = session.declare_publisher(loop.keys.goal)
-                _cycles(loop, cycles, goal_pub, reader)
-                whole = loop.stats.all_compute[:cycles]
-                rows.append(
-                    [where, on, "whole cycle (no controller model)", f"{cycles}/{cycles}", *_p(whole)]
-                )
-                loop.finish()
-                loop.close()
-                goal_pub.undeclare()
+                # the run record off and on, twice in turn, in the same run: its cost against the noise
+                for record in (False, True, False, True):
+                    p = controller_port() if udp else None
+                    loop = _cycle_loop(motion, cycles, coupling, session, conn, p, record)
+                    goal_pub = session.declare_publisher(loop.keys.goal)
+                    _cycles(loop, cycles, goal_pub, reader)
+                    whole = loop.stats.all_compute[:cycles]
+                    what = "run record " + ("on" if record else "off")
+                    rows.append(
+                        [
+                            where,
+                            on,
+                            f"whole cycle (no controller model), {what}",
+                            f"{cycles}/{cycles}",
+                            *_p(whole),
+                        ]
+                    )
+                    loop.finish()
+                    loop.close()
+                    goal_pub.undeclare()
                 if udp:
                     continue  # the parts once, warm (the in-process simulator: no wait for a reply)
-                loop = _cycle_loop(motion, cycles, coupling, session, conn)
+                loop = _cycle_loop(motion, cycles, coupling, session, conn, record=True)
                 parts, collect = _timed_parts(loop)
                 goal_pub = session.declare_publisher(loop.keys.goal)
                 _cycles(loop, cycles, goal_pub, reader, collect)
@@ -446,7 +470,9 @@ def run(quick: bool = False, soak: float | None = None) -> list[dict]:
             " it resumes with colder caches). Each part is timed in a second run (in-process controller),"
             ' summed per cycle over the cycles it ran in ("cycles"), so a periodic part\'s figures are '
             "those of the cycles that carry it. Parts nest: the goal put is within the bus inputs, the "
-            "DMP steps within temporal coupling's advance, the look-ahead steps within its work. Budget: "
+            "DMP steps within temporal coupling's advance, the look-ahead steps within its work. The whole "
+            "cycle is timed with the run record off and on (the cycle packs its record into the shared ring"
+            " the daemon writes the run's MCAP file from), twice each in turn, in the same run. Budget: "
             "the whole cycle p99 <= 100 us warm. The gap to the compute columns of the timing table below"
             " is what sleeping between cycles on this shared machine costs (cold caches, frequency).",
             "columns": ["controller", "temporal coupling", "part", "cycles", "p50 us", "p99 us"],

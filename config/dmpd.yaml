@@ -127,3 +127,10 @@ teach:
   spacing: time
   # directories a teach or recognize may read recordings from (and below them); the shipped demo recording, camera.source and the live recordings next to the library are always allowed
   recording_roots: []
+runs:
+  # record every play (commands, replies, DMP state, events) as an MCAP file
+  record: true
+  # where the run records are kept; empty: runs/ beside the motion library
+  path: ''
+  # run records kept (the newest); older ones are deleted when a run ends
+  keep: 100

@@ -267,6 +267,15 @@ class TeachConfig:
 
 
 @dataclass(frozen=True)
+class RunsConfig:
+    record: bool = _opt(True, "record every play (commands, replies, DMP state, events) as an MCAP file")
+    path: str = _opt("", "where the run records are kept; empty: runs/ beside the motion library")
+    keep: int = _opt(
+        100, "run records kept (the newest); older ones are deleted when a run ends", _range(0, 100000)
+    )
+
+
+@dataclass(frozen=True)
 class Config:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     store: StoreConfig = field(default_factory=StoreConfig)
@@ -276,6 +285,13 @@ class Config:
     generator: GeneratorConfig = field(default_factory=GeneratorConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     teach: TeachConfig = field(default_factory=TeachConfig)
+    runs: RunsConfig = field(default_factory=RunsConfig)
+
+    def runs_path(self) -> Path:
+        """Where the run records are kept (see ``runs.path``)."""
+        if self.runs.path:
+            return Path(self.runs.path).expanduser()
+        return self.store_path().parent / "runs"
 
     def recordings_path(self) -> Path:
         """Where live teaches keep their recordings (see ``teach.recordings``)."""

@@ -51,6 +51,7 @@ def status(
         "x": st.get("x"),
         "goal": st.get("goal"),
         "pending_goal": st.get("pending_goal"),
+        "obstacles": st.get("obstacles", []),
         "tau": st.get("tau"),
         "time_scale": st.get("time_scale"),
         "tau_eff": st.get("tau_eff"),

@@ -4,7 +4,9 @@ The generator (``dmpd.generator.GeneratorProcess``) owns the robot and the hard-
 starts it at boot and again (holding, nothing playing) when it dies, waiting ``RESTART_BACKOFF`` between
 attempts; a controller that does not answer keeps it trying, it is not a reason for dmpd to exit. The
 generator's messages arrive on a pipe watched with ``loop.add_reader``; its newest status is kept here (the
-daemon reports it, never a bus sample). docs/service.md describes the behaviour seen from the bus.
+daemon reports it, never a bus sample). It also owns the run records' writer (:class:`dmpd.runs.RunWriter`):
+every ``RUN_DRAIN`` s, in a worker thread, what the generator's cycles put in its ring goes to the run's MCAP
+file. docs/service.md describes the behaviour seen from the bus.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from dmpd.generator import GeneratorProcess
 from dmpd.generator import messages as msg
 from dmpd.robot import model_file
 from dmpd.robot.identify import ArmModel
+from dmpd.runs import RunWriter, recover
 
 log = logging.getLogger("dmpd")
 
@@ -43,6 +46,8 @@ ACK_MARGIN = 2.0
 """Seconds an ack waits for the generator's answer beyond the robot's ``open_timeout``."""
 GENERATOR_STABLE = 30.0
 """A generator that ran this long resets the restart backoff."""
+RUN_DRAIN = 0.25
+"""Seconds between two writes of the run record (each ends an MCAP chunk: what a kill of dmpd can lose)."""
 
 EventFn = Callable[..., None]
 """``event(level, source, message, **extra)``: publish an event on the bus (and log it)."""
@@ -89,6 +94,8 @@ class GeneratorSupervisor:
         robot = config.robot
         self._arm = model_file.arm_identity(robot.backend, robot.host, robot.port)
         self._arm_waiters: list[asyncio.Future[tuple[msg.ArmIdentified, str | None]]] = []
+        self.runs = RunWriter(config.runs_path(), config.runs.keep, self._run_recorded)
+        """The run records' writer (``runs.record``); its ring is the running generator's."""
 
     # -- health --------------------------------------------------------------------------------------------
     def alive(self) -> bool:
@@ -128,6 +135,7 @@ class GeneratorSupervisor:
         if deadline_ns is not None:  # the generator starts it by then or refuses it; the answer follows
             wait = max(0.0, min(wait, (deadline_ns - time.monotonic_ns()) / 1e9 + CONFIRM_GRACE))
         try:
+            self.runs.expect(plan)
             gp.play(plan, deadline_ns)
             return await asyncio.wait_for(asyncio.shield(accepted), wait)
         except RequestError:
@@ -154,6 +162,39 @@ class GeneratorSupervisor:
     # -- the supervision loop ------------------------------------------------------------------------------
     async def run(self) -> None:
         self._loop = asyncio.get_running_loop()
+        if self.config.runs.record:
+            with contextlib.suppress(OSError):
+                for run_id in await asyncio.to_thread(recover, self.runs.root):
+                    log.warning("run %s was being recorded when dmpd stopped: marked interrupted", run_id)
+        drain = asyncio.ensure_future(self._drain_runs())
+        try:
+            await self._supervise()
+        finally:
+            drain.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await drain
+
+    def _run_recorded(self, meta: dict[str, Any]) -> None:
+        """A run's file is complete (the writer's thread): say so on the bus, from the loop."""
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return
+        text = f"run {meta['run_id']} recorded ({meta['outcome']}, {meta['duration']:.2f} s): {meta['path']}"
+        info = {k: meta.get(k) for k in ("run_id", "motion", "outcome", "duration", "file", "path")}
+        with contextlib.suppress(RuntimeError):
+            loop.call_soon_threadsafe(lambda: self._event("info", "runs", text, recorded=True, **info))
+
+    async def _drain_runs(self) -> None:
+        """Write the run record every RUN_DRAIN s (off the loop: a slow disk must not stall the bus)."""
+        while True:
+            await asyncio.sleep(RUN_DRAIN)
+            try:
+                await asyncio.to_thread(self.runs.drain)
+            except Exception:
+                log.exception("run record: the writer failed")
+
+    async def _supervise(self) -> None:
+        assert self._loop is not None
         failures = 0
         while not self._stop.is_set():
             gp = GeneratorProcess(self.config)
@@ -174,6 +215,7 @@ class GeneratorSupervisor:
                 self.error = None
                 self._dead.clear()
                 self.process = gp
+                self.runs.attach(gp.ring)
                 self._started_at = self._last_message = time.monotonic()
                 assert gp.connection is not None
                 self._fd = gp.connection.fileno()
@@ -188,6 +230,7 @@ class GeneratorSupervisor:
                     return
                 with contextlib.suppress(Exception):
                     gp.shutdown(timeout=0.5)
+                await asyncio.to_thread(self.runs.detach, f"the generator died (exit code {gp.exitcode})")
                 self._died(gp.exitcode)
                 if time.monotonic() - self._started_at > GENERATOR_STABLE:
                     failures = 0
@@ -374,6 +417,10 @@ class GeneratorSupervisor:
             )
         except Exception as e:
             log.warning("generator shutdown: %s", e)
+        try:
+            await asyncio.wait_for(asyncio.to_thread(self.runs.close, "dmpd stopped"), 1.0)
+        except Exception as e:
+            log.warning("run record: %s", e)
 
     def kill_now(self) -> None:
         """The last resort when an exception skipped the orderly path."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -314,11 +315,12 @@ def parse_teach(key: str, v: Any) -> TeachRequest:
 
 
 def event(level: str, source: str, message: str, **extra: Any) -> bytes:
-    """An event payload for ``<prefix>/events``: ``{"level", "source", "message", ...}``.
+    """An event payload for ``<prefix>/events``: ``{"level", "source", "message", "time", ...}``; ``time``:
+    when it was said (Unix seconds, the sender's clock; ``extra`` may give its own).
 
     A non-finite number in ``extra`` (a statistic of nothing, say) becomes ``null``: what goes on the bus is
     always valid JSON, which has no NaN."""
-    body = {"level": level, "source": source, "message": message, **extra}
+    body = {"level": level, "source": source, "message": message, "time": time.time(), **extra}
     return json.dumps(_finite_or_null(body), allow_nan=False).encode()
 
 

@@ -3,7 +3,9 @@
 The newest goal, tau, stop and obstacles come from the Zenoh subscribers (RingChannel(1), polled with
 ``try_recv``; no Python callbacks in this process), the daemon's messages (play, stop, ack, shutdown) from
 the pipe. Every value is validated with :mod:`dmpd.bus.payloads`: a rejected one changes nothing and
-publishes an error event naming the key and the reason on ``events``.
+publishes an error event naming the key and the reason on ``events``; an accepted goal, tau or obstacles
+put is a debug event (at most one per key every ``ACCEPTED_EVERY`` s, counting the ones it stands for: a
+stream of goals at 500 Hz must not cost the cycle an event each).
 
 May touch: its own state (below), the play (``play``, ``stop``, the running integrator's goal, tau and
 obstacles, ``_retargeted``), the arm's health (``acknowledge``), the robot I/O's ``put_t_ns`` (benchmarks'
@@ -25,6 +27,8 @@ from dmpd.generator.modes import Mode
 
 INPUT_KEYS = ("goal", "tau", "stop", "obstacles")
 """The bus keys the generator subscribes to (names of :class:`dmpd.bus.keys.Keys`)."""
+ACCEPTED_EVERY = 0.1
+"""Seconds between the debug events of accepted puts on one key (the ones between are counted)."""
 
 
 class Inputs:
@@ -44,6 +48,7 @@ class Inputs:
             self._pipe_ready = lambda: poller.poll(0)
         self.bus_goal = None  # a goal put while no run takes it: the next play without a goal will
         self.obstacles = np.zeros((0, 3))
+        self._accepted: dict[str, tuple[int, int]] = {}  # key -> (cycle of its last debug event, since)
         self._subs: list[tuple[str, Any]] = []
         if session is not None:
             for name in INPUT_KEYS:
@@ -124,7 +129,25 @@ class Inputs:
         except PayloadError as e:
             self.publish_event("error", str(e), key=e.key, field=e.field, reason=e.reason)
             return False
+        if name != "stop":
+            self._put_accepted(name, key, value)
         return True
+
+    def _put_accepted(self, name: str, key: str, value: Any) -> None:
+        """The debug event of an accepted put (or its count, until ``ACCEPTED_EVERY`` has passed)."""
+        last, since = self._accepted.get(name, (-(10**9), 0))
+        if (self.cycle_index - last) * self.dt < ACCEPTED_EVERY:
+            self._accepted[name] = (last, since + 1)
+            return
+        self._accepted[name] = (self.cycle_index, 0)
+        more = f" ({since} more accepted since the last of these)" if since else ""
+        self.publish_event(
+            "debug",
+            f"{name} put accepted in {self.mode.value}: {value}{more}",
+            key=key,
+            value=value,
+            coalesced=since,
+        )
 
     def handle(self, msg: Any) -> None:
         """One message from the daemon (play, stop, ack, shutdown); bad messages are reported, not raised."""

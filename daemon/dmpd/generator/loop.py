@@ -16,7 +16,10 @@ each step a call into the room that does it:
    cycle sends a blind stop or one NULL instead;
 4. the telemetry (:mod:`.telemetry`): ``state`` every ``round(1 / (state_rate dt))`` cycles, a status to the
    daemon a few times a second and on every mode change, the once-a-second statistics summary, spread over
-   cycles (``_publish_periodic``).
+   cycles (``_publish_periodic``);
+5. the run record (:mod:`.record`), when the loop has a ring: one fixed-size record of the cycle (the
+   command sent, the reply, the DMP's state, the limiter, phase stopping, the healthy-arm model) packed into
+   shared memory, which the daemon writes to the run's file off the cycle.
 
 A wake-up later than one cycle counts ``floor(lateness / dt)`` missed cycles; they are skipped, not caught
 up: the deadlines move on, the DMP steps the whole elapsed time (the phase stays true to the clock) and the
@@ -53,6 +56,7 @@ from dmpd.generator.inputs import Inputs
 from dmpd.generator.limiter import Limiter
 from dmpd.generator.modes import Mode
 from dmpd.generator.play import Player
+from dmpd.generator.record import CycleRing, Recording
 from dmpd.generator.stats import CycleStats
 from dmpd.generator.telemetry import Telemetry
 from dmpd.generator.timing import Clock, RealClock
@@ -62,13 +66,14 @@ log = logging.getLogger("dmpd.generator")
 _perf_ns = time.perf_counter_ns
 
 
-class GeneratorLoop(Player, ArmHealth, Inputs, Telemetry):
+class GeneratorLoop(Player, ArmHealth, Inputs, Telemetry, Recording):
     """The loop, runnable in-process (tests, with a VirtualClock) and inside the generator process.
 
     ``backend``: a :class:`dmpd.robot.Backend` (not yet open). ``session``: a Zenoh session to subscribe and
     publish on, or None (no bus). ``clock``: RealClock (default) or VirtualClock. ``conn``: the pipe end to
     the daemon (``poll``/``recv``/``send``), or None; ``on_message`` receives every outgoing message too.
-    ``keep``: cycles of statistics to keep in full (benchmarks).
+    ``keep``: cycles of statistics to keep in full (benchmarks). ``ring``: where each cycle's record goes
+    (:class:`dmpd.generator.record.CycleRing`; None: nothing is recorded).
     """
 
     def __init__(
@@ -80,6 +85,7 @@ class GeneratorLoop(Player, ArmHealth, Inputs, Telemetry):
         conn: Any = None,
         on_message: Callable[[dict[str, Any]], None] | None = None,
         keep: int = 0,
+        ring: CycleRing | None = None,
     ) -> None:
         self.config = config
         self.backend = backend
@@ -98,6 +104,7 @@ class GeneratorLoop(Player, ArmHealth, Inputs, Telemetry):
         self._init_health(backend)
         self._init_inputs(conn, session)
         self._init_telemetry(session, on_message)
+        self._init_recording(ring)
 
     # -- life cycle --------------------------------------------------------------------------------------
     def open(self) -> RobotState:
@@ -203,8 +210,12 @@ class GeneratorLoop(Player, ArmHealth, Inputs, Telemetry):
         self._poll_bus()
         command = self._advance((missed + 1) * self.dt)  # 4. the mode's state machine, the play
         io_ns = t_io - t0  # 5. the robot I/O: this cycle's packet
+        sent = None
         if self.mode == Mode.FAULT:
+            blind, packets = self._blind_stop, arm_io.lock.count
             io_ns += self._fault_cycle()
+            if blind and arm_io.lock.count != packets:  # a command of the blind stop went out
+                sent = self.limiter.position
         elif command is not None:
             t_io = _perf_ns()
             try:
@@ -213,12 +224,16 @@ class GeneratorLoop(Player, ArmHealth, Inputs, Telemetry):
                 self._enter_fault(f"robot: {e}")
             else:
                 stats.misses += held
-                self.feedback.command(command, missed + held)
+                missed += held
+                self.feedback.command(command, missed)
+                sent = command
             io_ns += _perf_ns() - t_io
         self._next_deadline = arm_io.next_ns
         self.identification.cycle(self.mode.value, self.limiter.at_rest)  # the arm's model, at rest
         index = self.cycle_index = self.cycle_index + 1
         self._publish_periodic(index)  # 6. the telemetry
+        if self.ring is not None:  # 7. the run record (its own cost counts in the cycle's compute)
+            self._record_cycle(woke, late, _perf_ns() - t0 - io_ns, sent, reply, missed)
         stats.record(late, _perf_ns() - t0 - io_ns)
 
     def _advance(self, elapsed: float) -> list[float] | None:

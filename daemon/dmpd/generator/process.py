@@ -8,7 +8,10 @@ thread started later inherits it), opens the robot and runs :class:`dmpd.generat
 the real clock. An exception in the loop is a FAULT: a blind jerk-limited stop, END, exit status 1. Messages
 both ways are the typed messages of :mod:`dmpd.generator.messages`, pickled as plain dicts over a
 multiprocessing Pipe; the generator's end is a :class:`dmpd.generator.pipe.DaemonPipe`, which never blocks
-the loop (a daemon that stops reading gets coalesced statuses later, not a stopped arm).
+the loop (a daemon that stops reading gets coalesced statuses later, not a stopped arm). With
+``runs.record`` the handle also creates the run record's ring (:mod:`dmpd.generator.record`, shared memory
+made before the spawn and handed to the child with it): the loop packs each cycle into it, the daemon
+reads it.
 
 The generator leaves the daemon's session and process group before anything else (``os.setsid``) and
 ignores SIGHUP and SIGINT: a terminal that closes or a Ctrl-C reaches the daemon, which stops the arm
@@ -21,6 +24,7 @@ closing, or SIGTERM: a smooth stop, END to the robot, the Zenoh session closed, 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import logging
 import multiprocessing
 import os
@@ -31,6 +35,7 @@ from typing import Any
 
 from dmpd.config import Config
 from dmpd.generator import messages
+from dmpd.generator.record import CycleRing, ring_size
 from dmpd.robot import Backend, InProcessSim, RobotError, make_backend
 
 log = logging.getLogger("dmpd.generator")
@@ -62,8 +67,11 @@ def connect_endpoints(config: Config) -> list[str]:
     return [ep]
 
 
-def run_generator(config: Config, conn: Any, connect: Sequence[str] | None = None) -> int:
-    """The generator process' main: returns the exit status (0 after a clean shutdown)."""
+def run_generator(
+    config: Config, conn: Any, connect: Sequence[str] | None = None, ring_buffer: Any = None
+) -> int:
+    """The generator process' main: returns the exit status (0 after a clean shutdown). ``ring_buffer``:
+    the run record's shared memory (formatted by the daemon), or None."""
     import zenoh
 
     from dmpd import logs
@@ -92,7 +100,8 @@ def run_generator(config: Config, conn: Any, connect: Sequence[str] | None = Non
         backend = make_backend_for(config)
         if isinstance(backend, InProcessSim):  # no record of every command: it grew with every play
             backend.controller.record = False
-        loop = GeneratorLoop(config, backend, session, RealClock(), pipe)
+        ring = CycleRing(ring_buffer) if ring_buffer is not None else None
+        loop = GeneratorLoop(config, backend, session, RealClock(), pipe, ring=ring)
         shutdown["loop"] = loop
         for w in warnings:
             loop.publish_event("warning", w)
@@ -133,9 +142,9 @@ def _leave_the_terminal() -> None:
         signal.signal(signum, signal.SIG_DFL)
 
 
-def _child(config: Config, conn: Any, connect: Sequence[str] | None) -> None:
+def _child(config: Config, conn: Any, connect: Sequence[str] | None, ring_buffer: Any = None) -> None:
     _leave_the_terminal()
-    sys.exit(run_generator(config, conn, connect))
+    sys.exit(run_generator(config, conn, connect, ring_buffer))
 
 
 class GeneratorProcess:
@@ -153,6 +162,8 @@ class GeneratorProcess:
         self.status: dict[str, Any] = {}
         self.ready: dict[str, Any] | None = None
         self._pending: list[dict[str, Any]] = []
+        self.ring: CycleRing | None = None
+        """The run record's ring this generator writes (``runs.record``), None before ``start``."""
 
     @property
     def connection(self) -> Any:
@@ -166,7 +177,10 @@ class GeneratorProcess:
         connect = self._connect if self._connect is not None else connect_endpoints(self.config)
         ctx = multiprocessing.get_context("spawn")
         parent, child = ctx.Pipe()
-        proc = ctx.Process(target=_child, args=(self.config, child, connect), name="dmpd-generator")
+        buffer = ctx.RawArray(ctypes.c_ubyte, ring_size()) if self.config.runs.record else None
+        if buffer is not None:
+            self.ring = CycleRing(buffer, init=True)
+        proc = ctx.Process(target=_child, args=(self.config, child, connect, buffer), name="dmpd-generator")
         # the child inherits this thread's mask: a hangup or Ctrl-C before it has its own session stays
         # pending there (and is discarded), instead of killing it while it starts
         blocked = signal.pthread_sigmask(signal.SIG_BLOCK, TERMINAL_SIGNALS)

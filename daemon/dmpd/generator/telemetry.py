@@ -42,6 +42,7 @@ class Telemetry:
         self._stats_due = False  # the summary / the status is due and waits for a cycle without state
         self._status_due = False
         self._last_plan: Plan | None = None  # the run a mode change is about, once it ended
+        self._last_goal: list[float] | None = None  # ... and its goal in force when it ended
         self._pub_state = self._pub_events = None
         if session is not None:
             self._pub_state = session.declare_publisher(self.keys.state)
@@ -80,8 +81,9 @@ class Telemetry:
         plan = self.plan if self.plan is not None else self._last_plan
         self._last_plan = plan
         context = None  # what the line is about (a mode change only, not per cycle)
-        if plan is not None:
-            goal = None if plan.goal is None else [round(v, 4) for v in plan.goal.tolist()]
+        if plan is not None:  # the goal in force (after a retarget the new one), not the play's first
+            shown = self._goal_shown() if plan is self.plan else self._last_goal
+            goal = None if shown is None else [round(float(v), 4) for v in shown]
             context = {"run_id": plan.run_id, "motion": plan.motion.name, "goal": goal}
         text = f"mode {old.value} -> {mode.value}" + (f": {why}" if why else "")
         if context is not None:
@@ -109,6 +111,7 @@ class Telemetry:
             "s": integ.s if integ is not None else None,
             "limited": self.limiter.limited,
             "pose": self.robot.feedback_pose.tolist() if self.robot is not None else None,
+            "obstacles": self.obstacles.tolist(),
         }
 
     def _goal_shown(self) -> list[float] | None:
@@ -130,6 +133,20 @@ class Telemetry:
         :class:`messages.UnknownMessage` here, in the generator, instead of being refused by the daemon."""
         typed = msg if isinstance(msg, messages.Message) else messages.from_wire(msg)
         wire = typed.to_wire()
+        if isinstance(typed, messages.Finished):  # the goal in force at the end (integ still runs here)
+            self._last_goal = self._goal_shown()
+        if self.ring is not None and not isinstance(
+            typed, messages.Status | messages.Ready
+        ):  # ends, refusals
+            self._record_event(
+                event(
+                    "info",
+                    "generator",
+                    f"message {typed.op}",
+                    message_op=typed.op,
+                    **{k: v for k, v in wire.items() if k != "op"},
+                )
+            )
         if self.on_message is not None:
             self.on_message(wire)
         if self.conn is not None:
@@ -140,12 +157,26 @@ class Telemetry:
                 self.request_shutdown()
 
     def publish_event(self, level: str, message: str, **extra: Any) -> None:
+        """An event on ``events`` (and in the run record): stamped with the time, and, while a run is on or
+        just ended, its ``run_id`` and its current goal (the goal filter's target: after a retarget the new
+        one), unless ``extra`` names them itself."""
         if level == "error":
             log.warning(message)
+        elif level == "debug":
+            log.debug(message)
         else:
             log.info(message)
+        plan = self.plan if self.plan is not None else self._last_plan
+        if plan is not None:
+            extra.setdefault("run_id", plan.run_id)
+            goal = self._goal_shown() if self.plan is not None else self._last_goal
+            extra.setdefault("goal", None if goal is None else [round(float(v), 5) for v in goal])
+        if self._pub_events is None and self.ring is None:
+            return
+        payload = event(level, "generator", message, **extra)
         if self._pub_events is not None:
-            self._pub_events.put(event(level, "generator", message, **extra))
+            self._pub_events.put(payload)
+        self._record_event(payload)
 
     def _publish_state(self) -> None:
         if self._pub_state is None:
@@ -170,6 +201,7 @@ class Telemetry:
             "tcount": robot.tcount if robot is not None else None,
             "divergence": self.feedback.divergence,
             "fault": self.fault,
+            "obstacles": self.obstacles.tolist(),
             "t": self.clock.now_ns() / 1e9,
             "stats": self._summary,
         }

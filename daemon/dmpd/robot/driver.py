@@ -119,6 +119,9 @@ class MelfaDriver:
         self._stamped = True  # arrival times from the kernel's stamps (CLOCK_MONOTONIC)
         self.replies = 0
         self.late_replies = 0
+        self.superseded: list[RobotState] = []
+        """The replies the last ``receive`` read but did not return (a newer one came with them, or they
+        were overtaken on the way), oldest first: for the run record, which keeps every reply."""
         self.refused = 0
         self.refusal: str | None = None
         self.dropped_foreign = 0
@@ -217,6 +220,7 @@ class MelfaDriver:
         if self._sock is None:
             return None
         parse = self._session.hold_from if self._probing else self._session.parse
+        self.superseded.clear()
         state = self._read(parse)
         if state is None and wait > 0 and self._unanswered_ns:
             state = self._await(parse, wait, time.monotonic() + wait)
@@ -319,6 +323,8 @@ class MelfaDriver:
             last = self._newest_ccount
             if last is not None and 0 < (last - state.ccount) & 0xFFFFFFFF <= LATE_WINDOW:
                 self.late_replies += 1  # older than one already taken: overtaken on the way
+                state.arrival_ns = arrived
+                self.superseded.append(state)
                 continue
             self._newest_ccount = state.ccount
             state.arrival_ns = arrived
@@ -326,6 +332,8 @@ class MelfaDriver:
             self._last_arrival_ns = arrived
             self._unanswered_ns = self._sent_ns if self._sent_ns > arrived else 0
             self._logged.discard("lost")
+            if newest is not None:
+                self.superseded.append(newest)
             newest = state
 
     def _await(

@@ -121,6 +121,7 @@ class MxtSession:
             tcount=r.tcount,
             ccount=r.ccount,
             alarm=alarm,
+            io_word=r.io_data,
         )
 
     def hold_from(self, data: bytes | bytearray | memoryview) -> RobotState:

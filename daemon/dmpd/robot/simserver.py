@@ -444,6 +444,14 @@ def _parser() -> argparse.ArgumentParser:
         metavar="CSV",
         help="on exit, write every MOVE position taken (m, one row a controller cycle with a packet) to CSV",
     )
+    ap.add_argument(
+        "--record-arrived",
+        type=Path,
+        default=None,
+        metavar="CSV",
+        help="on exit, write every MOVE position that arrived (m, in order, also one a later packet of the "
+        "same cycle overwrote) to CSV",
+    )
     ap.add_argument("--fault", type=_faults, default=None, metavar="SPEC", help="faults injected at start")
     ap.add_argument(
         "--fault-on-usr2", type=_faults, default=None, metavar="SPEC", help="faults injected on SIGUSR2"
@@ -486,7 +494,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         print(f"dmpd-melfa-sim: {exc}", file=sys.stderr)
         return 2
-    server.controller.record = args.record is not None  # a long-running program must not grow
+    # a long-running program must not grow
+    server.controller.record = args.record is not None or args.record_arrived is not None
     if args.fault:
         server.controller.inject(**args.fault)
     print(f"dmpd-melfa-sim listening on {server.host}:{server.port}", flush=True)
@@ -514,6 +523,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(json.dumps({"stream": server.counters, "events": events}), flush=True)
     if args.record is not None:
         np.savetxt(args.record, server.controller.received, delimiter=",", header="x,y,z", comments="")
+    if args.record_arrived is not None:
+        np.savetxt(args.record_arrived, server.arrived, delimiter=",", header="x,y,z", comments="")
     return 0
 
 

@@ -53,7 +53,8 @@ class RobotState:
     rad are the servo command joints. ``tcount`` counts missed communication cycles, ``ccount`` is the
     communication counter of the reply, ``alarm`` is None or the latched alarm. ``arrival_ns``: when the
     reply arrived, in the backend's clock (CLOCK_MONOTONIC from the kernel's stamp over UDP, the loop's
-    clock in-process), set by the backend.
+    clock in-process), set by the backend. ``io_word``: the 16 signal bits the reply carries (IoData: the
+    alarm outputs from ``alarm_bit_top`` when they are asked for, else 0).
     """
 
     pose: np.ndarray
@@ -64,6 +65,7 @@ class RobotState:
     ccount: int
     alarm: Alarm | None = None
     arrival_ns: int = 0
+    io_word: int = 0
 
     @property
     def position(self) -> np.ndarray:

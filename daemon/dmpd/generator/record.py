@@ -1,0 +1,399 @@
+"""The run record's hand-over: each cycle's fixed-size record and the events, through a preallocated ring.
+
+The hard-timed cycle must not write files, encode JSON or take a lock: it packs one fixed-size record of
+what it did into the next slot of a ring in shared memory (``struct.pack_into``: no allocation beyond the
+argument tuple) and moves the ring's counter on; the daemon (:mod:`dmpd.runs`) takes what is new a few times a
+second and writes the run's MCAP file. Events (rare: mode changes, refusals, faults) go into a second ring of
+fixed-size text slots, each stamped with the cycle it happened in, so the writer can put them in order with
+the cycles.
+
+Layout of the buffer (little-endian)::
+
+    header   HEADER: cycles written (u64), events written (u64), slots per ring (u32, u32), version (u32), 0
+    cycles   CYCLE_SLOTS x SLOT          (record k in slot k % CYCLE_SLOTS: HEAD, then its vectors as doubles)
+    events   EVENT_SLOTS x EVENT_SIZE    (cycle i64, length u32, UTF-8 JSON; longer text is cut and marked)
+
+One writer (the generator's loop thread) and one reader (the daemon). The writer fills slot ``k % n`` and
+then sets the counter to ``k + 1``; the reader reads the counter, copies the slots it has not seen, then
+reads the counter again: a slot the writer may have reused meanwhile (counter moved on by a whole ring minus
+one) is discarded and counted as lost, never returned torn. A daemon that does not read for
+``CYCLE_SLOTS`` cycles (~29 s at 7.1 ms) loses the oldest records, not the cycle's timing.
+
+A cycle record (``FIELDS``, in order): ``cycle``, ``t_ns`` (the loop's clock at the wake-up), ``late_ns``,
+``compute_ns`` (the cycle's work before the record, I/O excluded), ``mode`` (index into ``MODES``),
+``flags`` (``FLAG_*``), ``missed`` (cycles without a packet: woke late or sent late), ``obstacles`` (how
+many are in force), ``age`` (of the reply: packets sent after the one it answers), ``spare`` (0), ``run``
+(the running plan's run id, else empty), ``last_run`` (the run that ended last: a stop ramp after a run
+belongs to it), the reply's ``tcount``, ``ccount``, ``io_word``, ``alarm`` (its number, 0: none; the text
+comes as an event), ``arrival_ns``, then floats (metres, seconds, radians; NaN where there is nothing): the
+command sent ``cmd_*``, the DMP's phase ``s``, ``progress``, ``time_scale`` r, ``tau``, the phase stopping
+error ``e`` and factor ``phase_factor`` 1 / (1 + a_e e^2), the limiter's velocity ``v_*``, the divergence,
+the arm's lag behind the healthy-arm model ``lag_*`` (its prediction of the encoders is encoders + lag);
+then the vectors: the DMP's position and velocity ``dmp_*``/``dmp_v_*``, its goal ``g_*`` (the goal
+filter's state) and target ``goal_*``, and the reply's command monitor ``pose_*``, filtered ``filt_*``,
+encoders ``enc_*`` (x, y, z, a, b, c) and ``j1..j6``.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from dmpd.generator.modes import Mode
+
+MODES = tuple(m.value for m in Mode)
+"""Mode names by the index a cycle record carries."""
+RUN_ID_BYTES = 48
+"""A run id longer than this is cut in the record (the daemon's ids are 12 characters, identify's ~40)."""
+
+FLAG_SENT = 1
+"""A command went out this cycle (else NULL, END or nothing: FAULT)."""
+FLAG_REPLY = 2
+"""A reply arrived this cycle (the reply fields are its)."""
+FLAG_LIMITED = 4
+"""The limiter changed the DMP's state this cycle (it did not pass it through)."""
+FLAG_LANDING = 8
+"""The last stretch: a ruckig move onto the goal."""
+FLAG_AT_REST = 16
+"""The limiter's command is at rest."""
+FLAG_BLIND_STOP = 32
+"""FAULT: the blind stop ramp is going out (the replies are not relied on)."""
+FLAG_DMP = 64
+"""A DMP runs (the DMP fields are its)."""
+FLAG_COUPLING = 128
+"""Temporal coupling slows the DMP's time (``time_scale``)."""
+FLAG_EXTRA = 256
+"""A reply only: one the cycle read with a newer one (or overtaken on the way), which the loop did not use;
+the record carries the reply's fields, nothing else of the cycle (it comes before the cycle's own)."""
+
+_INTS = (
+    ("cycle", "q"),
+    ("t_ns", "q"),
+    ("late_ns", "q"),
+    ("compute_ns", "q"),
+    ("mode", "B"),
+    ("flags", "H"),
+    ("missed", "H"),
+    ("obstacles", "H"),
+    ("age", "h"),
+    ("spare", "H"),
+    ("run", f"{RUN_ID_BYTES}s"),
+    ("last_run", f"{RUN_ID_BYTES}s"),
+    ("tcount", "I"),
+    ("ccount", "I"),
+    ("io_word", "I"),
+    ("alarm", "I"),
+    ("arrival_ns", "q"),
+)
+
+
+def _xyz(name: str) -> list[str]:
+    return [f"{name}_{a}" for a in "xyz"]
+
+
+def _pose(name: str) -> list[str]:
+    return [f"{name}_{a}" for a in ("x", "y", "z", "a", "b", "c")]
+
+
+_SCALARS = (
+    *_xyz("cmd"),
+    "s",
+    "progress",
+    "time_scale",
+    "tau",
+    "e",
+    "phase_factor",
+    *_xyz("v"),
+    "divergence",
+    *_xyz("lag"),
+)
+_DMP_VECTORS = (*_xyz("dmp"), *_xyz("dmp_v"), *_xyz("g"), *_xyz("goal"))
+_ARM_VECTORS = (*_pose("pose"), *_pose("filt"), *_pose("enc"), *(f"j{i}" for i in range(1, 7)))
+FIELDS = tuple(n for n, _ in _INTS) + _SCALARS + _DMP_VECTORS + _ARM_VECTORS
+"""The names of a cycle record's values, in order."""
+HEAD = struct.Struct("<" + "".join(f for _, f in _INTS) + "d" * len(_SCALARS))
+"""A cycle record's integers and scalars; its vectors follow as doubles, copied from the arrays as they are
+(a numpy array into a memoryview is one copy: the cycle converts none of them to Python floats)."""
+_HEAD_DOUBLES = -(-HEAD.size // 8)  # the vectors start on a double's boundary
+_N_DMP, _N_ARM = len(_DMP_VECTORS), len(_ARM_VECTORS)
+SLOT_DOUBLES = _HEAD_DOUBLES + _N_DMP + _N_ARM
+SLOT = 8 * SLOT_DOUBLES
+"""Bytes of one cycle record."""
+_VECTORS = struct.Struct(f"<{_N_DMP + _N_ARM}d")
+HEADER = struct.Struct("<QQIIII")  # the last u32 is reserved (keeps the slots on doubles)
+VERSION = 1
+CYCLE_SLOTS = 4096
+"""Cycle records the ring holds (~29 s at 7.1 ms, ~14 s at 3.5 ms)."""
+EVENT_SLOTS = 512
+EVENT_SIZE = 2048
+"""Bytes per event slot (an event is a few hundred; a longer one is cut, its text marked)."""
+_EVENT_HEAD = struct.Struct("<qI")
+_COUNT = struct.Struct("<Q")
+CUT = b'..."cut"'
+"""Ends an event cut to its slot (no longer valid JSON: the reader marks it)."""
+NAN = math.nan
+_NAN_DMP = np.full(_N_DMP, NAN)
+_NAN_ARM = np.full(_N_ARM, NAN)
+
+
+def ring_size(cycle_slots: int = CYCLE_SLOTS, event_slots: int = EVENT_SLOTS) -> int:
+    """Bytes of a ring buffer with these slots."""
+    return HEADER.size + cycle_slots * SLOT + event_slots * EVENT_SIZE
+
+
+class CycleRing:
+    """The ring over ``buffer`` (a writable buffer of ``ring_size(...)`` bytes: a ``multiprocessing``
+    RawArray shared with the generator, or a bytearray in one process). ``init``: format it (the creator);
+    the other side attaches to the slots it finds there."""
+
+    def __init__(
+        self, buffer: Any, init: bool = False, cycle_slots: int = CYCLE_SLOTS, event_slots: int = EVENT_SLOTS
+    ) -> None:
+        self.buffer = memoryview(buffer).cast("B")
+        if HEADER.size % 8 or len(self.buffer) % 8:
+            raise ValueError("a run record ring is a whole number of doubles")
+        self.doubles = self.buffer.cast("d")
+        if init:
+            HEADER.pack_into(self.buffer, 0, 0, 0, cycle_slots, event_slots, VERSION, 0)
+        _, _, self.cycle_slots, self.event_slots, version, _ = HEADER.unpack_from(self.buffer, 0)
+        if version != VERSION or len(self.buffer) < ring_size(self.cycle_slots, self.event_slots):
+            raise ValueError(f"not a run record ring of version {VERSION} ({len(self.buffer)} bytes)")
+        self._events_at = HEADER.size + self.cycle_slots * SLOT
+        self.written, self.events_written, *_ = HEADER.unpack_from(self.buffer, 0)
+        self.taken = self.written  # the reader's position
+        self.events_taken = self.events_written
+        self.lost = 0
+        """Records the reader found overwritten (it did not read for a whole ring)."""
+
+    # -- the writer (the cycle) -----------------------------------------------------------------------------
+    def put_event(self, cycle: int, payload: bytes) -> None:
+        """Write one event (its JSON) stamped with ``cycle``; one longer than a slot is cut and marked."""
+        room = EVENT_SIZE - _EVENT_HEAD.size
+        if len(payload) > room:
+            payload = payload[: room - len(CUT)] + CUT
+        k = self.events_written
+        at = self._events_at + (k % self.event_slots) * EVENT_SIZE
+        _EVENT_HEAD.pack_into(self.buffer, at, cycle, len(payload))
+        self.buffer[at + _EVENT_HEAD.size : at + _EVENT_HEAD.size + len(payload)] = payload
+        self.events_written = k = k + 1
+        _COUNT.pack_into(self.buffer, 8, k)
+
+    # -- the reader (the daemon) ----------------------------------------------------------------------------
+    def take(self) -> tuple[list[tuple[Any, ...]], list[tuple[int, bytes]]]:
+        """The cycle records and events (cycle, JSON bytes) written since the last ``take``, oldest first;
+        records overwritten before they were read are skipped and counted in ``lost``."""
+        buf = self.buffer
+        cycles = self._take(0, self.cycle_slots, lambda k: self._cycle(buf, k))
+        events = self._take(8, self.event_slots, self._event)
+        return cycles, events
+
+    def _cycle(self, buf: memoryview, k: int) -> tuple[Any, ...]:
+        at = HEADER.size + (k % self.cycle_slots) * SLOT
+        return HEAD.unpack_from(buf, at) + _VECTORS.unpack_from(buf, at + 8 * _HEAD_DOUBLES)
+
+    def _event(self, k: int) -> tuple[int, bytes]:
+        at = self._events_at + (k % self.event_slots) * EVENT_SIZE
+        cycle, n = _EVENT_HEAD.unpack_from(self.buffer, at)
+        start = at + _EVENT_HEAD.size
+        return cycle, bytes(self.buffer[start : start + min(n, EVENT_SIZE - _EVENT_HEAD.size)])
+
+    def _take(self, offset: int, slots: int, read: Callable[[int], Any]) -> list[Any]:
+        attr = "taken" if offset == 0 else "events_taken"
+        start = getattr(self, attr)
+        end = _COUNT.unpack_from(self.buffer, offset)[0]
+        if end < start:  # a ring formatted anew (a new generator): start over
+            start = 0
+        first = max(start, end - slots + 1)
+        out = [read(k) for k in range(first, end)]
+        after = _COUNT.unpack_from(self.buffer, offset)[0]
+        safe = after - slots + 1  # slots from here on may have been rewritten while they were copied
+        if first < safe:
+            out = out[safe - first :]
+            first = safe
+        if offset == 0:
+            self.lost += first - start
+        setattr(self, attr, end)
+        return out
+
+
+class Recording:
+    """The cycle's side of the run record, a part of :class:`dmpd.generator.loop.GeneratorLoop` (its state is
+    the loop's): one fixed-size record per cycle into the ring, and the events (``_record_event``).
+
+    May touch: its own state (the ring, the cached run ids) only; it reads the rest of the loop."""
+
+    def _init_recording(self, ring: CycleRing | None) -> None:
+        self.ring = ring
+        self._rec_plan: Any = None  # the plan (and the last one) whose run id bytes are cached
+        self._rec_run = b""
+        self._rec_last: Any = None
+        self._rec_last_run = b""
+        self._rec_mode: Any = None
+        self._rec_mode_index = 0
+        self._rec_gain = self.config.generator.phase_stop_gain
+
+    def _record_event(self, payload: bytes) -> None:
+        ring = self.ring
+        if ring is not None:
+            ring.put_event(self.cycle_index, payload)
+
+    def _record_cycle(self, woke: int, late: int, compute: int, sent: Any, reply: Any, missed: int) -> None:
+        """This cycle's record (see the module docstring). ``sent``: the command that went out, or None;
+        ``reply``: this cycle's reply, or None."""
+        ring = self.ring
+        assert ring is not None
+        extra = getattr(self.backend, "superseded", None)
+        if extra:
+            for old in extra:
+                self._record_reply(ring, woke, old)
+        plan = self.plan
+        if plan is not self._rec_plan:
+            self._rec_plan = plan
+            self._rec_run = plan.run_id.encode()[:RUN_ID_BYTES] if plan is not None else b""
+        last = self._last_plan
+        if last is not self._rec_last:
+            self._rec_last = last
+            self._rec_last_run = last.run_id.encode()[:RUN_ID_BYTES] if last is not None else b""
+        lim, fb = self.limiter, self.feedback
+        mode = self.mode
+        if mode is not self._rec_mode:  # (an Enum's hash and value are Python code: once per change)
+            self._rec_mode = mode
+            self._rec_mode_index = MODES.index(mode.value)
+        flags = (
+            (FLAG_SENT if sent is not None else 0)
+            | (FLAG_LIMITED if lim.limited else 0)
+            | (FLAG_LANDING if self._landing else 0)
+            | (FLAG_AT_REST if lim.at_rest else 0)
+            | (FLAG_BLIND_STOP if self._blind_stop else 0)
+        )
+        c = sent if sent is not None else _NO_COMMAND
+        k = ring.written
+        at = HEADER.size + (k % ring.cycle_slots) * SLOT
+        vec = (at >> 3) + _HEAD_DOUBLES  # where this slot's vectors start, in doubles
+        doubles = ring.doubles
+        integ = self.integ
+        if integ is not None and (mode is Mode.PLAYING or mode is Mode.SETTLING):
+            coupling = self.coupling
+            flags |= FLAG_DMP
+            if coupling is not None:
+                flags |= FLAG_COUPLING
+                x, xd, r, tau = coupling.x, coupling.v, coupling.time_scale, coupling.tau
+            else:
+                x, xd, r, tau = integ.x, integ.xd, 1.0, integ.tau
+            doubles[vec : vec + 3] = x
+            doubles[vec + 3 : vec + 6] = xd
+            doubles[vec + 6 : vec + 9] = integ.goal
+            doubles[vec + 9 : vec + 12] = integ.goal_target
+            e = self.tracking_error
+            s, progress, factor = integ.s, integ.progress, 1.0 / (1.0 + self._rec_gain * e * e)
+        else:
+            doubles[vec : vec + _N_DMP] = _NAN_DMP
+            s = progress = r = tau = e = factor = NAN
+        vec += _N_DMP
+        if reply is not None:
+            flags |= FLAG_REPLY
+            alarm = reply.alarm
+            tcount, ccount, io_word, arrival = reply.tcount, reply.ccount, reply.io_word, reply.arrival_ns
+            number = 0 if alarm is None else max(1, alarm.number)
+            doubles[vec : vec + 6] = reply.pose
+            doubles[vec + 6 : vec + 12] = reply.filtered_pose
+            doubles[vec + 12 : vec + 18] = reply.feedback_pose
+            doubles[vec + 18 : vec + 24] = reply.joints
+        else:
+            tcount = ccount = io_word = number = arrival = 0
+            doubles[vec : vec + _N_ARM] = _NAN_ARM
+        v, lag = lim.velocity, fb.lag
+        HEAD.pack_into(
+            ring.buffer,
+            at,
+            self.cycle_index,
+            woke,
+            late,
+            compute,
+            self._rec_mode_index,
+            flags,
+            missed,
+            self.obstacles.shape[0],
+            self.arm_io.age,
+            0,
+            self._rec_run,
+            self._rec_last_run,
+            tcount,
+            ccount,
+            io_word,
+            number,
+            arrival,
+            c[0],
+            c[1],
+            c[2],
+            s,
+            progress,
+            r,
+            tau,
+            e,
+            factor,
+            v[0],
+            v[1],
+            v[2],
+            fb.divergence,
+            lag[0],
+            lag[1],
+            lag[2],
+        )
+        ring.written = k = k + 1  # the record is published once whole (see CycleRing)
+        _COUNT.pack_into(ring.buffer, 0, k)
+
+    def _record_reply(self, ring: CycleRing, woke: int, reply: Any) -> None:
+        """A record of a reply the loop read but did not use (``FLAG_EXTRA``)."""
+        k = ring.written
+        at = HEADER.size + (k % ring.cycle_slots) * SLOT
+        vec = (at >> 3) + _HEAD_DOUBLES
+        doubles = ring.doubles
+        doubles[vec : vec + _N_DMP] = _NAN_DMP
+        vec += _N_DMP
+        doubles[vec : vec + 6] = reply.pose
+        doubles[vec + 6 : vec + 12] = reply.filtered_pose
+        doubles[vec + 12 : vec + 18] = reply.feedback_pose
+        doubles[vec + 18 : vec + 24] = reply.joints
+        alarm = reply.alarm
+        HEAD.pack_into(
+            ring.buffer,
+            at,
+            self.cycle_index,
+            woke,
+            0,
+            0,
+            self._rec_mode_index,
+            FLAG_EXTRA | FLAG_REPLY,
+            0,
+            0,
+            -1,
+            0,
+            self._rec_run,
+            self._rec_last_run,
+            reply.tcount,
+            reply.ccount,
+            reply.io_word,
+            0 if alarm is None else max(1, alarm.number),
+            reply.arrival_ns,
+            *_NO_SCALARS,
+        )
+        ring.written = k = k + 1
+        _COUNT.pack_into(ring.buffer, 0, k)
+
+
+_NO_COMMAND = (NAN, NAN, NAN)
+_NO_SCALARS = (NAN,) * len(_SCALARS)
+
+
+def decode_cycle(values: tuple[Any, ...]) -> dict[str, Any]:
+    """A cycle record as a dict by ``FIELDS`` (run ids as text, the mode by name)."""
+    out = dict(zip(FIELDS, values, strict=True))
+    out["run"] = out["run"].rstrip(b"\0").decode(errors="replace")
+    out["last_run"] = out["last_run"].rstrip(b"\0").decode(errors="replace")
+    out["mode"] = MODES[out["mode"]] if out["mode"] < len(MODES) else "?"
+    return out
