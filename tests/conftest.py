@@ -55,6 +55,7 @@ SLOW = {
     "test_arm_model_in_use.py",  # whole plays against simulated arms, each identified
     "test_vision_calibration.py",
     "test_vision_pipeline.py",
+    "test_run_records.py",  # a play through a daemon against the simulator as a separate process
 }
 """Test files marked ``slow`` (``make test-fast`` leaves them out: ``pytest -m "not slow"``)."""
 

@@ -53,6 +53,12 @@ examples:
   dmpctl plot wave --goal 0.4 0.1 0.3 --tau 4 -o preview.png
                                               preview a play: from where the arm is, in the box
   dmpctl plot wave -o wave.png                demonstration vs reproduction, 3-D and per axis
+  dmpctl runs                                 the plays recorded (run id, motion, start, outcome, file)
+  dmpctl runs show 3f2a                       one run record: its outcome, counts, whether it is whole
+  dmpctl runs get 3f2a -o run.mcap            copy a run record here (opens in Foxglove)
+  dmpctl runs rm 3f2a                         remove a run record
+  dmpctl plot --run 3f2a -o run.png           what the arm did: executed vs planned vs taught, per axis
+                                              and 3-D, slowed, limited and faulted stretches marked
   dmpctl export wave -o wave.json             the motion and its demonstrations as JSON
   dmpctl import wave.json --name wave2        ... and back, under another name
   dmpctl recognize --source ~/rec/unknown     which stored motion is this?
@@ -312,8 +318,14 @@ def build_parser() -> argparse.ArgumentParser:
         "PNG of demonstration and reproduction, 3-D and per axis. With --goal or --tau, also a preview of "
         "that play: from where the arm is now, in the workspace box; a goal a play would refuse is refused.",
     )
-    c.add_argument("name")
-    c.add_argument("-o", "--output", help="PNG file (default NAME.png)")
+    c.add_argument("name", nargs="?", help="the motion (or --run)")
+    c.add_argument("-o", "--output", help="PNG file (default NAME.png, or run-ID.png)")
+    c.add_argument(
+        "--run",
+        metavar="ID",
+        help="a recorded play instead: executed (encoders) vs commanded vs planned vs taught, per axis and "
+        "3-D, with the slowed, limited and faulted stretches marked",
+    )
     c.add_argument("--goal", nargs=3, type=float, metavar=("X", "Y", "Z"), help="preview a play to this goal")
     c.add_argument("--tau", type=_positive, help="preview a play with this duration")
     c.add_argument(
@@ -324,6 +336,17 @@ def build_parser() -> argparse.ArgumentParser:
         metavar=("X", "Y", "Z"),
         help="preview from this point (default: where the arm is; the motion's start without a daemon arm)",
     )
+    c = cmd(
+        "runs",
+        "the run records: every play as an MCAP file (list, show, get, rm)",
+        "The run records the daemon keeps: one MCAP file per play (every command sent, every reply of the "
+        "controller, the DMP's state, the limiter, phase stopping, the events), under runs.path, the newest "
+        "runs.keep. Foxglove and the mcap CLI open them; `dmpctl plot --run ID` draws one. ID may be the "
+        "start of a run id when that names one run.",
+    )
+    c.add_argument("action", nargs="?", default="list", choices=("list", "show", "get", "rm"))
+    c.add_argument("run_id", nargs="?", metavar="ID", help="a run id (show, get, rm)")
+    c.add_argument("-o", "--output", help="get: the file to write (default: the record's own name)")
     c = cmd("rm", "remove a motion from the library")
     c.add_argument("name")
     c = cmd("export", "write a motion (with its demonstrations) as JSON")
@@ -735,7 +758,9 @@ def _run_one(c: Client, args: argparse.Namespace, doc: Any) -> int:
     elif cmd == "events":
         return _events(c, args)
     elif cmd == "plot":
-        return _plot(c, args)
+        return _plot_run(c, args) if args.run is not None else _plot(c, args)
+    elif cmd == "runs":
+        return _runs(c, args)
     elif cmd == "calibrate":
         return _calibrate(c, args)
     elif cmd == "rm":
@@ -931,8 +956,10 @@ def _watch(c: Client, args: argparse.Namespace) -> int:
 
 def _event_text(e: dict[str, Any]) -> str:
     """One event as a line: time, level, source, message, then the extras that say more."""
-    stamp = time.strftime("%H:%M:%S")  # events carry no time: when it arrived here
-    skip = {"level", "source", "message", "version", "context"}  # context: already in the message
+    said = e.get("time")  # when the sender said it (an older daemon's events carry none: when it arrived)
+    when = float(said) if isinstance(said, int | float) and not isinstance(said, bool) else time.time()
+    stamp = time.strftime("%H:%M:%S", time.localtime(when)) + f".{int(when * 1000) % 1000:03d}"
+    skip = {"level", "source", "message", "version", "context", "time"}  # context: already in the message
     extra = "  ".join(f"{k}={v}" for k, v in e.items() if k not in skip and v is not None)
     head = f"{stamp} {e.get('level', '?')!s:<7} {e.get('source', '?')!s:<9} {e.get('message', '')}"
     return head + (f"  [{extra}]" if extra else "")
@@ -943,7 +970,100 @@ def _events(c: Client, args: argparse.Namespace) -> int:
     return 0
 
 
+def _runs_text(listing: dict[str, Any]) -> str:
+    runs = listing.get("runs") or []
+    if not runs:
+        return f"no run records in {listing.get('path')}" + (
+            "" if listing.get("recording") else " (runs.record: off)"
+        )
+    lines = [f"{'run':14} {'motion':16} {'start':19} {'s':>7} {'outcome':11} file"]
+    for r in runs:
+        start = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(r.get("start") or 0))
+        outcome = str(r.get("outcome"))
+        if r.get("run_id") == listing.get("writing"):
+            outcome = "recording"
+        lines.append(
+            f"{_safe(r.get('run_id')):14} {_safe(r.get('motion')):16} {start:19} "
+            f"{r.get('duration') or 0:7.2f} {outcome:11} {_safe(r.get('file'))}"
+        )
+    lines.append(f"({len(runs)} kept in {listing.get('path')}, the newest {listing.get('keep')})")
+    return "\n".join(lines)
+
+
+def _run_text(r: dict[str, Any]) -> str:
+    lines = [f"run {_safe(r.get('run_id'))}: {_safe(r.get('motion'))}, {r.get('outcome')}"]
+    start = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(r.get("start") or 0))
+    lines.append(f"  started {start}, {r.get('duration') or 0:.2f} s")
+    if r.get("final_error") is not None:
+        lines.append(f"  final error {1000 * r['final_error']:.3f} mm")
+    for k in ("fault", "why"):
+        if r.get(k):
+            lines.append(f"  {k}: {_safe(r[k])}")
+    whole = "whole" if r.get("complete") else f"cut short ({_safe(r.get('read_error'))})"
+    lines.append(f"  file {_safe(r.get('path'))} ({(r.get('bytes') or 0) / 1024:.0f} KiB, {whole})")
+    counts = r.get("messages") or {}
+    if counts:
+        lines.append("  " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    return "\n".join(lines)
+
+
+def _runs(c: Client, args: argparse.Namespace) -> int:
+    if args.action != "list" and not args.run_id:
+        raise UsageError(f"runs {args.action}: name the run (dmpctl runs lists them)")
+    if args.action == "list":
+        listing = c.runs()
+        _print(args, listing, _runs_text(listing))
+    elif args.action == "show":
+        r = c.run(args.run_id)
+        _print(args, r, _run_text(r))
+    elif args.action == "get":
+        r = c.run(args.run_id)
+        out = Path(args.output or r["file"])
+        out.write_bytes(c.run_file(r["run_id"]))
+        _print(args, {"run_id": r["run_id"], "file": str(out)}, f"wrote {out}")
+    else:
+        r = c.remove_run(args.run_id)
+        _print(args, {"removed": r.get("run_id", args.run_id), "event": r}, f"removed run {args.run_id}")
+    return 0
+
+
+def _plot_run(c: Client, args: argparse.Namespace) -> int:
+    import io
+
+    from dmpctl.plot import plot_run
+    from dmpd.learn import Demonstration
+    from dmpd.motion import Motion
+    from dmpd.runs import read_run
+
+    if args.name is not None or args.goal is not None or args.tau is not None or args.start is not None:
+        raise UsageError(
+            "plot --run ID draws a recorded play: no motion name, --goal, --tau or --from with it"
+        )
+    summary = c.run(args.run)
+    run = read_run(io.BytesIO(c.run_file(summary["run_id"])))
+    motion = demos = None
+    if "motion.json" in run.attachments:
+        try:
+            motion = Motion.from_dict(json.loads(run.attachments["motion.json"]))
+        except (ValueError, TypeError, KeyError):
+            motion = None
+    if motion is not None:  # the demonstrations, if the library still has that motion
+        with contextlib.suppress(DmpdError):
+            doc = c.export(motion.name)
+            demos = [Demonstration(d["t"], d["x"]) for d in doc.get("demonstrations", [])]
+    out = plot_run(run, args.output or f"run-{summary['run_id']}.png", motion=motion, demonstrations=demos)
+    marks = out[1]
+    _print(
+        args,
+        {"plot": str(out[0]), "run_id": summary["run_id"], "complete": run.complete, **marks},
+        f"wrote {out[0]}" + ("" if run.complete else " (the record is cut short: drawn up to its end)"),
+    )
+    return 0
+
+
 def _plot(c: Client, args: argparse.Namespace) -> int:
+    if args.name is None:
+        raise UsageError("plot: name a motion, or --run ID for a recorded play")
     from dmpctl.plot import plot_motion
     from dmpd.learn import Demonstration
     from dmpd.motion import Motion, check_playable

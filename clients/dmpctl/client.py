@@ -42,6 +42,7 @@ import contextlib
 import json
 import math
 import queue
+import re
 import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
@@ -334,6 +335,30 @@ class Client:
         self.export(name)  # an unknown name fails here with the daemon's message
         return self.put_checked(self.keys.motion(name), None, delete=True, confirm=True) or {}
 
+    # -- run records ----------------------------------------------------------------------------------------
+    def runs(self) -> dict[str, Any]:
+        """The run records the daemon keeps, oldest first: ``{"runs": [{run_id, motion, start, duration,
+        outcome, file, path, bytes, ...}], "path", "keep", "recording", "writing"}``."""
+        return self.get(self.keys.runs)
+
+    def run(self, run_id: str) -> dict[str, Any]:
+        """One run record's summary (its id or a prefix of it that names one): the listing's fields, and
+        ``complete`` (readable to its summary) and ``messages`` (counts per topic)."""
+        return self.get(self.keys.run(_run_id(run_id)))
+
+    def run_file(self, run_id: str) -> bytes:
+        """One run record's MCAP file (read it with :func:`dmpd.runs.read_run` or the ``mcap`` package)."""
+        key = self.keys.run_file(_run_id(run_id))
+        r = self._replies(key, None, max(self.timeout, 30.0))[0]
+        if r.ok is None:
+            raise DmpdError(_error_text(r.err.payload.to_bytes()), key)
+        return r.ok.payload.to_bytes()
+
+    def remove_run(self, run_id: str) -> dict[str, Any]:
+        """Remove one run record; the daemon's confirmation event (an error event raises DmpdError)."""
+        found = self.run(run_id)  # an unknown id fails here with the daemon's message
+        return self.put_checked(self.keys.run(found["run_id"]), None, delete=True, confirm=True) or {}
+
     def play(
         self,
         motion: str,
@@ -588,6 +613,13 @@ def _ends_run(e: dict[str, Any], run_id: str) -> bool:
     if e.get("level") == "error":
         return "fault" in e or "died" in str(e.get("message")) or e.get("run_id") == run_id
     return e.get("run_id") == run_id and bool(e.get("finished") or e.get("mode") in END_MODES)
+
+
+def _run_id(run_id: str) -> str:
+    """A run id as a key chunk (letters, digits, ``_.-``), else DmpdError naming it."""
+    if not isinstance(run_id, str) or not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}", run_id):
+        raise DmpdError(f"run id {run_id!r}: letters, digits, '_', '.', '-' (see `dmpctl runs`)", "run")
+    return run_id
 
 
 def _name(name: str) -> str:

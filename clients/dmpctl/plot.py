@@ -129,3 +129,156 @@ def _draw_box(ax3d: Any, axes: Sequence[Any], lo: np.ndarray, hi: np.ndarray) ->
     for i, ax in enumerate(axes):
         for v in (lo[i], hi[i]):
             ax.axhline(v, color="tab:red", lw=0.6, ls=":", alpha=0.7)
+
+
+def _spans(t: np.ndarray, on: np.ndarray) -> list[tuple[float, float]]:
+    """The stretches of ``t`` where ``on`` holds, as (start, end) times."""
+    out: list[tuple[float, float]] = []
+    start = None
+    for ti, flag in zip(t, on, strict=True):
+        if flag and start is None:
+            start = ti
+        elif not flag and start is not None:
+            out.append((start, ti))
+            start = None
+    if start is not None and len(t):
+        out.append((start, t[-1]))
+    return out
+
+
+def _positions(messages: list[dict[str, Any]], field: str) -> np.ndarray:
+    return np.array([[m[field][a] if m[field][a] is not None else np.nan for a in AXES] for m in messages])
+
+
+MARKS = (("limited", "tab:red", 0.15), ("slowed", "tab:orange", 0.15), ("faulted", "k", 0.25))
+"""The stretches ``plot_run`` shades: the limiter changed the DMP's state, the DMP's time ran slow (temporal
+coupling or phase stopping), the run was in FAULT."""
+
+
+def plot_run(
+    run: Any,
+    path: str | Path,
+    *,
+    motion: Motion | None = None,
+    demonstrations: Sequence[Demonstration] | None = None,
+) -> tuple[Path, dict[str, Any]]:
+    """A recorded play (a :class:`dmpd.runs.Run`) to ``path`` (PNG): executed (the encoders) against the
+    commands sent, the DMP as played, the plan (the motion reproduced towards the play's goal with its tau,
+    no limits) and the taught demonstrations, per axis against time and in 3-D; the limited, slowed and
+    faulted stretches shaded. Returns the path and the seconds of each mark."""
+    msgs, times = run.messages, run.log_time
+    t0 = min((v[0] for v in times.values() if v), default=0)
+
+    def tt(topic: str) -> np.ndarray:
+        return (np.asarray(times[topic], dtype=float) - t0) / 1e9
+
+    fig = plt.figure(figsize=(13, 8), constrained_layout=True)
+    grid = fig.add_gridspec(4, 2, width_ratios=(1.2, 1))
+    ax3d = fig.add_subplot(grid[:, 0], projection="3d")
+    axes = [fig.add_subplot(grid[i, 1]) for i in range(3)]
+    ax_r = fig.add_subplot(grid[3, 1], sharex=axes[0])
+    curves: list[tuple[str, np.ndarray, np.ndarray, dict[str, Any]]] = []
+    dmp = msgs["/dmp"]
+    if motion is not None and dmp:
+        first = dmp[0]
+        x0 = [first["position"][a] for a in AXES]
+        goal = [first["goal_target"][a] for a in AXES]
+        plan = reproduce(motion, x0=x0, goal=goal, tau=first["tau"])
+        curves.append(
+            (
+                "planned (reproduction to the goal)",
+                plan.t + tt("/dmp")[0],
+                plan.x,
+                {"lw": 1.5, "ls": "--", "color": "tab:blue"},
+            )
+        )
+        for label, t, x, colour in demonstration_curves(motion, demonstrations or []):
+            scale = first["tau"] / motion.tau
+            curves.append(
+                (
+                    f"taught: {label}",
+                    t * scale + tt("/dmp")[0],
+                    x,
+                    {"ls": "none", "marker": ".", "ms": 2, "color": colour},
+                )
+            )
+    if dmp:
+        curves.append(
+            ("DMP as played", tt("/dmp"), _positions(dmp, "position"), {"lw": 1, "color": "tab:purple"})
+        )
+    if msgs["/command"]:
+        curves.append(
+            (
+                "commanded",
+                tt("/command"),
+                _positions(msgs["/command"], "position"),
+                {"lw": 1, "color": "tab:orange"},
+            )
+        )
+    if msgs["/reply"]:
+        curves.append(
+            (
+                "executed (encoders)",
+                tt("/reply"),
+                _positions(msgs["/reply"], "encoders"),
+                {"lw": 1.5, "color": "tab:green"},
+            )
+        )
+    for label, t, x, style in curves:
+        ax3d.plot(x[:, 0], x[:, 1], x[:, 2], label=label, **style)
+        for i, ax in enumerate(axes):
+            ax.plot(t, x[:, i], label=label, **style)
+    marks: dict[str, list[tuple[float, float]]] = {"limited": [], "slowed": [], "faulted": []}
+    if msgs["/limiter"]:
+        marks["limited"] = _spans(tt("/limiter"), np.array([m["limited"] for m in msgs["/limiter"]]))
+    if dmp:
+        ps = msgs["/phase_stopping"]
+        slow = np.array([(m["time_scale"] or 1.0) < 0.999 for m in dmp])
+        if len(ps) == len(dmp):
+            slow |= np.array([(m["factor"] if m["factor"] is not None else 1.0) < 0.999 for m in ps])
+        marks["slowed"] = _spans(tt("/dmp"), slow)
+        ax_r.plot(tt("/dmp"), [m["time_scale"] for m in dmp], color="tab:orange", label="time scale r")
+    if len(msgs["/phase_stopping"]):
+        ax_r.plot(
+            tt("/phase_stopping"),
+            [m["factor"] for m in msgs["/phase_stopping"]],
+            color="tab:brown",
+            lw=0.8,
+            label="phase stopping factor",
+        )
+    if msgs["/cycle"]:
+        marks["faulted"] = _spans(tt("/cycle"), np.array([m["mode"] == "FAULT" for m in msgs["/cycle"]]))
+    for name, colour, alpha in MARKS:
+        for k, (a, b) in enumerate(marks[name]):
+            for ax in (*axes, ax_r):
+                ax.axvspan(
+                    a, b, color=colour, alpha=alpha, lw=0, label=name if k == 0 and ax is axes[0] else None
+                )
+    for e, te in zip(msgs["/events"], tt("/events"), strict=True):
+        if str(e.get("message", "")).startswith("mode "):
+            for ax in axes:
+                ax.axvline(te, color="0.6", lw=0.6, ls=":")
+    ax3d.set_xlabel("x [m]")
+    ax3d.set_ylabel("y [m]")
+    ax3d.set_zlabel("z [m]")
+    ax3d.legend(loc="upper left", fontsize=7)
+    for i, ax in enumerate(axes):
+        ax.set_ylabel(f"{AXES[i]} [m]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best", fontsize=6)
+    ax_r.set_ylabel("rate")
+    ax_r.set_ylim(-0.05, 1.1)
+    ax_r.grid(alpha=0.3)
+    ax_r.legend(loc="lower left", fontsize=6)
+    ax_r.set_xlabel("t [s] from the record's start")
+    meta = run.metadata
+    whole = "" if run.complete else " (record cut short)"
+    fig.suptitle(
+        f"run {meta.get('run_id', '?')}: {meta.get('motion') or '?'}, {meta.get('outcome', '?')}{whole}"
+    )
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    seconds = {f"{k}_s": round(sum(b - a for a, b in v), 3) for k, v in marks.items()}
+    return out, seconds

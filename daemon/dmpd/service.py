@@ -45,7 +45,7 @@ from typing import Any
 import zenoh
 
 import dmpd
-from dmpd import library, lifecycle, logs, queries
+from dmpd import library, lifecycle, logs, queries, runs
 from dmpd.bus import Keys, PayloadError
 from dmpd.bus.payloads import event
 from dmpd.bus.session import daemon_config, preflight
@@ -182,11 +182,15 @@ class Daemon:
     def _declare(self, s: zenoh.Session) -> list[Any]:
         k = self.keys
         motions_any = f"{k.prefix}/motions/**"  # deeper keys too, so that path tricks get an answer
+        runs_one = f"{k.prefix}/runs/*"  # (not runs/**: that matches runs itself too)
         out: list[Any] = [s.declare_publisher(k.events)]
         reads: dict[str, Callable[[zenoh.Query], Awaitable[Any]]] = {
             k.status: self._on_status,
             k.cameras: self._on_cameras,
             motions_any: self._on_motions_get,
+            k.runs: self._on_runs_list,
+            runs_one: self._on_runs_get,
+            f"{runs_one}/file": self._on_runs_get,
         }
         actions: dict[str, Callable[[zenoh.Query], Awaitable[Any]]] = {
             k.play: self._on_play,
@@ -201,7 +205,8 @@ class Daemon:
         for key, handler in actions.items():
             out.append(s.declare_queryable(key, self._query_callback(self._by_name_only(key, handler), key)))
         out.append(s.declare_subscriber(motions_any, self._threadsafe(self._on_motions_sample)))
-        get_only = [k.play, k.teach, k.status, k.ack, k.recognize, k.cameras, k.arm_identify]
+        out.append(s.declare_subscriber(runs_one, self._threadsafe(self._on_runs_sample)))
+        get_only = [k.play, k.teach, k.status, k.ack, k.recognize, k.cameras, k.arm_identify, k.runs]
         for key in get_only:
             out.append(s.declare_subscriber(key, self._threadsafe(self._on_put_to_get_key)))
         for key in (k.goal, k.tau, k.stop, k.obstacles):
@@ -374,6 +379,59 @@ class Daemon:
 
     async def _on_motions_get(self, query: zenoh.Query) -> None:
         await library.answer_get(self.store, self.keys, query)  # replies itself
+
+    async def _on_runs_list(self, query: zenoh.Query) -> dict[str, Any]:
+        root = self.config.runs_path()
+        listed = await in_thread(lambda: runs.list_runs(root))
+        return {
+            "runs": listed,
+            "path": str(root),
+            "keep": self.config.runs.keep,
+            "recording": self.config.runs.record,
+            "writing": self.generator.runs.writing,
+        }
+
+    async def _on_runs_get(self, query: zenoh.Query) -> dict[str, Any] | None:
+        key = str(query.key_expr)
+        root = self.config.runs_path()
+        run_id, want_file = runs.parse_run_key(self.keys, key)
+        try:
+            run = await in_thread(lambda: runs.find_run(root, run_id))
+            if not want_file:
+                return await in_thread(lambda: runs.summary(run))
+            data = await in_thread(lambda: runs.file_bytes(run))
+        except runs.RunNotFound as e:
+            raise RequestError(f"{key}: {e}") from None
+        with contextlib.suppress(zenoh.ZError):
+            query.reply(key, data, encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM)
+        return None
+
+    def _on_runs_sample(self, sample: zenoh.Sample) -> None:
+        """A delete of ``runs/<id>`` removes that record (confirmed by an info event naming the key)."""
+        key = str(sample.key_expr)
+        if sample.kind != zenoh.SampleKind.DELETE:
+            self._event(
+                "error", "runs", f"{key}: run records are written by dmpd; delete removes one", key=key
+            )
+            return
+        self._spawn(self._remove_run(key))
+
+    async def _remove_run(self, key: str) -> None:
+        root = self.config.runs_path()
+        try:
+            run_id, _ = runs.parse_run_key(self.keys, key)
+            writing = self.generator.runs.writing
+            run = await in_thread(lambda: runs.remove_run(root, run_id, writing))
+        except (runs.RunNotFound, RequestError, OSError) as e:
+            self._event("error", "runs", f"{key}: not removed: {e}", key=key)
+            return
+        self._event(
+            "info",
+            "runs",
+            f"{key}: removed run {run['run_id']} ({run['file']})",
+            key=key,
+            run_id=run["run_id"],
+        )
 
     async def _on_teach(self, query: zenoh.Query) -> dict[str, Any]:
         return await self.jobs.teach(self.keys.teach, _payload(query), self.config)

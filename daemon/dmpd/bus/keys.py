@@ -21,6 +21,8 @@ class Keys:
     play       get            approach (if a start is given) and play a stored motion
     teach      get            record, track, reconstruct, learn and store a motion
     motions/*  get/put/delete read, import, remove stored motions; ``motions/*`` lists
+    runs       get            the run records kept (one MCAP file per play)
+    runs/ID    get/delete     one run record's summary (``runs/ID/file``: the file itself); delete removes
     status     get            mode, motion, phase, robot link, limits, version
     state      pub            telemetry at about 50 Hz
     events     pub            state changes, rejected inputs, faults
@@ -92,6 +94,19 @@ class Keys:
         if not key.startswith(head):
             raise ValueError(f"{key}: not a motion key")
         return key[len(head) :]
+
+    @property
+    def runs(self) -> str:
+        """get: the run records kept, oldest first (an addition, like ``ack``)."""
+        return self._k("runs")
+
+    def run(self, run_id: str) -> str:
+        """get: one run record's summary; delete: remove it."""
+        return self._k(f"runs/{run_id}")
+
+    def run_file(self, run_id: str) -> str:
+        """get: one run record's MCAP file (bytes)."""
+        return self._k(f"runs/{run_id}/file")
 
     @property
     def status(self) -> str:

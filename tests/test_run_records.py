@@ -1,0 +1,250 @@
+"""Run records: every play as one MCAP file, read back with the mcap reader.
+
+The end-to-end test plays on ``dmpd-melfa-sim`` as a separate process (it writes every MOVE that arrived)
+through a daemon, retargets the play while it moves, and reads the run's file back: the commands are what
+the simulator received (count and positions, to the wire's 0.001 mm), every reply is there (CCount goes up
+by one from reply to reply), the events are in order and the mode changes after the retarget name the new
+goal; ``dmpctl runs --json`` lists it with its file, ``dmpctl plot --run`` draws it. The ring and the writer
+are also tested in-process: a reader that falls a whole ring behind loses the oldest records and says how
+many, never returns a torn one; a file whose writer was killed mid-run reads up to its last chunk and says so.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import free_port
+from daemon_helpers import ctl, motion, running_daemon
+from mcap.reader import make_reader
+
+from dmpd.generator import record
+from dmpd.generator.record import CycleRing, ring_size
+from dmpd.runs import TOPICS, RunWriter, find_run, list_runs, prune, read_run, recover
+from dmpd.store import MotionStore
+from dmpd.testing.simulator import start_simulator, stop_simulator
+
+WIRE = 0.6e-6
+"""m: a position to the MXT wire's 0.001 mm rounding (half a step, and a hair)."""
+NEW_GOAL = [0.44, 0.12, 0.36]
+
+
+def _wait_event(q: queue.Queue[dict[str, Any]], match: Any, timeout: float = 60.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        e = q.get(timeout=left)
+        if match(e):
+            return e
+    raise AssertionError("no such event")
+
+
+def test_a_play_on_the_simulator_is_recorded_as_what_the_controller_received(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    arrived_csv = tmp_path / "arrived.csv"
+    sim, port = start_simulator("--loop", "--log-level", "WARNING", "--record-arrived", str(arrived_csv))
+    try:
+        m, demo = motion("wave", duration=2.0)
+        MotionStore(tmp_path / "motions").save(m, [demo])
+        runs_dir = tmp_path / "runs"
+        with running_daemon(
+            tmp_path,
+            free_port(),
+            robot={"backend": "melfa", "port": port, "lost_after": 0.3},
+            runs={"path": str(runs_dir)},
+        ) as d:
+            d.wait_generator()
+            events: queue.Queue[dict[str, Any]] = queue.Queue()
+            assert d.session is not None
+            sub = d.session.declare_subscriber(
+                "dmp/events", lambda s: events.put(json.loads(s.payload.to_bytes()))
+            )
+            try:
+                ok, played = d.get("dmp/play", {"motion": "wave", "goal": [0.42, 0.05, 0.35], "tau": 2.0})
+                assert ok, played
+                run_id = played["run_id"]
+                _wait_event(events, lambda e: "-> PLAYING" in str(e.get("message")))
+                d.session.put("dmp/goal", json.dumps(NEW_GOAL))
+                recorded = _wait_event(events, lambda e: e.get("recorded") and e.get("run_id") == run_id)
+            finally:
+                sub.undeclare()
+            assert recorded["outcome"] == "finished"
+            code, out, _ = ctl(d, capsys, "--json", "runs")
+            assert code == 0, out
+            listing = json.loads(out)
+            [listed] = [r for r in listing["runs"] if r["run_id"] == run_id]
+            assert listed["motion"] == "wave" and listed["outcome"] == "finished"
+            assert Path(listed["path"]).is_file() and listed["file"] == Path(listed["path"]).name
+            code, out, _ = ctl(
+                d, capsys, "--json", "plot", "--run", run_id[:6], "-o", str(tmp_path / "r.png")
+            )
+            assert code == 0, out
+            assert (tmp_path / "r.png").stat().st_size > 10_000
+            shutil.copy(listed["path"], tmp_path / "kept.mcap")
+    finally:
+        stream = stop_simulator(sim)["stream"]
+    arrived = np.loadtxt(arrived_csv, delimiter=",", skiprows=1, ndmin=2)
+
+    # the mcap reader of the format's authors reads it, summary and all, every channel with a JSON schema
+    with open(tmp_path / "kept.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        topics = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+        assert set(topics) == set(TOPICS)
+        assert all(s.encoding == "jsonschema" for s in topics.values())
+        commands = [json.loads(msg.data) for _, _, msg in reader.iter_messages(topics=["/command"])]
+    run = read_run(tmp_path / "kept.mcap")
+    assert run.complete and run.metadata["outcome"] == "finished"
+
+    # the commands: one per cycle of the run, each what the controller received from that cycle's packet
+    # (the generator's k-th cycle sends its k-th MOVE: it sends one every cycle outside FAULT)
+    cycles = [c["cycle"] for c in commands]
+    assert cycles == list(range(cycles[0], cycles[0] + len(cycles)))
+    assert len(arrived) >= cycles[-1]
+    sent = np.array([[c["position"][a] for a in "xyz"] for c in commands])
+    received = arrived[np.array(cycles) - 1]
+    assert np.abs(sent - received).max() <= WIRE
+    # ... and the run is the moving part: the controller held still before (if the play was not the
+    # generator's first cycle) and after it
+    assert np.all(np.abs(arrived[: cycles[0]] - arrived[0]) <= WIRE)
+    assert np.all(np.abs(arrived[cycles[-1] :] - arrived[-1]) <= WIRE)
+    assert np.ptp(sent, axis=0).max() > 0.05
+
+    # every reply: the controller counts its replies (CCount); none is missing from the first to the last,
+    # also those that came with a newer one in the same cycle (not used by the loop, kept in the record);
+    # a packet a later one of the same controller cycle overwrote got none (the controller's "doubles")
+    replies = run.messages["/reply"]
+    ccount = np.sort([r["ccount"] for r in replies])
+    assert len(commands) - stream["doubles"] - 2 <= len(replies) <= len(commands) + 2
+    assert np.all(np.diff(ccount) == 1)
+    assert all(r["encoders"]["x"] is not None and len(r["joints"]) == 6 for r in replies)
+
+    # the events in order, each stamped, the run and the goal in force named
+    evs = run.messages["/events"]
+    modes = [e["message"].split(":")[0].split(" (")[0] for e in evs if e["message"].startswith("mode ")]
+    assert modes == [  # the simulated arm starts above the box: the play approaches it first
+        "mode IDLE -> APPROACH",
+        "mode APPROACH -> PLAYING",
+        "mode PLAYING -> SETTLING",
+        "mode SETTLING -> IDLE",
+    ]
+    assert all(isinstance(e["time"], float) and e["run_id"] == run.metadata["run_id"] for e in evs)
+    assert [e["cycle"] for e in evs] == sorted(e["cycle"] for e in evs)
+    put = next(e for e in evs if e["level"] == "debug" and "goal put accepted" in e["message"])
+    settling = next(e for e in evs if "-> SETTLING" in e["message"])
+    assert put["cycle"] < settling["cycle"]
+    assert settling["context"]["goal"] == pytest.approx(NEW_GOAL, abs=1e-4)
+    assert next(e for e in evs if e.get("message_op") == "finished")["stopped"] is False
+    # the DMP's state follows the retarget, and the record has the limiter's and phase stopping's words
+    dmp = run.messages["/dmp"]
+    assert dmp[0]["goal_target"]["x"] == pytest.approx(0.42) and dmp[-1]["goal_target"]["x"] == pytest.approx(
+        0.44
+    )
+    assert len(run.messages["/phase_stopping"]) == len(dmp)
+    assert len(run.messages["/limiter"]) == len(run.messages["/cycle"]) >= len(commands)
+
+
+def _loop(ring: CycleRing) -> Any:
+    import dataclasses
+
+    from dmpd.config import Config
+    from dmpd.generator import GeneratorLoop, VirtualClock, make_backend_for
+
+    cfg = dataclasses.replace(Config())
+    loop = GeneratorLoop(cfg, make_backend_for(cfg), None, VirtualClock(), None, ring=ring)
+    loop.open()
+    return loop
+
+
+def test_a_reader_a_whole_ring_behind_loses_the_oldest_records_and_counts_them() -> None:
+    ring = CycleRing(bytearray(ring_size(16, 4)), init=True, cycle_slots=16, event_slots=4)
+    loop = _loop(ring)
+    for _ in range(40):
+        loop.cycle()
+    for i in range(6):
+        loop.publish_event("info", f"e{i}")
+    cycles, events = ring.take()
+    assert [record.decode_cycle(c)["cycle"] for c in cycles] == list(range(26, 41))  # 15 of the 16 slots
+    assert ring.lost == 25
+    assert [json.loads(e)["message"] for _, e in events] == ["e3", "e4", "e5"]
+    for _ in range(3):
+        loop.cycle()
+    cycles, _ = ring.take()
+    assert [record.decode_cycle(c)["cycle"] for c in cycles] == [41, 42, 43]
+    assert ring.lost == 25
+
+
+def test_an_event_longer_than_its_slot_is_cut_and_marked(tmp_path: Path) -> None:
+    ring = CycleRing(bytearray(ring_size(16, 4)), init=True, cycle_slots=16, event_slots=4)
+    ring.put_event(3, json.dumps({"message": "x" * 5000}).encode())
+    [(cycle, payload)] = ring.take()[1]
+    assert cycle == 3 and payload.endswith(record.CUT) and len(payload) < record.EVENT_SIZE
+
+
+def _play_recorded(root: Path, run_id: str, kill_after: int | None = None) -> RunWriter:
+    ring = CycleRing(bytearray(ring_size()), init=True)
+    writer = RunWriter(root, keep=3)
+    writer.attach(ring)
+    loop = _loop(ring)
+    m, _ = motion("wave")
+    plan = {"run_id": run_id, "motion": m.to_dict(), "tau": 2.0}
+    writer.expect(plan)
+    loop.play(plan)
+    n = 0
+    while loop.mode.value != "IDLE" or n < 3:
+        loop.cycle()
+        n += 1
+        if n % 30 == 0:
+            writer.drain()
+        if kill_after is not None and n == kill_after:
+            return writer  # the daemon dies here: nothing more is drained, nothing finished
+        assert n < 5000
+    for _ in range(5):
+        loop.cycle()
+    writer.drain()
+    return writer
+
+
+def test_a_record_whose_writer_was_killed_reads_to_its_last_chunk_and_is_marked(tmp_path: Path) -> None:
+    writer = _play_recorded(tmp_path, "killed", kill_after=200)
+    assert writer.writing == "killed"
+    [meta] = list_runs(tmp_path)
+    assert meta["outcome"] == "recording"
+    run = read_run(meta["path"])  # the file as the kill left it (no summary, no footer)
+    assert not run.complete and run.error
+    n = len(run.messages["/command"])
+    assert 150 <= n < 200  # every drained cycle is there, at most one drain lost
+    assert [c["cycle"] for c in run.messages["/command"]] == list(range(1, n + 1))
+    assert recover(tmp_path) == ["killed"]
+    assert find_run(tmp_path, "kil")["outcome"] == "interrupted"
+    _play_recorded(tmp_path, "next")  # another run afterwards is whole, the killed one untouched
+    assert read_run(find_run(tmp_path, "next")["path"]).complete
+    assert len(read_run(find_run(tmp_path, "killed")["path"]).messages["/command"]) == n
+
+
+def test_only_the_newest_runs_are_kept(tmp_path: Path) -> None:
+    for i in range(4):
+        _play_recorded(tmp_path, f"run{i}")
+    assert [r["run_id"] for r in list_runs(tmp_path)] == ["run1", "run2", "run3"]
+    assert len(list(tmp_path.glob("*.mcap"))) == 3
+    assert prune(tmp_path, 1) == ["run1", "run2"]
+    with pytest.raises(LookupError, match="no run 'run1'"):
+        find_run(tmp_path, "run1")
+
+
+def test_the_foxglove_layout_shows_only_topics_a_record_has() -> None:
+    layout = json.loads((Path(__file__).parents[1] / "docs" / "foxglove_layout.json").read_text())
+    used = set()
+    for panel in layout["configById"].values():
+        used |= set(panel.get("topics", {}))
+        used |= {p["value"].split(".")[0] for p in panel.get("paths", [])}
+        if "topicPath" in panel:
+            used.add(panel["topicPath"])
+    assert used and used <= set(TOPICS)
