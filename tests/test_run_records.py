@@ -188,7 +188,9 @@ def test_an_event_longer_than_its_slot_is_cut_and_marked(tmp_path: Path) -> None
     assert cycle == 3 and payload.endswith(record.CUT) and len(payload) < record.EVENT_SIZE
 
 
-def _play_recorded(root: Path, run_id: str, kill_after: int | None = None) -> RunWriter:
+def _play_recorded(
+    root: Path, run_id: str, kill_after: int | None = None, freeze_at: int | None = None
+) -> RunWriter:
     ring = CycleRing(bytearray(ring_size()), init=True)
     writer = RunWriter(root, keep=3)
     writer.attach(ring)
@@ -205,6 +207,10 @@ def _play_recorded(root: Path, run_id: str, kill_after: int | None = None) -> Ru
             writer.drain()
         if kill_after is not None and n == kill_after:
             return writer  # the daemon dies here: nothing more is drained, nothing finished
+        if n == freeze_at:  # the arm stops following: FAULT, a blind stop ramp, then NULL
+            loop.backend.controller.inject(freeze=True)
+        if loop.mode.value == "FAULT" and not loop._blind_stop:
+            break
         assert n < 5000
     for _ in range(5):
         loop.cycle()
@@ -227,6 +233,24 @@ def test_a_record_whose_writer_was_killed_reads_to_its_last_chunk_and_is_marked(
     _play_recorded(tmp_path, "next")  # another run afterwards is whole, the killed one untouched
     assert read_run(find_run(tmp_path, "next")["path"]).complete
     assert len(read_run(find_run(tmp_path, "killed")["path"]).messages["/command"]) == n
+
+
+def test_a_run_that_faults_is_recorded_with_its_blind_stop_to_rest(tmp_path: Path) -> None:
+    _play_recorded(tmp_path, "frozen", freeze_at=250)
+    meta = find_run(tmp_path, "frozen")
+    run = read_run(meta["path"])
+    assert run.complete and meta["outcome"] == "fault" and "does not follow" in meta["fault"]
+    modes = [c["mode"] for c in run.messages["/cycle"]]
+    first_fault = modes.index("FAULT")
+    assert set(modes[first_fault:]) == {"FAULT"}
+    faulted = [c for c in run.messages["/cycle"] if c["mode"] == "FAULT"]
+    blind = [c for c in faulted if c["sent"]]  # the blind stop's commands went out, and are in the record
+    assert len(blind) >= 5 and not faulted[-1]["sent"]
+    by_cycle = {c["cycle"]: c for c in run.messages["/command"]}
+    ramp = np.array([[by_cycle[c["cycle"]]["position"][a] for a in "xyz"] for c in blind])
+    step = np.linalg.norm(np.diff(ramp, axis=0), axis=1)
+    assert step[-1] < step[0]  # braking to rest, not cut
+    assert any(e["level"] == "error" and "FAULT" in e["message"] for e in run.messages["/events"])
 
 
 def test_only_the_newest_runs_are_kept(tmp_path: Path) -> None:

@@ -18,7 +18,7 @@ it without a plugin (docs/foxglove_layout.json is a layout for it). The topics (
   model's prediction of the encoders;
 - ``/cycle``: the mode, lateness, compute, missed cycles and the obstacles in force;
 - ``/events``: the generator's events in order (mode changes with the current goal, accepted puts, refusals,
-  faults, the end of the run) and the daemon's about the run;
+  faults, the messages to the daemon: the end of the run with its outcome), each with its ``cycle``;
 - ``/arm/pose``, ``/command/pose``, ``/dmp/pose``: ``foxglove.PoseInFrame`` in frame ``base`` (the 3-D
   panel draws them).
 

@@ -233,7 +233,10 @@ class GeneratorLoop(Player, ArmHealth, Inputs, Telemetry, Recording):
         index = self.cycle_index = self.cycle_index + 1
         self._publish_periodic(index)  # 6. the telemetry
         if self.ring is not None:  # 7. the run record (its own cost counts in the cycle's compute)
-            self._record_cycle(woke, late, _perf_ns() - t0 - io_ns, sent, reply, missed)
+            try:
+                self._record_cycle(woke, late, _perf_ns() - t0 - io_ns, sent, reply, missed)
+            except Exception as e:  # a record must never stop the arm: recording ends, the play goes on
+                self._recording_failed(e)
         stats.record(late, _perf_ns() - t0 - io_ns)
 
     def _advance(self, elapsed: float) -> list[float] | None:

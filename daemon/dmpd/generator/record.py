@@ -138,6 +138,9 @@ CUT = b'..."cut"'
 NAN = math.nan
 _NAN_DMP = np.full(_N_DMP, NAN)
 _NAN_ARM = np.full(_N_ARM, NAN)
+_NAN_DMP_BYTES = _NAN_DMP.tobytes()
+_NAN_ARM_BYTES = _NAN_ARM.tobytes()
+_VECTORS_AT = 8 * _HEAD_DOUBLES
 
 
 def ring_size(cycle_slots: int = CYCLE_SLOTS, event_slots: int = EVENT_SLOTS) -> int:
@@ -235,6 +238,13 @@ class Recording:
         self._rec_mode: Any = None
         self._rec_mode_index = 0
         self._rec_gain = self.config.generator.phase_stop_gain
+        # the replies the backend read but did not return, a list it keeps (cleared in place): looked up once
+        self._rec_superseded: list[Any] | None = getattr(self.backend, "superseded", None)
+
+    def _recording_failed(self, error: Exception) -> None:
+        """The cycle's record raised (a reply of an unexpected shape, say): stop recording, say so."""
+        self.ring = None
+        self.publish_event("error", f"run record: stopped recording ({type(error).__name__}: {error})")
 
     def _record_event(self, payload: bytes) -> None:
         ring = self.ring
@@ -246,7 +256,7 @@ class Recording:
         ``reply``: this cycle's reply, or None."""
         ring = self.ring
         assert ring is not None
-        extra = getattr(self.backend, "superseded", None)
+        extra = self._rec_superseded
         if extra:
             for old in extra:
                 self._record_reply(ring, woke, old)
@@ -273,8 +283,8 @@ class Recording:
         c = sent if sent is not None else _NO_COMMAND
         k = ring.written
         at = HEADER.size + (k % ring.cycle_slots) * SLOT
-        vec = (at >> 3) + _HEAD_DOUBLES  # where this slot's vectors start, in doubles
-        doubles = ring.doubles
+        vec = at + _VECTORS_AT  # where this slot's vectors start (bytes)
+        buf = ring.buffer
         integ = self.integ
         if integ is not None and (mode is Mode.PLAYING or mode is Mode.SETTLING):
             coupling = self.coupling
@@ -284,28 +294,29 @@ class Recording:
                 x, xd, r, tau = coupling.x, coupling.v, coupling.time_scale, coupling.tau
             else:
                 x, xd, r, tau = integ.x, integ.xd, 1.0, integ.tau
-            doubles[vec : vec + 3] = x
-            doubles[vec + 3 : vec + 6] = xd
-            doubles[vec + 6 : vec + 9] = integ.goal
-            doubles[vec + 9 : vec + 12] = integ.goal_target
+            # bytes copied whole (tobytes: a numpy array's buffer export costs more, a fresh array's most)
+            buf[vec : vec + 24] = x.tobytes()
+            buf[vec + 24 : vec + 48] = xd.tobytes()
+            buf[vec + 48 : vec + 72] = integ.goal.tobytes()
+            buf[vec + 72 : vec + 96] = integ.goal_target.tobytes()
             e = self.tracking_error
             s, progress, factor = integ.s, integ.progress, 1.0 / (1.0 + self._rec_gain * e * e)
         else:
-            doubles[vec : vec + _N_DMP] = _NAN_DMP
+            buf[vec : vec + 96] = _NAN_DMP_BYTES
             s = progress = r = tau = e = factor = NAN
-        vec += _N_DMP
+        vec += 96
         if reply is not None:
             flags |= FLAG_REPLY
             alarm = reply.alarm
             tcount, ccount, io_word, arrival = reply.tcount, reply.ccount, reply.io_word, reply.arrival_ns
             number = 0 if alarm is None else max(1, alarm.number)
-            doubles[vec : vec + 6] = reply.pose
-            doubles[vec + 6 : vec + 12] = reply.filtered_pose
-            doubles[vec + 12 : vec + 18] = reply.feedback_pose
-            doubles[vec + 18 : vec + 24] = reply.joints
+            buf[vec : vec + 48] = reply.pose.tobytes()
+            buf[vec + 48 : vec + 96] = reply.filtered_pose.tobytes()
+            buf[vec + 96 : vec + 144] = reply.feedback_pose.tobytes()
+            buf[vec + 144 : vec + 192] = reply.joints.tobytes()
         else:
             tcount = ccount = io_word = number = arrival = 0
-            doubles[vec : vec + _N_ARM] = _NAN_ARM
+            buf[vec : vec + 192] = _NAN_ARM_BYTES
         v, lag = lim.velocity, fb.lag
         HEAD.pack_into(
             ring.buffer,
