@@ -272,3 +272,32 @@ def test_the_foxglove_layout_shows_only_topics_a_record_has() -> None:
         if "topicPath" in panel:
             used.add(panel["topicPath"])
     assert used and used <= set(TOPICS)
+
+
+def test_a_teach_is_recorded_with_what_the_tracker_saw_and_the_fit(tmp_path: Path) -> None:
+    import dataclasses
+    import threading
+
+    from dmpd import teaching
+    from dmpd.bus.payloads import TeachRequest
+    from dmpd.config import Config, RunsConfig, StoreConfig
+
+    config = dataclasses.replace(
+        Config(),
+        store=StoreConfig(path=str(tmp_path / "motions")),
+        runs=RunsConfig(path=str(tmp_path / "runs")),
+    )
+    job = teaching.Job(config, lambda *a, **k: None, threading.Event(), 1.0)
+    store = MotionStore(tmp_path / "motions")
+    source = teaching.shipped_recording()
+    reply = teaching.teach(job, store, TeachRequest(name="demo", source=str(source)), [source])
+    run = read_run(reply["record"])
+    assert run.complete and run.metadata["outcome"] == "taught" and run.metadata["motion"] == "demo"
+    m = run.messages
+    frames = len(m["/teach/left"])
+    assert frames == len(m["/teach/right"]) > 50
+    assert [p["frame"] for p in m["/teach/left"]] == list(range(frames))
+    assert 0 < len(m["/teach/points"]) <= frames
+    assert len(m["/teach/demonstration"]) > 0 and len(m["/teach/reproduction"]) > 0
+    assert "motion.json" in run.attachments
+    assert find_run(tmp_path / "runs", "teach-demo")["outcome"] == "taught"

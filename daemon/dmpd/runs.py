@@ -712,3 +712,134 @@ def read_run(source: str | Path | IO[bytes]) -> Run:
         if isinstance(source, str | Path):
             fp.close()
     return Run(messages, times, metadata, attachments, complete, error)
+
+
+# -- teach records -----------------------------------------------------------------------------------------
+TEACH_TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
+    "/teach/left": ("dmpd.TrackedPoint", _object(demo=_INT, frame=_INT, u=_NUM, v=_NUM, quality=_NUM)),
+    "/teach/right": ("dmpd.TrackedPoint", _object(demo=_INT, frame=_INT, u=_NUM, v=_NUM, quality=_NUM)),
+    "/teach/points": ("dmpd.StereoPoint", _object(demo=_INT, frame=_INT, t=_NUM, position=XYZ, ray_gap=_NUM)),
+    "/teach/demonstration": (
+        "dmpd.CleanedSample",
+        _object(demo=_INT, t=_NUM, position=XYZ, velocity=XYZ, acceleration=XYZ),
+    ),
+    "/teach/reproduction": ("dmpd.ReproducedSample", _object(t=_NUM, position=XYZ)),
+}
+"""The channels of a teach record (a ``teach-<motion>-<time>.mcap`` beside the run records)."""
+
+
+@dataclass
+class TrackedDemonstration:
+    """One demonstration as the teach tracked it: the kept points' times and 3-D positions, and the
+    per-frame 2-D centres of both images (``dmpd.vision.TrackInfo``)."""
+
+    t: Any
+    x: Any
+    info: Any
+    source: str = ""
+
+
+def write_teach_record(
+    root: Path,
+    name: str,
+    tracked: list[TrackedDemonstration],
+    cleaned: list[Any],
+    motion: Any,
+    reproduction: tuple[Any, Any],
+    keep: int,
+) -> Path:
+    """A teach's record: the tracked 2-D points of both images per frame, the 3-D points, the cleaned
+    demonstrations and the fit's reproduction, the motion attached, its fit as metadata; listed with the
+    runs (outcome ``taught``). Times: a frame's from the kept points' (interpolated over the frame number for
+    a frame whose pair was not kept), from the record's start."""
+    import numpy as np
+
+    root.mkdir(parents=True, exist_ok=True)
+    now = time.time()
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
+    safe = re.sub(r"[^A-Za-z0-9_.\-]", "_", name)[:100] or "motion"
+    run_id = f"teach-{safe}-{stamp}"
+    path = root / f"{stamp}-{run_id}.mcap"
+    base = time.time_ns()
+    with open(path, "wb") as fp:
+        writer = Writer(fp, compression=CompressionType.ZSTD)
+        writer.start(profile=PROFILE, library="dmpd")
+        ch = {}
+        for topic, (schema_name, schema) in TEACH_TOPICS.items():
+            sid = writer.register_schema(name=schema_name, encoding="jsonschema", data=_dumps(schema))
+            ch[topic] = writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        counts: dict[str, int] = {}
+
+        def put(topic: str, t: float, doc: dict[str, Any]) -> None:
+            stamp_ns = base + int(max(0.0, t) * 1e9)
+            writer.add_message(ch[topic], log_time=stamp_ns, data=_dumps(doc), publish_time=stamp_ns)
+            counts[topic] = counts.get(topic, 0) + 1
+
+        def xyz(v: Any) -> dict[str, float | None]:
+            return {a: _finite(float(v[i])) for i, a in enumerate("xyz")}
+
+        for k, d in enumerate(tracked):
+            info = d.info
+            t = np.asarray(d.t, dtype=float)
+            t0 = float(t[0]) if len(t) else 0.0
+            frames = np.arange(info.frames)
+            times = np.interp(frames, info.kept, t - t0) if len(info.kept) else frames * 0.0
+            for side, centres, quality in (
+                ("/teach/left", info.centres_left, info.quality_left),
+                ("/teach/right", info.centres_right, info.quality_right),
+            ):
+                for f in frames:
+                    u, v = centres[f]
+                    doc = {
+                        "demo": k,
+                        "frame": int(f),
+                        "u": _finite(float(u)),
+                        "v": _finite(float(v)),
+                        "quality": _finite(float(quality[f])),
+                    }
+                    put(side, float(times[f]), doc)
+            for i, f in enumerate(info.kept):
+                doc = {
+                    "demo": k,
+                    "frame": int(f),
+                    "t": float(t[i]),
+                    "position": xyz(d.x[i]),
+                    "ray_gap": _finite(float(info.ray_gap[f])),
+                }
+                put("/teach/points", float(t[i] - t0), doc)
+        for k, c in enumerate(cleaned):
+            for i in range(len(c.t)):
+                doc = {
+                    "demo": k,
+                    "t": float(c.t[i]),
+                    "position": xyz(c.x[i]),
+                    "velocity": xyz(c.xd[i]),
+                    "acceleration": xyz(c.xdd[i]),
+                }
+                put("/teach/demonstration", float(c.t_start + c.t[i]), doc)
+        rt, rx = reproduction
+        for i in range(len(rt)):
+            put("/teach/reproduction", float(rt[i]), {"t": float(rt[i]), "position": xyz(rx[i])})
+        writer.add_attachment(base, base, "motion.json", "application/json", _dumps(motion.to_dict()))
+        duration = max((float(np.ptp(np.asarray(d.t))) for d in tracked if len(d.t)), default=0.0)
+        meta = {
+            "run_id": run_id,
+            "motion": name,
+            "start": now,
+            "duration": round(duration, 4),
+            "outcome": "taught",
+            "file": path.name,
+            "kind": "teach",
+            "sources": [d.source for d in tracked],
+            "fit": {
+                k: v
+                for k, v in motion.fit.items()
+                if isinstance(v, int | bool | str) or (isinstance(v, float) and math.isfinite(v))
+            },
+            "counts": counts,
+        }
+        writer.add_metadata("run", {k: json.dumps(v) for k, v in meta.items()})
+        writer.finish()
+    atomic_write(sidecar_of(path), json.dumps(meta, indent=1, allow_nan=False) + "\n")
+    prune(root, keep)
+    return path

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dmpd import learn, vision
+from dmpd import learn, runs, vision
 from dmpd.align import PartialDemonstration, aligned_movements
 from dmpd.bus import PayloadError
 from dmpd.bus.payloads import TeachRequest
@@ -216,9 +216,11 @@ def track(
     part: tuple[float, float] = (0.0, 0.85),
     req: TeachRequest | None = None,
     thresholds: vision.HsvThresholds | None = None,
+    tracked: list[runs.TrackedDemonstration] | None = None,
 ) -> Demonstration:
     """Source -> tracker -> stereo: one Demonstration in the robot frame. ``part``: the share of the
-    teach's progress this demonstration covers; ``req`` and ``thresholds`` as for :func:`tracker_for`."""
+    teach's progress this demonstration covers; ``req`` and ``thresholds`` as for :func:`tracker_for`;
+    ``tracked``: gets what the tracker saw (for the teach record)."""
     lo, hi = part
     if source == "live":
         source = record_live(job, name, job.live_seconds)
@@ -241,6 +243,8 @@ def track(
     except vision.VisionError as e:
         raise RequestError(f"{source_text(source)}: {e}") from None
     job.progress(name, "track", hi, f"tracked {info.summary()['points']} points of {info.frames} pairs")
+    if tracked is not None:
+        tracked.append(runs.TrackedDemonstration(t, x, info, source_text(source)))
     try:
         return Demonstration(t, x, source=source_text(source))
     except ValueError as e:
@@ -310,8 +314,9 @@ def teach(job: Job, store: MotionStore, req: TeachRequest, sources: list[Source]
     what = ", ".join(source_text(s) for s in sources)
     job.progress(req.name, "record", 0.0, f"teaching {req.name} from {what}")
     share = 0.85 / len(sources)
+    tracked: list[runs.TrackedDemonstration] = []
     try:
-        demos = [track(job, req.name, sources[0], (0.0, share), req)]
+        demos = [track(job, req.name, sources[0], (0.0, share), req, tracked=tracked)]
         thresholds = None
         if req.sample is not None and len(sources) > 1:  # the ball's colour from the first demonstration
             first = Path(demos[0].source) if sources[0] == "live" else sources[0]
@@ -320,7 +325,7 @@ def teach(job: Job, store: MotionStore, req: TeachRequest, sources: list[Source]
             except vision.VisionError as e:
                 raise RequestError(f"{source_text(first)}: {e}") from None
         for i, src in enumerate(sources[1:], start=1):
-            demos.append(track(job, req.name, src, (i * share, (i + 1) * share), req, thresholds))
+            demos.append(track(job, req.name, src, (i * share, (i + 1) * share), req, thresholds, tracked))
     finally:
         if "live" in sources:
             prune_recordings(job.config)
@@ -352,13 +357,36 @@ def teach(job: Job, store: MotionStore, req: TeachRequest, sources: list[Source]
         raise RequestError(f"{req.name}: {missed_tolerance(fit, demos)}")
     job.progress(req.name, "store", 0.97, f"storing {req.name}")
     store.save(motion, demos, overwrite=req.overwrite)
+    record = teach_record(job, req.name, tracked, movements, motion)
     return {
         **fit_summary(motion, demos[0]),
         "samples": samples,
         "demonstrations": len(demos),
         "accepted": not fit["tolerance_met"],
         "warnings": list(job.warnings),
+        "record": record,
     }
+
+
+def teach_record(
+    job: Job, name: str, tracked: list[runs.TrackedDemonstration], movements: list[Any], motion: Any
+) -> str | None:
+    """The teach's record beside the run records (``runs.record``): its path, or None. A record that
+    cannot be written is a warning: the motion is stored all the same."""
+    config = job.config
+    if not config.runs.record:
+        return None
+    rollout = learn.reproduce(motion)
+    try:
+        path = runs.write_teach_record(
+            config.runs_path(), name, tracked, movements, motion, (rollout.t, rollout.x), config.runs.keep
+        )
+    except (OSError, ValueError) as e:
+        warning = f"the teach record was not written ({e}); the motion is stored"
+        job.warnings.append(warning)
+        log.warning("%s: %s", name, warning)
+        return None
+    return str(path)
 
 
 def missed_tolerance(fit: dict[str, Any], demos: list[Demonstration]) -> str:
