@@ -87,6 +87,18 @@ def test_a_play_on_the_simulator_is_recorded_as_what_the_controller_received(
             assert code == 0, out
             assert (tmp_path / "r.png").stat().st_size > 10_000
             shutil.copy(listed["path"], tmp_path / "kept.mcap")
+            code, out, _ = ctl(d, capsys, "--json", "runs", "get", run_id, "-o", str(tmp_path / "got.mcap"))
+            assert code == 0 and (tmp_path / "got.mcap").read_bytes() == (tmp_path / "kept.mcap").read_bytes()
+            code, out, _ = ctl(d, capsys, "--json", "runs", "show", "nosuch")
+            assert code == 1
+            assert json.loads(out)["error"]["reason"].endswith(
+                "no run 'nosuch' is kept (`dmpctl runs` lists them)"
+            )
+            code, out, _ = ctl(d, capsys, "--json", "runs", "rm", run_id)
+            assert code == 0 and json.loads(out)["removed"] == run_id
+            assert not Path(listed["path"]).exists()
+            code, out, _ = ctl(d, capsys, "--json", "runs")
+            assert run_id not in [r["run_id"] for r in json.loads(out)["runs"]]
     finally:
         stream = stop_simulator(sim)["stream"]
     arrived = np.loadtxt(arrived_csv, delimiter=",", skiprows=1, ndmin=2)
@@ -147,6 +159,7 @@ def test_a_play_on_the_simulator_is_recorded_as_what_the_controller_received(
     assert dmp[0]["goal_target"]["x"] == pytest.approx(0.42) and dmp[-1]["goal_target"]["x"] == pytest.approx(
         0.44
     )
+    assert dmp[-1]["goal"]["x"] == pytest.approx(0.44, abs=1e-3)  # the goal filter's state, on the new goal
     assert len(run.messages["/phase_stopping"]) == len(dmp)
     assert len(run.messages["/limiter"]) == len(run.messages["/cycle"]) >= len(commands)
 

@@ -412,6 +412,12 @@ class Integrator:
         return self._g_target.copy()
 
     @property
+    def goal_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(target, e)``, the goal filter's state as held (no copy, no allocation: read, never write):
+        the filtered goal is ``target + e``. For a per-cycle record, where ``goal`` would allocate."""
+        return self._g_target, self._v.e
+
+    @property
     def start_position(self) -> NDArray[np.float64]:
         """x0 of the ``(g - x0) s`` term (a copy)."""
         return self._x0.copy()

@@ -297,8 +297,9 @@ class Recording:
             # bytes copied whole (tobytes: a numpy array's buffer export costs more, a fresh array's most)
             buf[vec : vec + 24] = x.tobytes()
             buf[vec + 24 : vec + 48] = xd.tobytes()
-            buf[vec + 48 : vec + 72] = integ.goal.tobytes()
-            buf[vec + 72 : vec + 96] = integ.goal_target.tobytes()
+            target, offset = integ.goal_state  # (the goal filter's offset: g = target + offset)
+            buf[vec + 48 : vec + 72] = offset.tobytes()
+            buf[vec + 72 : vec + 96] = target.tobytes()
             e = self.tracking_error
             s, progress, factor = integ.s, integ.progress, 1.0 / (1.0 + self._rec_gain * e * e)
         else:
@@ -402,8 +403,11 @@ _NO_SCALARS = (NAN,) * len(_SCALARS)
 
 
 def decode_cycle(values: tuple[Any, ...]) -> dict[str, Any]:
-    """A cycle record as a dict by ``FIELDS`` (run ids as text, the mode by name)."""
+    """A cycle record as a dict by ``FIELDS`` (run ids as text, the mode by name, ``g_*`` the filtered goal:
+    the cycle records the filter's offset from the target there)."""
     out = dict(zip(FIELDS, values, strict=True))
+    for a in "xyz":
+        out[f"g_{a}"] += out[f"goal_{a}"]
     out["run"] = out["run"].rstrip(b"\0").decode(errors="replace")
     out["last_run"] = out["last_run"].rstrip(b"\0").decode(errors="replace")
     out["mode"] = MODES[out["mode"]] if out["mode"] < len(MODES) else "?"
