@@ -46,6 +46,8 @@ ACK_MARGIN = 2.0
 """Seconds an ack waits for the generator's answer beyond the robot's ``open_timeout``."""
 GENERATOR_STABLE = 30.0
 """A generator that ran this long resets the restart backoff."""
+RUN_CLOSE_WAIT = 0.4
+"""Seconds the daemon's stop waits for the open run record to be finished (after the generator's stop)."""
 RUN_DRAIN = 0.25
 """Seconds between two writes of the run record (each ends an MCAP chunk: what a kill of dmpd can lose)."""
 
@@ -418,7 +420,8 @@ class GeneratorSupervisor:
         except Exception as e:
             log.warning("generator shutdown: %s", e)
         try:
-            await asyncio.wait_for(asyncio.to_thread(self.runs.close, "dmpd stopped"), 1.0)
+            # the open run's end (milliseconds); bounded so that the stop stays within its 2 s
+            await asyncio.wait_for(asyncio.to_thread(self.runs.close, "dmpd stopped"), RUN_CLOSE_WAIT)
         except Exception as e:
             log.warning("run record: %s", e)
 
