@@ -280,5 +280,5 @@ def plot_run(
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)
-    seconds = {f"{k}_s": round(sum(b - a for a, b in v), 3) for k, v in marks.items()}
+    seconds = {f"{k}_s": round(float(sum(b - a for a, b in v)), 3) for k, v in marks.items()}
     return out, seconds
