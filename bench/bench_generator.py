@@ -282,7 +282,7 @@ def _timed_parts(loop: Any) -> tuple[dict[str, list[int]], Any]:
     loop.apply_put = timed("goal put applied (set_goal, look-ahead restart)", loop.apply_put)
     if loop.coupling is not None:
         cp = loop.coupling
-        cp.work = timed("temporal coupling work (look-ahead, profile)", cp.work)
+        cp.plan_ahead = timed("temporal coupling planning (idle time: look-ahead, profile)", cp.plan_ahead)
         cp.scout.step = timed("look-ahead DMP steps (scout)", cp.scout.step)
         cp.advance = timed("temporal coupling advance (r, DMP steps, interpolation)", cp.advance)
     integ.step = timed("DMP step", integ.step)
@@ -446,7 +446,8 @@ def run(quick: bool = False, soak: float | None = None) -> list[dict]:
             " it resumes with colder caches). Each part is timed in a second run (in-process controller),"
             ' summed per cycle over the cycles it ran in ("cycles"), so a periodic part\'s figures are '
             "those of the cycles that carry it. Parts nest: the goal put is within the bus inputs, the "
-            "DMP steps within temporal coupling's advance, the look-ahead steps within its work. Budget: "
+            "DMP steps within temporal coupling's advance, the look-ahead steps within its planning (which "
+            "runs in the idle time after the cycle's compute is recorded: not in the whole cycle). Budget: "
             "the whole cycle p99 <= 100 us warm. The gap to the compute columns of the timing table below"
             " is what sleeping between cycles on this shared machine costs (cold caches, frequency).",
             "columns": ["controller", "temporal coupling", "part", "cycles", "p50 us", "p99 us"],

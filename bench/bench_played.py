@@ -119,18 +119,24 @@ def _play(motion, coupling: bool, server: SimServer, puts: tuple = ()) -> dict:
     first = len(ctl.received) - 1
     limited = cycles = 0
     pending = list(puts)
+    plans = None  # the coupling's count of profiles put in use, at the last put
+    plan_cycles = []  # per put: cycles played on the old profile after it
     while loop.mode in (Mode.PLAYING, Mode.SETTLING) and cycles < 20000:
         if pending and loop.integ is not None and loop.integ.progress >= pending[0][0]:
             _, key, value = pending.pop(0)
             assert loop.apply_put(key, value.encode())
+            plans = loop.coupling.plans if loop.coupling is not None else None
         loop.cycle()
         cycles += 1
         limited += bool(loop.limiter.limited)
+        if plans is not None and loop.coupling is not None and loop.coupling.plans != plans:
+            plan_cycles.append(loop.coupling.plan_cycles)
+            plans = None
     for _ in range(30):
         loop.cycle()
     loop.finish()
     received = np.array(ctl.received[first:], dtype=float)
-    return {"p": received, "limited": limited / max(cycles, 1), "mode": loop.mode.value}
+    return {"p": received, "limited": limited / max(cycles, 1), "mode": loop.mode.value, "plan": plan_cycles}
 
 
 def _metrics(motion, p: np.ndarray, dt: float, limits) -> dict:
@@ -193,8 +199,9 @@ def _topp(roll, limits, bound: bool) -> float:
 def _cost_section(quick: bool) -> dict:
     """Compute time per cycle (the loop's own measure, I/O excluded) over whole plays of a demonstration at
     2x the velocity limit, on the in-process simulator and the virtual clock, with temporal coupling on and
-    off in the same process, and the time of temporal coupling's own calls in the cycle (``work``, the
-    amortised look-ahead, and ``advance``, the step), timed around them."""
+    off in the same process; the time of temporal coupling's step in the cycle (``advance``), and of its
+    planning in the idle time after the cycle (``plan_ahead``: the look-ahead and its profile, not in the
+    cycle's compute), each timed around the calls, p50 / p99 over the cycles that make them."""
     from dmpd.generator import make_backend_for
 
     t = np.linspace(0.0, 1.0, 300)
@@ -207,6 +214,7 @@ def _cost_section(quick: bool) -> dict:
         cfg = dataclasses.replace(Config(), workspace=WS, generator=gen)
         compute: list[np.ndarray] = []
         own: list[int] = []
+        planning: list[int] = []
         for _ in range(repeats):
             loop = GeneratorLoop(cfg, make_backend_for(cfg), None, VirtualClock(), keep=4000)
             loop.open()
@@ -216,27 +224,35 @@ def _cost_section(quick: bool) -> dict:
             first = loop.stats.cycles
             c = loop.coupling
             if c is not None:
-                work, advance = c.work, c.advance
+                plan_ahead, advance = c.plan_ahead, c.advance
 
-                def timed_work(work=work, own=own) -> None:  # type: ignore[no-untyped-def]
+                def timed_plan(more_time, plan_ahead=plan_ahead, planning=planning) -> None:  # type: ignore[no-untyped-def]
                     t0 = time.perf_counter_ns()
-                    work()
-                    own.append(time.perf_counter_ns() - t0)
+                    plan_ahead(more_time)
+                    planning.append(time.perf_counter_ns() - t0)
 
                 def timed_advance(elapsed: float, stop_factor: float = 1.0, advance=advance, own=own) -> None:  # type: ignore[no-untyped-def]
                     t0 = time.perf_counter_ns()
                     advance(elapsed, stop_factor)
-                    own[-1] += time.perf_counter_ns() - t0
+                    own.append(time.perf_counter_ns() - t0)
 
-                c.work, c.advance = timed_work, timed_advance  # type: ignore[method-assign]
+                c.plan_ahead, c.advance = timed_plan, timed_advance  # type: ignore[method-assign]
             while loop.mode in (Mode.PLAYING, Mode.SETTLING):
                 loop.cycle()
             compute.append(loop.stats.all_compute[first : loop.stats.cycles])
         us = np.concatenate(compute) / 1e3
         p50, p99, pmax = np.percentile(us, [50, 99, 100])
-        mine = np.asarray(own) / 1e3
-        extra = f"{np.percentile(mine, 50):.1f} / {np.percentile(mine, 99):.1f}" if len(mine) else "-"
-        rows.append(["on" if coupling else "off", len(us), f"{p50:.0f}", f"{p99:.0f}", f"{pmax:.0f}", extra])
+        rows.append(
+            [
+                "on" if coupling else "off",
+                len(us),
+                f"{p50:.0f}",
+                f"{p99:.0f}",
+                f"{pmax:.0f}",
+                _p50_p99(own),
+                f"{_p50_p99(planning)} ({len(planning)} calls)" if planning else "-",
+            ]
+        )
     return {
         "title": "Played vs taught: generator compute per cycle",
         "note": " ".join(_cost_section.__doc__.split()),
@@ -246,10 +262,16 @@ def _cost_section(quick: bool) -> dict:
             "p50 us",
             "p99 us",
             "max us",
-            "coupling's calls p50 / p99 us",
+            "coupling's advance p50 / p99 us",
+            "coupling's planning (idle time) p50 / p99 us",
         ],
         "rows": rows,
     }
+
+
+def _p50_p99(ns: list[int]) -> str:
+    us = np.asarray(ns) / 1e3
+    return f"{np.percentile(us, 50):.1f} / {np.percentile(us, 99):.1f}" if len(us) else "-"
 
 
 def _puts_section(cases: list, limits, dt: float) -> dict:
@@ -283,6 +305,7 @@ def _puts_section(cases: list, limits, dt: float) -> dict:
                         f"{np.linalg.norm(p[-1] - target) * 1e3:.3f}",
                         f"{played['limited']:.3f}",
                         " / ".join(f"{f:.2f}" for f in fd),
+                        " ".join(str(c) for c in played["plan"]) if coupling else "-",
                     ]
                 )
                 print(" | ".join(str(c) for c in rows[-1]), flush=True)
@@ -294,9 +317,19 @@ def _puts_section(cases: list, limits, dt: float) -> dict:
             "keeps the path, so it is the figure for tau; a goal put makes another path: '-'). final: "
             "distance of the last command from the goal, mm. limited: the fraction of cycles in which the "
             "ruckig limiter changed its target. a / j: the largest per-axis finite differences (stride 4 "
-            "cycles) over the limits: a velocity jump would show as a > 1."
+            "cycles) over the limits: a velocity jump would show as a > 1. put -> profile: the cycles played "
+            "on the old profile after the put until the new one (planned in the idle time) is in use."
         ),
-        "columns": ["demonstration", "put", "temporal coupling", "path mm", "final mm", "limited", "a / j"],
+        "columns": [
+            "demonstration",
+            "put",
+            "temporal coupling",
+            "path mm",
+            "final mm",
+            "limited",
+            "a / j",
+            "put -> profile, cycles",
+        ],
         "rows": rows,
     }
 

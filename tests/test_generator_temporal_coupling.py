@@ -225,10 +225,10 @@ def test_the_coupled_step_allocates_no_array() -> None:
     coupling = TemporalCoupling(integ, scout, (0.25,) * 3, (2.0,) * 3, (20.0,) * 3, 4 * motion.tau + 2)
     integ.start()
     coupling.begin(0.0)
-    for _ in range(300):  # the look-ahead done (its profile is recomputed in work(), amortised)
-        coupling.work()
+    for _ in range(300):  # the look-ahead done (planned off the cycle, in slices)
+        coupling.plan_ahead(lambda: True, points=8)
         coupling.advance(DT)
-    assert coupling.ready
+    assert coupling.planned
     coupling.advance(DT)
 
     def measure() -> int:
@@ -238,7 +238,6 @@ def test_the_coupled_step_allocates_no_array() -> None:
             for _ in range(200):
                 base, _ = tracemalloc.get_traced_memory()
                 tracemalloc.reset_peak()
-                coupling.work()
                 coupling.advance(DT, 0.9)
                 worst = max(worst, tracemalloc.get_traced_memory()[1] - base)
         finally:

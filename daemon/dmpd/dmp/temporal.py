@@ -62,6 +62,7 @@ time_scale.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -72,16 +73,14 @@ NOMINAL_STEPS = 100
 """A motion is integrated in at least this many nominal steps (see `nominal_step`)."""
 SCOUT_STRIDE = 4
 """Nominal cycles per step of the scout (the reproduction ahead): coarse, it only shapes the speed."""
-SCOUT_STEPS = 4
-"""Scout steps per cycle: 4 x 4 = 16 nominal cycles computed per real cycle."""
+SCOUT_CHUNK = 8
+"""Scout points per slice of the planning (:meth:`TemporalCoupling.plan_ahead`): 32 nominal steps, ~0.2 ms."""
+PLAN_POINTS = 128
+"""Scout points one call of :meth:`TemporalCoupling.plan_ahead` computes at most (it stops sooner when its
+caller's time is up): 3.6 s of nominal time at the default cycle."""
 SCOUT_FIRST = 24
-"""Scout points a profile needs before it is used: computed at once at a play's start, over the next cycles
-after a change (the old profile in use meanwhile)."""
-PROFILE_POINTS = 96
-"""The profile covers at most this many look-ahead points from the play on (2.7 s of nominal time at the
-default cycle): a bounded cost per recomputation."""
-PROFILE_EVERY = 8
-"""Cycles between recomputations of the profile while the scout is still running."""
+"""Scout points a profile needs before it is used (unless the look-ahead is complete with fewer): a shorter
+one would brake to its end at once."""
 VELOCITY_MARGIN = 0.97
 """The profile keeps the DMP's velocity within this fraction of V (the limiter clips at 0.999 V)."""
 MVC_MARGIN = 0.8
@@ -286,12 +285,13 @@ class TemporalCoupling:
         self._b = np.ones(1)  # the profile in use
         self._b_origin = 0.0
         self._b_spacing = self._H
-        self._b_open = False  # the profile in use ends where the scout stopped (b = 0 there)
-        self._b_final = False  # the profile in use was computed from the complete look-ahead
-        self._since_profile = 0
+        self._stale = False  # points or a bound came since the profile in use was computed
         self._tau_nominal = integ.tau
         self._r_cap = 1.0
-        self._pending = False  # a restarted scout whose profile is not in use yet
+        self._pending = False  # a restarted scout (or a new bound) whose profile is not in use yet
+        self._pending_cycles = 0  # advance() calls since the put that made it pending
+        self.plans = 0  # puts (and starts) whose profile came into use
+        self.plan_cycles = 0  # of the last one: cycles played on the old profile after the put (1: the next)
         # the last two integrator states (rows x, x', x'' each) and their nominal times
         self._seg = np.zeros((6, 3))
         self._w = np.zeros((3, 6))
@@ -322,33 +322,36 @@ class TemporalCoupling:
         self._r_cap = 1.0
         self.r = max(r0, MIN_SCALE)
         self._rdot = 0.0
-        self.restart(first=True)
+        self._b = np.zeros(1)  # from rest: held (r at its floor) until plan_ahead's first profile
+        self._b_origin = integ.t
+        self.restart(first=r0 > 0.0)
         np.multiply(self.d1, self.r, out=self.v)
         self.a[:] = 0.0
 
     def restart(self, first: bool = False) -> None:
-        """The reproduction ahead changed (goal, obstacles): start the scout again from ``integ``. At a
-        play's start its first ``SCOUT_FIRST`` points and the profile are computed at once; after a change
-        the old profile stays in use (the velocity cap of :meth:`advance` guards it) while the new look-ahead
-        grows by ``SCOUT_STEPS`` points a cycle, and the new profile is taken once it has ``SCOUT_FIRST``:
-        a put costs a cycle no more than a look-ahead cycle does."""
+        """The reproduction ahead changed (goal, obstacles): start the scout again from ``integ``. Here only
+        the scout's start is copied (a put costs its cycle a state copy); the look-ahead and its profile are
+        computed by :meth:`plan_ahead`, off the cycle, while the profile in use until then (the velocity cap
+        of :meth:`advance` guards a stale one) keeps the play going. With ``first`` (a play taken over at
+        speed, ``r0 > 0``: it needs a profile in its first cycle) the first ``SCOUT_FIRST`` points and their
+        profile are computed at once."""
         self.scout.copy_state_from(self.integ)
         self._origin = self.integ.t
         self._n = 0
         self._scout_done = False
         self._record()
+        self._pending = True
+        self._pending_cycles = 0
         if first:
             self._scout(SCOUT_FIRST)
             self._profile()
-        else:
-            self._pending = True
-            self._since_profile = 0
 
     def _record(self) -> None:
         s = self.scout
         self._d1[self._n] = s.xd
         self._d2[self._n] = s.xdd
         self._n += 1
+        self._stale = True
 
     def _scout(self, steps: int) -> None:
         s, cap = self.scout, self._d1.shape[0]
@@ -361,44 +364,51 @@ class TemporalCoupling:
                 self._scout_done = True
 
     def _profile(self) -> None:
-        """The profile from just behind the play's sigma over at most ``PROFILE_POINTS`` points: the part
-        played is not needed, and the cost stays bounded for a long motion (a window that ends before the
-        look-ahead does ends with b = 0 like an unfinished look-ahead, and is moved on as the play goes)."""
+        """The profile over the whole look-ahead from just behind the play's sigma (the part played is not
+        needed); while the look-ahead is still growing its last point gets b = 0 (the play can stop where
+        the knowledge ends)."""
         n = self._n
         start = int((self._sigma - self._origin) / self._H) - 1
         start = 0 if start < 0 else (n - 1 if start > n - 1 else start)
-        end = n if n - start <= PROFILE_POINTS else start + PROFILE_POINTS
         b = max_time_scaling(
-            self._d1[start:end],
-            self._d2[start:end],
+            self._d1[start:n],
+            self._d2[start:n],
             self._H,
             self._V,
             self._A,
             self._J,
-            not self._scout_done or end < n,
+            not self._scout_done,
             self._r_cap * self._r_cap,
         )
         self._b = b
         self._b_origin = self._origin + start * self._H
-        self._b_open = not self._scout_done or end < n
-        self._b_final = self._scout_done
+        if self._pending:
+            self.plans += 1
+            self.plan_cycles = self._pending_cycles
         self._pending = False
-        self._since_profile = 0
+        self._stale = False
 
-    def work(self) -> None:
-        """The amortised part of one cycle: a few scout steps, or (every ``PROFILE_EVERY`` cycles, and
-        once the scout is done) the profile."""
-        if self._scout_done and not (self._pending or self._b_open):
-            return
-        self._since_profile += 1
-        if self._pending and not self._scout_done and self._n < SCOUT_FIRST:
-            self._scout(SCOUT_STEPS)  # a new look-ahead: grow it to SCOUT_FIRST points first
-        elif self._since_profile >= PROFILE_EVERY or (
-            self._scout_done and not self._b_final and self._since_profile > 1
-        ):
-            self._profile()  # every PROFILE_EVERY cycles, and soon once the look-ahead is complete
-        else:
-            self._scout(SCOUT_STEPS)
+    def plan_ahead(self, more_time: Callable[[], bool], points: int = PLAN_POINTS) -> None:
+        """The planning, off the cycle (the generator calls it in the idle time after a cycle's command is
+        sent): the look-ahead grown in slices of ``SCOUT_CHUNK`` points (at most ``points``) while
+        ``more_time()`` says the next deadline is far enough, then its profile, once it has ``SCOUT_FIRST``
+        points or is complete. Nothing to do once the profile covers the whole play (:attr:`planned`)."""
+        done = 0
+        while not self._scout_done and done < points and more_time():
+            self._scout(SCOUT_CHUNK)
+            done += SCOUT_CHUNK
+        if self._stale and (self._scout_done or self._n >= SCOUT_FIRST) and more_time():
+            self._profile()
+
+    @property
+    def planned(self) -> bool:
+        """The profile in use covers the whole rest of the play and is up to date (no planning left)."""
+        return self._scout_done and not (self._stale or self._pending)
+
+    @property
+    def pending(self) -> bool:
+        """A goal, tau or obstacle put (or the start) whose profile is not in use yet."""
+        return self._pending
 
     # -- one cycle -----------------------------------------------------------------------------------------
     def _lookup(self, sigma: float) -> tuple[float, float]:
@@ -418,6 +428,8 @@ class TemporalCoupling:
     def advance(self, elapsed: float, stop_factor: float = 1.0) -> None:
         """Advance real time by ``elapsed`` s; ``stop_factor`` in (0, 1] is the phase-stopping slow-down."""
         integ, seg = self.integ, self._seg
+        if self._pending:
+            self._pending_cycles += 1
         b_target, b_slope = self._lookup(self._sigma)
         d1, d2 = self.d1, self.d2
         # the velocity right now must stay within V whatever the profile (a stale one after a change)
@@ -530,7 +542,8 @@ class TemporalCoupling:
         velocity or acceleration and no new look-ahead (the path ahead is the same)."""
         self._r_cap = self._tau_nominal / tau
         self._pending = True
-        self._since_profile = PROFILE_EVERY  # the profile with the new bound on the next work()
+        self._pending_cycles = 0
+        self._stale = True  # the profile with the new bound at the next plan_ahead
 
     @property
     def tau(self) -> float:
@@ -541,8 +554,3 @@ class TemporalCoupling:
     def time_scale(self) -> float:
         """r relative to the requested tau, in (0, 1]: 1 plays at the requested tau."""
         return self.r / self._r_cap
-
-    @property
-    def ready(self) -> bool:
-        """The reproduction ahead is known to its end (the profile covers the whole play)."""
-        return self._scout_done and not self._b_open

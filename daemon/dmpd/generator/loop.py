@@ -16,7 +16,9 @@ each step a call into the room that does it:
    cycle sends a blind stop or one NULL instead;
 4. the telemetry (:mod:`.telemetry`): ``state`` every ``round(1 / (state_rate dt))`` cycles, a status to the
    daemon a few times a second and on every mode change, the once-a-second statistics summary, spread over
-   cycles (``_publish_periodic``).
+   cycles (``_publish_periodic``);
+5. the idle time (:meth:`Player._plan_ahead`, after the cycle's compute is recorded): temporal coupling's
+   planning of the rest of the play, in bounded slices until half a cycle before the next deadline.
 
 A wake-up later than one cycle counts ``floor(lateness / dt)`` missed cycles; they are skipped, not caught
 up: the deadlines move on, the DMP steps the whole elapsed time (the phase stays true to the clock) and the
@@ -220,6 +222,7 @@ class GeneratorLoop(Player, ArmHealth, Inputs, Telemetry):
         index = self.cycle_index = self.cycle_index + 1
         self._publish_periodic(index)  # 6. the telemetry
         stats.record(late, _perf_ns() - t0 - io_ns)
+        self._plan_ahead()  # the idle time: temporal coupling's planning, outside the compute measured
 
     def _advance(self, elapsed: float) -> list[float] | None:
         """The state machine for one cycle; returns the position to command, or None (FAULT)."""

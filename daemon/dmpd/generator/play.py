@@ -21,10 +21,10 @@ import numpy as np
 
 from dmpd.bus.payloads import PayloadError
 from dmpd.dmp import Integrator
-from dmpd.dmp.temporal import TemporalCoupling, nominal_step
+from dmpd.dmp.temporal import TemporalCoupling
 from dmpd.generator import messages
 from dmpd.generator.modes import Mode
-from dmpd.generator.plan import Plan, parse_plan
+from dmpd.generator.plan import Plan, parse_plan, play_coupling, play_integrator, play_tau
 from dmpd.generator.vec3 import norm3
 
 REST_VELOCITY = 1e-3
@@ -49,8 +49,8 @@ LAND_CHORD = 5e-4
 """... unless the goal is this close (m): the straight landing then stays this close to the path."""
 LAND_ACCELERATION = 0.5
 """m/s^2: the landing brakes at most this hard per axis (or as hard as the command already does)."""
-SCOUT_HORIZON = 4.0
-"""Nominal seconds of look-ahead temporal coupling may compute, in taus (plus 2 s)."""
+PLAN_RESERVE = 0.5
+"""Share of the cycle before the next deadline in which no planning slice starts (a slice is ~0.2-0.4 ms)."""
 
 
 class Player:
@@ -125,32 +125,14 @@ class Player:
         self._start_integrator(plan, lim.position, None if lim.at_rest else lim.velocity)
 
     def _start_integrator(self, plan: Plan, x0: list[float], v0: list[float] | None) -> None:
-        gen = self.config.generator
-        tau = plan.tau if plan.tau is not None else float(plan.motion.tau)
-        # with temporal coupling the DMP is stepped in its own (nominal) time, finely enough for a short tau
-        step = nominal_step(self.dt, tau) if gen.temporal_coupling else self.dt
-
-        def integrator() -> Integrator:
-            return Integrator(
-                plan.motion,
-                step,
-                goal_rate=tau / gen.goal_filter,
-                a_e=gen.phase_stop_gain,
-                position_tolerance=gen.settle_tolerance,
-            )
-
-        integ = integrator()
-        integ.start(x0=list(x0), v0=None if v0 is None else list(v0), goal=plan.goal, tau=tau)
+        integ = play_integrator(plan, self.config, self.dt)
+        integ.start(x0=list(x0), v0=None if v0 is None else list(v0), goal=plan.goal, tau=play_tau(plan))
         if self.obstacles.shape[0]:
             integ.set_obstacles(self.obstacles)
         self.integ = integ
         self.coupling = None
-        if gen.temporal_coupling:
-            scout = integrator()  # the look-ahead's own integrator, on the same motion and step
-            lim = self.config.limits
-            self.coupling = TemporalCoupling(
-                integ, scout, lim.velocity, lim.acceleration, lim.jerk, SCOUT_HORIZON * tau + 2.0
-            )
+        if self.config.generator.temporal_coupling:
+            self.coupling = play_coupling(plan, self.config, integ, self.dt)
             self.coupling.begin(0.0 if v0 is None else 1.0)
         self.tracking_error = 0.0
         self._landing = False
@@ -251,10 +233,21 @@ class Player:
         if coupling is None:
             integ.step(tracking_error, elapsed)
             return integ.x, integ.xd, integ.xdd
-        coupling.work()
         a_e = self.config.generator.phase_stop_gain
         coupling.advance(self.dt, 1.0 / (1.0 + a_e * tracking_error * tracking_error))
         return coupling.x, coupling.v, coupling.a
+
+    def _plan_ahead(self) -> None:
+        """The idle part of a cycle, after its command is sent and its compute recorded: temporal coupling's
+        planning (the look-ahead and its profile, :meth:`TemporalCoupling.plan_ahead`) in bounded slices
+        until ``PLAN_RESERVE`` of the cycle before the next deadline, so that it never delays a cycle's
+        command; nothing once the profile covers the whole play."""
+        coupling = self.coupling
+        if coupling is None or coupling.planned:
+            return
+        clock = self.clock
+        until = self._next_deadline - round(PLAN_RESERVE * self._dt_ns)
+        coupling.plan_ahead(lambda: clock.now_ns() < until)
 
     def _enter_settling(self) -> None:
         self._settle_since = self.cycle_index

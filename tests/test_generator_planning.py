@@ -1,0 +1,167 @@
+"""Temporal coupling planned off the cycle: the look-ahead and its profile are computed in the idle time after
+a cycle's command is sent (never in the cycle's own compute), in slices bounded by the time left before the
+next deadline; a goal put's new profile is in use within a few cycles; and a play's duration is known before
+it plays (``planned_duration``).
+
+In-process: the real generator loop on the in-process simulated controller with the virtual clock, and the
+coupling on its own with an idle budget given slice by slice.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from test_generator_temporal_coupling import CFG, DT, OFF, A, J, V, _demo, _play, check_limits
+
+import dmpd.dmp.temporal as temporal
+from dmpd.dmp import Integrator
+from dmpd.dmp.temporal import SCOUT_CHUNK, TemporalCoupling
+from dmpd.generator.plan import parse_plan, planned_duration
+from dmpd.learn import learn
+
+
+@pytest.fixture(scope="module")
+def fast():
+    return learn(_demo(3, 2.0), "fast", n_bases=20)
+
+
+def test_the_cycle_never_plans_the_look_ahead_after_a_put(fast, monkeypatch) -> None:
+    # Every scout step and every profile happens outside the cycle's own work (the mode's state machine,
+    # where the DMP is stepped and the command made): before, the look-ahead grew by 4 points and the
+    # profile was recomputed inside the cycle, 100-370 us of its compute.
+    in_cycle = {"now": False, "scout": 0, "profile": 0, "idle scout": 0, "idle profile": 0}
+    profile = temporal.max_time_scaling
+
+    def counted_profile(*args, **kwargs):
+        in_cycle["profile" if in_cycle["now"] else "idle profile"] += 1
+        return profile(*args, **kwargs)
+
+    monkeypatch.setattr(temporal, "max_time_scaling", counted_profile)
+    from dmpd.generator import GeneratorLoop, Mode, VirtualClock, make_backend_for
+
+    loop = GeneratorLoop(CFG, make_backend_for(CFG), None, VirtualClock())
+    loop.open()
+    assert loop.play({"op": "play", "run_id": "t", "motion": fast.to_dict(), "start": list(fast.x0)})
+    advance = loop._advance
+
+    def cycle_work(elapsed):
+        in_cycle["now"] = True
+        try:
+            return advance(elapsed)
+        finally:
+            in_cycle["now"] = False
+
+    loop._advance = cycle_work
+    while loop.mode != Mode.PLAYING:
+        loop.cycle()
+    scout = loop.coupling.scout
+    step = scout.step
+
+    def counted_step(*args):
+        in_cycle["scout" if in_cycle["now"] else "idle scout"] += 1
+        return step(*args)
+
+    scout.step = counted_step
+    goal = (np.asarray(fast.g) + np.array([0.0, 0.02, 0.01])).tolist()
+    put = False
+    while loop.mode in (Mode.PLAYING, Mode.SETTLING):
+        if not put and loop.integ.progress >= 0.3:
+            assert loop.apply_put("goal", json.dumps(goal).encode())
+            put = True
+        loop.cycle()
+    assert put and loop.mode == Mode.IDLE
+    assert in_cycle["idle scout"] > 0 and in_cycle["idle profile"] > 0  # it did plan, off the cycle
+    assert in_cycle["scout"] == 0 and in_cycle["profile"] == 0
+
+
+def test_a_goal_put_is_followed_on_its_new_profile_from_the_next_cycle(fast) -> None:
+    # The put's profile comes into use after one cycle on the old one (before: 6, the look-ahead growing by
+    # 4 points a cycle to 24 first, the old profile in use meanwhile).
+    from dmpd.generator import GeneratorLoop, Mode, VirtualClock, make_backend_for
+
+    goal = (np.asarray(fast.g) + np.array([0.0, 0.03, 0.02])).tolist()
+    sim = make_backend_for(CFG)
+    loop = GeneratorLoop(CFG, sim, None, VirtualClock())
+    loop.open()
+    assert loop.play({"op": "play", "run_id": "t", "motion": fast.to_dict(), "start": list(fast.x0)})
+    while loop.mode != Mode.PLAYING or loop.integ.progress < 0.4:
+        loop.cycle()
+    first = len(sim.controller.received) - 1
+    plans = loop.coupling.plans
+    assert loop.apply_put("goal", json.dumps(goal).encode())
+    loop.cycle()
+    assert loop.coupling.plans == plans + 1 and loop.coupling.plan_cycles == 1
+    while loop.mode in (Mode.PLAYING, Mode.SETTLING):
+        loop.cycle()
+    p = np.asarray(sim.controller.received[first:])
+    assert np.linalg.norm(p[-1] - goal) <= 5e-4
+    check_limits(p)
+
+
+@pytest.mark.parametrize("slices", [1, 3])
+def test_a_planning_cut_into_few_slices_a_cycle_still_plays_within_the_limits(fast, slices) -> None:
+    # An idle time that allows only `slices` slices of the planning per cycle (a short cycle, a busy one):
+    # each call computes no more than that, the play waits for its profile where the knowledge ends, and
+    # every command stays within the limits and lands on the goal.
+    integ, scout = Integrator(fast, DT), Integrator(fast, DT)
+    coupling = TemporalCoupling(integ, scout, tuple(V), tuple(A), tuple(J), 4 * fast.tau + 2)
+    integ.start()
+    coupling.begin(0.0)
+    steps = {"n": 0}
+    step = scout.step
+
+    def counted_step(*args):
+        steps["n"] += 1
+        return step(*args)
+
+    scout.step = counted_step
+    xs = []
+    for _ in range(round(6.0 / DT)):
+        budget = {"left": slices}
+
+        def more_time(budget=budget) -> bool:
+            budget["left"] -= 1
+            return budget["left"] >= 0
+
+        before = steps["n"]
+        coupling.plan_ahead(more_time)
+        assert steps["n"] - before <= slices * SCOUT_CHUNK
+        coupling.advance(DT)
+        xs.append(coupling.x.copy())
+        if integ.finished and np.linalg.norm(coupling.v) < 1e-6:
+            break
+    assert coupling.planned
+    x = np.asarray(xs)
+    assert np.linalg.norm(x[-1] - fast.g) <= 1e-3
+    for k, limit in ((1, V), (2, A), (3, J)):
+        d = np.abs(np.diff(x, k, axis=0)).max(axis=0) / DT**k
+        assert np.all(d <= limit * 1.001), (k, d)
+
+
+@pytest.mark.parametrize(("seed", "ratio"), [(3, 2.0), (5, 0.7), (9, 3.5)])
+def test_the_planned_duration_is_the_played_one(seed, ratio) -> None:
+    # The duration from the start of the DMP to the landing point (the command speed below 5 % of its
+    # peak), known before the play: within two cycles of the stream the controller received.
+    motion = learn(_demo(seed, ratio), "fast", n_bases=20)
+    plan = parse_plan({"run_id": "d", "motion": motion.to_dict(), "start": list(motion.x0)}, CFG)
+    planned = planned_duration(plan, CFG)
+    p, _, _ = _play(motion)
+    assert abs(planned - _played(np.asarray(p))) <= 2 * DT
+    if ratio > 1.0:  # faster than the limits: slower than taught
+        assert planned > motion.tau * 1.1
+
+
+def test_without_coupling_the_planned_duration_is_the_dmps_own() -> None:
+    # within the limits (the limiter passes it through): the DMP at its tau
+    motion = learn(_demo(5, 0.7), "slow", n_bases=20)
+    plan = parse_plan({"run_id": "d", "motion": motion.to_dict(), "start": list(motion.x0)}, OFF)
+    p, _, _ = _play(motion, OFF)
+    assert abs(planned_duration(plan, OFF) - _played(np.asarray(p))) <= 2 * DT
+
+
+def _played(p: np.ndarray) -> float:
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / DT
+    k = int(speed.argmax())
+    return (k + 1 + int(np.nonzero(speed[k:] < 0.05 * speed.max())[0][0])) * DT
