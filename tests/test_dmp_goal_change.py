@@ -90,3 +90,23 @@ def test_goal_given_at_start_is_not_filtered():
     for _ in range(int(2.5 * m.tau / integ.dt)):
         integ.step()
     assert np.linalg.norm(integ.x - [0.6, 0.2, 0.3]) < 1e-4
+
+
+def test_goal_put_does_not_make_the_jerk_jump():
+    """The goal filter is second order: at a put g and dg/dt are continuous, so the DMP's jerk (K dg/dt /
+    tau^2 + ...) does not step either. With a first-order filter dg/dt jumped to (g_target - g) alpha_g / tau
+    at once: here a jerk step of 10 m/s^3 in one cycle (undisturbed: 0.03), which temporal coupling could not
+    take away and the limiter had to."""
+    m = _motion()
+    integ = Integrator(m)
+    change = int(0.5 * m.tau / integ.dt)
+    xdds = []
+    for k in range(2 * change):
+        if k == change:
+            integ.set_goal(m.g + np.array([0.1, 0.1, 0.1]))
+        integ.step()
+        xdds.append(integ.xdd.copy())
+    jerk = np.diff(np.array(xdds), axis=0) / integ.dt
+    step = np.linalg.norm(np.diff(jerk, axis=0), axis=1)  # jerk change per cycle, m/s^3
+    assert step[change - 3 : change + 3].max() <= 0.5
+    assert np.linalg.norm(jerk[change : change + 70], axis=1).max() <= 3.0  # 10.3 with the first-order one

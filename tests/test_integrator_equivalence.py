@@ -1,5 +1,6 @@
 """The packed integrator step (one product G V per cycle, psi' and s (x0 - g) scaled by one product) gives the
-states of the step written out per dimension: the phase and goal filter's exact decays, the forcing term from
+states of the step written out per dimension: the phase's exact decay and the critically damped goal filter's
+exact solution (e and its rate), the forcing term from
 ``normalised_activations``, and the exact first-order-hold map of ``discretise``; to 1e-12 over a play with a
 goal change, a tau change, phase stopping and a missed cycle."""
 
@@ -24,7 +25,7 @@ class _Reference:
         self.w = np.asarray(motion.weights, float)
         self.x0 = np.asarray(motion.x0, float)
         self.gt = np.asarray(motion.g, float)
-        self.e = np.zeros(3)
+        self.e, self.e_rate = np.zeros(3), np.zeros(3)
         self.x, self.xd = self.x0.copy(), np.zeros(3)
         self.s, self.tau = 1.0, float(motion.tau)
         self.u = self._u(1.0)
@@ -41,7 +42,12 @@ class _Reference:
 
     def step(self, err: float, h: float) -> None:
         self.s = max(self.s * math.exp(-self.m.alpha * h / (self.tau * (1.0 + self.a_e * err * err))), 1e-300)
-        self.e = self.e * math.exp(-self.goal_rate * h / self.tau)
+        w = self.goal_rate / self.tau  # e(t) = (e0 + (e0' + w e0) t) exp(-w t)
+        c = self.e_rate + w * self.e
+        self.e, self.e_rate = (
+            (self.e + c * h) * math.exp(-w * h),
+            (c - w * (self.e + c * h)) * math.exp(-w * h),
+        )
         u1 = self._u(self.s)
         xdd = np.zeros(3)
         for d in range(3):

@@ -6,9 +6,16 @@ State per dimension: position x and velocity xd = dx/dt (= v / tau). With the in
 
 the transformation system is linear in (x, xd):  ``ddx = (u - K x - D tau xd) / tau^2``. Over one cycle
 of length h the phase follows its exact solution ``s1 = s0 exp(-alpha h / (tau (1 + a_e e^2)))`` (the
-tracking error e is held over the cycle), the goal filter its exact solution
-``g = g_target + (g0 - g_target) exp(-alpha_g h / tau)``, and u is taken linear in time between its
-values at the two ends of the cycle (first-order hold). The linear system is then solved exactly:
+tracking error e is held over the cycle), the goal filter its exact solution, and u is taken linear in
+time between its values at the two ends of the cycle (first-order hold). The goal filter is critically
+damped, second order, with w = alpha_g / tau: ``d^2e/dt^2 = -w^2 e - 2 w de/dt`` for ``e = g - g_target``,
+so over a cycle
+
+    e1 = exp(-w h) ((1 + w h) e0 + h e0'),   e1' = exp(-w h) (-w^2 h e0 + (1 - w h) e0')
+
+and a new target (``set_goal``) leaves g and dg/dt continuous: the DMP's acceleration K (g - x) / tau^2 + ...
+and its jerk, K dg/dt / tau^2 + ..., do not step (with a first-order filter dg/dt jumped to w (g_target - g)
+at the put, a step in the jerk). The linear system is then solved exactly:
 
     [x1, xd1] = Phi [x0, xd0] + Gamma_a u0 + Gamma_b (u1 - u0) / h,
 
@@ -17,8 +24,9 @@ the curvature of u within one cycle (O(h^2) globally, tiny because u varies on t
 is measured against a 0.1 ms reference in bench/bench_dmp.py. The phase is a state, never recomputed
 from elapsed time, so phase stopping and tau changes compose.
 
-Everything one cycle needs is packed into one vector ``V = [x, xd, xdd, u, psi', s(x0-g), g_target, e, p/K]``
-(``psi' = s psi / sum psi``, ``e = g - g_target``): the inputs at the end of the cycle are written into V
+Everything one cycle needs is packed into one vector
+``V = [x, xd, xdd, u, psi', s(x0-g), g_target, e, e', p/K]`` (``psi' = s psi / sum psi``, ``e = g - g_target``,
+``e'`` its rate, which G does not read): the inputs at the end of the cycle are written into V
 (psi' and s (x0 - g) side by side, so that one product with a scale vector normalises both), then one matrix
 product ``G V`` gives the new x, xd, xdd and u, copied back into V's head (x, xd, xdd are views of it). A
 change of tau or dt loads G for the new pair; the first time a pair is seen it is computed (that call
@@ -110,10 +118,10 @@ def _positive(value: float, name: str) -> float:
 class _Slots:
     """Named views into the packed cycle vector (see the module docstring)."""
 
-    __slots__ = ("buf", "e", "gt", "head", "pk", "psi", "scaled", "sd", "u")
+    __slots__ = ("buf", "e", "filter", "gt", "head", "pk", "psi", "scaled", "sd", "u")
 
     def __init__(self, n: int, m: int) -> None:
-        self.buf = np.zeros(8 * n + m)
+        self.buf = np.zeros(9 * n + m)
         self.head = self.buf[: 4 * n]
         self.u = self.buf[3 * n : 4 * n]
         self.psi = self.buf[4 * n : 4 * n + m]
@@ -121,7 +129,8 @@ class _Slots:
         self.scaled = self.buf[4 * n : 5 * n + m]  # psi and sd: scaled by one product per cycle
         self.gt = self.buf[5 * n + m : 6 * n + m]
         self.e = self.buf[6 * n + m : 7 * n + m]
-        self.pk = self.buf[7 * n + m : 8 * n + m]
+        self.filter = self.buf[6 * n + m : 8 * n + m].reshape(2, n)  # the goal filter's e and de/dt
+        self.pk = self.buf[8 * n + m : 9 * n + m]
 
 
 class Integrator:
@@ -185,12 +194,15 @@ class Integrator:
         self._scale = np.zeros(m + n)
         self._scale_psi = self._scale[:m]
         self._scale_sd = self._scale[m:]
-        # 0-d arrays hold the per-cycle scalars: a ufunc given a Python float would allocate a 0-d array
-        self._goal_decay = np.zeros(())
+        # the goal filter's exact map of (e, de/dt) over one cycle, and its result
+        self._goal_map = np.eye(2)
+        self._filter_out = np.zeros((2, n))
 
         self._kw = self._K[:, None] * w  # K_d w_di
-        self._G = np.zeros((4 * n, 8 * n + m))
-        self._discretisations: dict[tuple[float, float], tuple[NDArray[np.float64], float, float]] = {}
+        self._G = np.zeros((4 * n, 9 * n + m))
+        self._discretisations: dict[
+            tuple[float, float], tuple[NDArray[np.float64], float, NDArray[np.float64]]
+        ] = {}
         self._v = _Slots(n, m)
         self._out = np.zeros(4 * n)
         self.x = self._v.buf[:n]
@@ -214,7 +226,7 @@ class Integrator:
 
     # -- configuration -------------------------------------------------------------------------------------
     def _discretise(self) -> None:
-        """Load G, the phase decay and the goal-filter factor for the current tau and dt.
+        """Load G, the phase decay and the goal filter's map for the current tau and dt.
 
         Computed once per (tau, dt) and kept (the last `DISCRETISATION_CACHE` of them): the generator steps
         2 dt after a missed cycle and dt again after it, and each expm costs ~30 times a step."""
@@ -224,17 +236,18 @@ class Integrator:
             if len(self._discretisations) >= DISCRETISATION_CACHE:
                 del self._discretisations[next(iter(self._discretisations))]
             cached = self._discretisations[key] = self._compute_discretisation()
-        G, decay, goal_decay = cached
+        G, decay, goal_map = cached
         np.copyto(self._G, G)
         self._decay = decay
         self._tau0.fill(self._tau)
-        self._goal_decay.fill(goal_decay)
+        np.copyto(self._goal_map, goal_map)
 
-    def _compute_discretisation(self) -> tuple[NDArray[np.float64], float, float]:
-        """G, the phase decay ``exp(-alpha dt / tau)`` and the goal-filter factor for the current tau, dt."""
+    def _compute_discretisation(self) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:
+        """G, the phase decay ``exp(-alpha dt / tau)`` and the goal filter's exact map of (e, de/dt) over
+        one cycle for the current tau, dt (module docstring)."""
         n, m = self._n, self._m
         G = np.zeros_like(self._G)
-        psi0, sd0, gt0, e0, pk0 = 4 * n, 4 * n + m, 5 * n + m, 6 * n + m, 7 * n + m
+        psi0, sd0, gt0, e0, pk0 = 4 * n, 4 * n + m, 5 * n + m, 6 * n + m, 8 * n + m
         for d in range(n):
             md = discretise(self._K[d], self._D[d], self._tau, self._dt)
             rows = [(k * n + d, md[k]) for k in range(3)] + [(3 * n + d, np.array([0.0, 0.0, 0.0, 1.0]))]
@@ -246,7 +259,9 @@ class Integrator:
                 for col in (gt0, e0, sd0, pk0):
                     G[row, col + d] = coef[3] * self._K[d]
         decay = math.exp(-self._alpha * self._dt / self._tau)
-        return G, decay, math.exp(-self._goal_rate * self._dt / self._tau)
+        w, h = self._goal_rate / self._tau, self._dt
+        goal_map = math.exp(-w * h) * np.array([[1.0 + w * h, h], [-w * w * h, 1.0 - w * h]])
+        return G, decay, goal_map
 
     def _inputs(self, slots: _Slots, s: float) -> None:
         """Fill psi', s (x0 - g) and p/K of ``slots`` for phase ``s`` (its e must already be set).
@@ -303,7 +318,8 @@ class Integrator:
         self.xdd[:] = (v.u - self._K * x0_arr - self._D * tau_val * v0_arr) / tau_val**2
 
     def set_goal(self, g: ArrayLike) -> None:
-        """New target of the goal filter; the DMP's goal follows it from its current value."""
+        """New target of the goal filter; the DMP's goal follows it from its current value and rate (both
+        continuous: the DMP's acceleration and jerk do not step)."""
         new = _vector(g, self._n, "goal")
         v = self._v
         np.add(self._g_target, v.e, out=v.e)  # the current goal, in place
@@ -357,7 +373,8 @@ class Integrator:
         if s1 < PHASE_FLOOR:
             s1 = PHASE_FLOOR
         v = self._v
-        np.multiply(v.e, self._goal_decay, out=v.e)
+        np.dot(self._goal_map, v.filter, out=self._filter_out)
+        np.copyto(v.filter, self._filter_out)
         self._inputs(v, s1)
         np.dot(self._G, v.buf, out=self._out)
         np.copyto(v.head, self._out)

@@ -48,11 +48,14 @@ rddot, linearised; intersected over the axes), and never makes r faster than wan
 its present value (where the DMP brakes harder than A by itself). Advance sigma by the integral of r,
 step the integrator at its fixed nominal step (:func:`nominal_step`) until it
 is at or past sigma, and evaluate x, x', x'' at sigma by quintic Hermite interpolation between the last
-two integrator states (position, velocity and acceleration continuous; ~h^6 for the smooth DMP). The
-reproduction ahead is computed by a second integrator (the *scout*) started from the running one's state
-with a coarse step (``SCOUT_STRIDE`` nominal steps), a few steps per cycle (``SCOUT_STEPS``), the profile
-recomputed every ``PROFILE_EVERY`` cycles over at most ``PROFILE_POINTS`` points from the play on: the
-expensive part is amortised and each cycle's cost bounded (measured in bench/bench_generator.py).
+two integrator states (position, velocity and acceleration continuous; ~h^6 for the smooth DMP).
+
+Off the cycle (:meth:`TemporalCoupling.plan_ahead`, called in the idle time after a cycle's command is
+sent): the reproduction ahead is computed by a second integrator (the *scout*) started from the running
+one's state with a coarse step (``SCOUT_STRIDE`` nominal steps), in slices of ``SCOUT_CHUNK`` points while
+the caller's time lasts, over the whole rest of the play, and the profile over all of it from the play on
+once it has ``SCOUT_FIRST`` points: the cycle itself only calls :meth:`~TemporalCoupling.advance`
+(measured in bench/bench_generator.py).
 
 A requested tau is a lower bound on the duration: r <= tau_nominal / tau (1 unless a tau was put while
 playing, :meth:`TemporalCoupling.set_tau`); ``time_scale`` is r over that bound and ``tau_eff`` = tau /
