@@ -26,11 +26,11 @@ from elapsed time, so phase stopping and tau changes compose.
 
 Everything one cycle needs is packed into one vector
 ``V = [x, xd, xdd, u, psi', s(x0-g), g_target, e, e', p/K]`` (``psi' = s psi / sum psi``,
-``e = g - g_target``, ``e'`` its rate, which G does not read): the inputs at the end of the cycle are written into V
-(psi' and s (x0 - g) side by side, so that one product with a scale vector normalises both), then one matrix
-product ``G V`` gives the new x, xd, xdd and u, copied back into V's head (x, xd, xdd are views of it). A
-change of tau or dt loads G for the new pair; the first time a pair is seen it is computed (that call
-allocates), then it is kept.
+``e = g - g_target``, ``e'`` its rate, which G does not read): the inputs at the end of the cycle are
+written into V (psi' and s (x0 - g) side by side, so that one product with a scale vector normalises
+both), then one matrix product ``G V`` gives the new x, xd, xdd and u, copied back into V's head (x, xd,
+xdd are views of it). A change of tau or dt loads G for the new pair; the first time a pair is seen it is
+computed (that call allocates), then it is kept.
 """
 
 from __future__ import annotations
