@@ -17,7 +17,7 @@ from test_generator_temporal_coupling import CFG, DT, OFF, A, J, V, _demo, _play
 
 import dmpd.dmp.temporal as temporal
 from dmpd.dmp import Integrator
-from dmpd.dmp.temporal import SCOUT_CHUNK, TemporalCoupling
+from dmpd.dmp.temporal import PLAN_LEAD, SCOUT_CHUNK, TemporalCoupling
 from dmpd.generator.plan import parse_plan, planned_duration
 from dmpd.learn import learn
 
@@ -165,3 +165,48 @@ def _played(p: np.ndarray) -> float:
     speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / DT
     k = int(speed.argmax())
     return (k + 1 + int(np.nonzero(speed[k:] < 0.05 * speed.max())[0][0])) * DT
+
+
+def test_a_goal_put_on_a_fast_play_keeps_the_limiter_out() -> None:
+    # 3.5x the velocity limit, a goal put at 40 %: the DMP's own jerk near its end is beyond the online
+    # share on an axis where the time scale hardly acts; chasing that bound stopped the time within a few
+    # cycles and the limiter changed the command in 4.4 % of the cycles
+    motion = learn(_demo(9, 3.5), "fast", n_bases=20)
+    goal = (np.asarray(motion.g) + np.array([0.0, 0.03, 0.02])).tolist()
+    p, limited, _ = _play(motion, puts=[(0.4, "goal", goal)])
+    assert limited <= 0.01
+    assert np.linalg.norm(np.asarray(p[-1]) - goal) <= 5e-4
+    check_limits(np.asarray(p))
+
+
+def test_a_long_motion_is_looked_ahead_a_bounded_stretch_per_put(fast) -> None:
+    # A 40 s play with a goal put every 15 cycles: each put's look-ahead is at most PLAN_LEAD points
+    # (7.3 s of nominal time) ahead of the play, not the whole rest of the motion (its horizon is 162 s).
+    from dmpd.generator import GeneratorLoop, Mode, VirtualClock, make_backend_for
+
+    loop = GeneratorLoop(CFG, make_backend_for(CFG), None, VirtualClock())
+    loop.open()
+    play = {"op": "play", "run_id": "t", "motion": fast.to_dict(), "start": list(fast.x0), "tau": 40.0}
+    assert loop.play(play)
+    while loop.mode != Mode.PLAYING:
+        loop.cycle()
+    scout = loop.coupling.scout
+    steps = {"n": 0}
+    step = scout.step
+
+    def counted_step(*args):
+        steps["n"] += 1
+        return step(*args)
+
+    scout.step = counted_step
+    goals = [np.asarray(fast.g) + np.array([0.0, d, 0.0]) for d in (0.01, -0.01)]
+    per_put = []
+    for k in range(8):
+        before = steps["n"]
+        assert loop.apply_put("goal", json.dumps(goals[k % 2].tolist()).encode())
+        for _ in range(15):
+            loop.cycle()
+        per_put.append(steps["n"] - before)
+        assert loop.mode == Mode.PLAYING and loop.coupling.plans >= k + 1
+    assert max(per_put) <= PLAN_LEAD + SCOUT_CHUNK  # scout points (one step each)
+    assert min(per_put) >= PLAN_LEAD - SCOUT_CHUNK  # it did look that far ahead

@@ -54,7 +54,8 @@ Off the cycle (:meth:`TemporalCoupling.plan_ahead`, called in the idle time afte
 sent): the reproduction ahead is computed by a second integrator (the *scout*) started from the running
 one's state with a coarse step (``SCOUT_STRIDE`` nominal steps), in slices of ``SCOUT_CHUNK`` points while
 the caller's time lasts, over the whole rest of the play, and the profile over all of it from the play on
-once it has ``SCOUT_FIRST`` points: the cycle itself only calls :meth:`~TemporalCoupling.advance`
+once it has ``SCOUT_FIRST`` points (a look-ahead ``PLAN_LEAD`` points ahead of the play at most, for
+a long motion): the cycle itself only calls :meth:`~TemporalCoupling.advance`
 (measured in bench/bench_generator.py).
 
 A requested tau is a lower bound on the duration: r <= tau_nominal / tau (1 unless a tau was put while
@@ -81,6 +82,10 @@ SCOUT_CHUNK = 8
 PLAN_POINTS = 128
 """Scout points one call of :meth:`TemporalCoupling.plan_ahead` computes at most (it stops sooner when its
 caller's time is up): 3.6 s of nominal time at the default cycle."""
+PLAN_LEAD = 256
+"""The look-ahead runs at most this many points ahead of the play (7.3 s of nominal time at the default
+cycle: the whole rest of a play of a few seconds, settling included); a longer one's is grown again once it
+is less than half that ahead, so the planning is bounded per put, not per length of the motion."""
 SCOUT_FIRST = 24
 """Scout points a profile needs before it is used (unless the look-ahead is complete with fewer): a shorter
 one would brake to its end at once."""
@@ -289,6 +294,7 @@ class TemporalCoupling:
         self._b_origin = 0.0
         self._b_spacing = self._H
         self._stale = False  # points or a bound came since the profile in use was computed
+        self._growing = False  # the look-ahead is being grown to PLAN_LEAD points ahead of the play
         self._tau_nominal = integ.tau
         self._r_cap = 1.0
         self._pending = False  # a restarted scout (or a new bound) whose profile is not in use yet
@@ -345,6 +351,7 @@ class TemporalCoupling:
         self._record()
         self._pending = True
         self._pending_cycles = 0
+        self._growing = True
         if first:
             self._scout(SCOUT_FIRST)
             self._profile()
@@ -368,8 +375,8 @@ class TemporalCoupling:
 
     def _profile(self) -> None:
         """The profile over the whole look-ahead from just behind the play's sigma (the part played is not
-        needed); while the look-ahead is still growing its last point gets b = 0 (the play can stop where
-        the knowledge ends)."""
+        needed); while the look-ahead does not reach the end of the play its last point gets b = 0 (the
+        play can stop where the knowledge ends)."""
         n = self._n
         start = int((self._sigma - self._origin) / self._H) - 1
         start = 0 if start < 0 else (n - 1 if start > n - 1 else start)
@@ -394,12 +401,19 @@ class TemporalCoupling:
     def plan_ahead(self, more_time: Callable[[], bool], points: int = PLAN_POINTS) -> None:
         """The planning, off the cycle (the generator calls it in the idle time after a cycle's command is
         sent): the look-ahead grown in slices of ``SCOUT_CHUNK`` points (at most ``points``) while
-        ``more_time()`` says the next deadline is far enough, then its profile, once it has ``SCOUT_FIRST``
-        points or is complete. Nothing to do once the profile covers the whole play (:attr:`planned`)."""
+        ``more_time()`` says the next deadline is far enough, up to ``PLAN_LEAD`` points ahead of the play
+        (again once less than half that is left), then its profile, once it has ``SCOUT_FIRST`` points or is
+        complete. Nothing to do once the profile covers the whole play (:attr:`planned`)."""
+        lead = self._n - int((self._sigma - self._origin) / self._H)
+        if lead < PLAN_LEAD // 2:
+            self._growing = True
         done = 0
-        while not self._scout_done and done < points and more_time():
+        while self._growing and not self._scout_done and done < points and more_time():
             self._scout(SCOUT_CHUNK)
             done += SCOUT_CHUNK
+            lead += SCOUT_CHUNK
+            if lead >= PLAN_LEAD:
+                self._growing = False
         if self._stale and (self._scout_done or self._n >= SCOUT_FIRST) and more_time():
             self._profile()
 
@@ -496,12 +510,16 @@ class TemporalCoupling:
         lo = lo_a if lo_a > lo_j else lo_j
         hi = hi_a if hi_a < hi_j else hi_j
         rddot = hi if rddot_want > hi else (lo if rddot_want < lo else rddot_want)
-        # Where the bounds conflict, or would make r faster than wanted to above both the target and the
-        # present scale (the DMP braking harder than A by itself asks for a faster time, rdot x' against
-        # b x'', which ends at r = 1 with more braking still), the jerk bound alone is kept: the
-        # acceleration then goes a little past the online share and the limiter is the net.
+        # Where the bounds conflict (the DMP's own jerk beyond the online share on an axis where rddot
+        # hardly acts: x' near 0 with x'' large), the wanted rddot within the acceleration bound is taken:
+        # chasing the jerk bound there drove rdot ever more negative and the time to a stop within a few
+        # cycles (seen after a goal put, the limiter then acting in 4 % of a play). Where they would make r
+        # faster than wanted to above both the target and the present scale (the DMP braking harder than A
+        # by itself asks for a faster time, rdot x' against b x'', which ends at r = 1 with more braking
+        # still), the jerk bound alone is kept: the acceleration then goes a little past the online share.
+        # The limiter is the net for both.
         if lo > hi:
-            rddot = 0.5 * (lo + hi)
+            rddot = hi_a if rddot_want > hi_a else (lo_a if rddot_want < lo_a else rddot_want)
         if lo_a > rddot_want and rddot > rddot_want and r_cont + rddot * half_dt2 > max(r, r_target):
             # the acceleration bound asks for a faster time above the target: keep the jerk bound only
             rddot = hi_j if rddot_want > hi_j else (lo_j if rddot_want < lo_j else rddot_want)
