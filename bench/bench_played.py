@@ -218,25 +218,30 @@ def _cost_section(quick: bool) -> dict:
         for _ in range(repeats):
             loop = GeneratorLoop(cfg, make_backend_for(cfg), None, VirtualClock(), keep=4000)
             loop.open()
+            plan_ahead = loop._plan_ahead
+
+            def timed_plan(loop=loop, plan_ahead=plan_ahead, planning=planning) -> None:  # type: ignore[no-untyped-def]
+                if loop.coupling is None or loop.coupling.planned:
+                    return
+                t0 = time.perf_counter_ns()
+                plan_ahead()
+                planning.append(time.perf_counter_ns() - t0)
+
+            loop._plan_ahead = timed_plan  # type: ignore[method-assign]
             loop.play({"op": "play", "run_id": "c", "motion": motion.to_dict(), "start": list(motion.x0)})
             while loop.mode != Mode.PLAYING:
                 loop.cycle()
             first = loop.stats.cycles
             c = loop.coupling
             if c is not None:
-                plan_ahead, advance = c.plan_ahead, c.advance
-
-                def timed_plan(more_time, plan_ahead=plan_ahead, planning=planning) -> None:  # type: ignore[no-untyped-def]
-                    t0 = time.perf_counter_ns()
-                    plan_ahead(more_time)
-                    planning.append(time.perf_counter_ns() - t0)
+                advance = c.advance
 
                 def timed_advance(elapsed: float, stop_factor: float = 1.0, advance=advance, own=own) -> None:  # type: ignore[no-untyped-def]
                     t0 = time.perf_counter_ns()
                     advance(elapsed, stop_factor)
                     own.append(time.perf_counter_ns() - t0)
 
-                c.plan_ahead, c.advance = timed_plan, timed_advance  # type: ignore[method-assign]
+                c.advance = timed_advance  # type: ignore[method-assign]
             while loop.mode in (Mode.PLAYING, Mode.SETTLING):
                 loop.cycle()
             compute.append(loop.stats.all_compute[first : loop.stats.cycles])
