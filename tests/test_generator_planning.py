@@ -19,7 +19,7 @@ import dmpd.dmp.temporal as temporal
 from dmpd.dmp import Integrator
 from dmpd.dmp.temporal import PLAN_LEAD, SCOUT_CHUNK, TemporalCoupling
 from dmpd.generator.plan import parse_plan, planned_duration
-from dmpd.learn import learn
+from dmpd.learn import Demonstration, learn
 
 
 @pytest.fixture(scope="module")
@@ -210,3 +210,20 @@ def test_a_long_motion_is_looked_ahead_a_bounded_stretch_per_put(fast) -> None:
         assert loop.mode == Mode.PLAYING and loop.coupling.plans >= k + 1
     assert max(per_put) <= PLAN_LEAD + SCOUT_CHUNK  # scout points (one step each)
     assert min(per_put) >= PLAN_LEAD - SCOUT_CHUNK  # it did look that far ahead
+
+
+def test_a_goal_put_on_an_arc_at_the_velocity_limit_keeps_the_limiter_out() -> None:
+    # The coupled play runs an axis at up to 0.97 V; the limiter passed the DMP through only while the
+    # stream's first difference stayed within 0.9 V, and after a goal put it planned (and changed the
+    # target) in 8.3 % of this play's cycles. The stream still keeps V (check_limits).
+    t = np.linspace(0.0, 1.0, 300)
+    s = 10 * t**3 - 15 * t**4 + 6 * t**5
+    x = np.array([0.33, -0.15, 0.30]) + np.outer(s, [0.10, 0.30, 0.05])
+    x[:, 2] += 0.12 * np.sin(np.pi * s)
+    peak = np.abs(np.gradient(x, t, axis=0)).max()
+    motion = learn(Demonstration(t * peak / (4.0 * V[0]), x), "arc", n_bases=20)
+    goal = (np.asarray(motion.g) + np.array([0.0, 0.03, 0.02])).tolist()
+    p, limited, _ = _play(motion, puts=[(0.4, "goal", goal)])
+    assert limited <= 0.01
+    assert np.linalg.norm(np.asarray(p[-1]) - goal) <= 5e-4
+    check_limits(np.asarray(p))

@@ -28,14 +28,14 @@ an acceleration step of 0.2 m/s^2 is followed to 0.1 mm and back to 1 um within 
 than the limits is not reachable at all: the command lags at the limits and the phase stopping term waits.
 
 A target within the limits is sent as it is (:meth:`Limiter._exact`): when the command stream with it stays
-within the limits (its first, second and third differences with the last three commands within 0.9 of V,
-A and J), its velocity stays within V after its acceleration is braked at J, and the state is the one a
-cycle of constant jerk from the last one reaches (0.3 um, 50 um/s: so that a plan may start from it). Then
-no plan is made, and the command is the DMP's own, bit for bit (a 2-cycle plan would leave ~1 um of its
-own). After a limited stretch, a plan that ends close to the target hands the rest of its offset to a
-quintic that decays to 0 over 10-70 cycles (its own jerk within 0.1 J), each cycle checked like a target
-sent as it is (:mod:`dmpd.generator.blend`); a plan alone keeps 1-100 um of offset on a moving target for
-seconds.
+within the limits (its first difference with the last command within 0.999 V, the velocity's own margin,
+and its second and third differences within 0.9 of A and J), its velocity stays within V after its
+acceleration is braked at J, and the state is the one a cycle of constant jerk from the last one reaches
+(0.3 um, 50 um/s: so that a plan may start from it). Then no plan is made, and the command is the DMP's
+own, bit for bit (a 2-cycle plan would leave ~1 um of its own). After a limited stretch, a plan that ends
+close to the target hands the rest of its offset to a quintic that decays to 0 over 10-70 cycles (its own
+jerk within 0.1 J), each cycle checked like a target sent as it is (:mod:`dmpd.generator.blend`); a plan
+alone keeps 1-100 um of offset on a moving target for seconds.
 
 The state is continuous in position, velocity and acceleration across cycles and the jerk between is
 piecewise constant with |j| <= J, so the commanded positions satisfy the limits also by finite
@@ -91,8 +91,8 @@ HORIZON_SLACK = 1.5
 FEASIBILITY_MARGIN = 0.999
 """Target velocities stay within this fraction of V: at exactly V ruckig's profile search can fail."""
 EXACT_MARGIN = 0.9
-"""The DMP state is taken as it is while the stream's differences stay within this fraction of the limits,
-...
+"""The DMP state is taken as it is while the stream's second and third differences stay within this fraction
+of A and J (its first within ``FEASIBILITY_MARGIN`` of V), ...
 """
 EXACT_POSITION = 3e-7
 """... its position is where one cycle of constant jerk from the last state arrives within this (m) ..."""
@@ -323,7 +323,7 @@ class Limiter:
             d2 = d1 - (p1[i] - p2[i])
             d3 = d2 - (p1[i] - 2.0 * p2[i] + p3[i])
             if not (
-                abs(d1) <= EXACT_MARGIN * V[i] * dt
+                abs(d1) <= FEASIBILITY_MARGIN * V[i] * dt  # as close to V as the state's own velocity
                 and abs(d2) <= EXACT_MARGIN * A[i] * dt * dt
                 and abs(d3) <= EXACT_MARGIN * J[i] * dt * dt * dt
             ):
