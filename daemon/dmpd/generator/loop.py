@@ -19,7 +19,9 @@ each step a call into the room that does it:
    cycles (``_publish_periodic``);
 5. the run record (:mod:`.record`), when the loop has a ring: one fixed-size record of the cycle (the
    command sent, the reply, the DMP's state, the limiter, phase stopping, the healthy-arm model) packed into
-   shared memory, which the daemon writes to the run's file off the cycle.
+   shared memory, which the daemon writes to the run's file off the cycle;
+6. the idle time (:meth:`Player._plan_ahead`, after the cycle's compute is recorded): temporal coupling's
+   planning of the rest of the play, in bounded slices until half a cycle before the next deadline.
 
 A wake-up later than one cycle counts ``floor(lateness / dt)`` missed cycles; they are skipped, not caught
 up: the deadlines move on, the DMP steps the whole elapsed time (the phase stays true to the clock) and the
@@ -238,6 +240,7 @@ class GeneratorLoop(Player, ArmHealth, Inputs, Telemetry, Recording):
             except Exception as e:  # a record must never stop the arm: recording ends, the play goes on
                 self._recording_failed(e)
         stats.record(late, _perf_ns() - t0 - io_ns)
+        self._plan_ahead()  # the idle time: temporal coupling's planning, outside the compute measured
 
     def _advance(self, elapsed: float) -> list[float] | None:
         """The state machine for one cycle; returns the position to command, or None (FAULT)."""
