@@ -60,6 +60,8 @@ examples:
   dmpctl play wave --start 0.3 -0.1 0.3 --tau 4
                                               approach a start point first, then play in 4 s
   dmpctl play place --queue                   blend into "place" before the running motion ends
+  dmpctl play place --replace                 stop the running motion smoothly, then play "place"
+                                              (a play while another runs is refused without either)
   dmpctl --connect tcp/192.168.0.10:7447 --json status
   dmpctl --connect tcp/192.168.10.1:7447 --user operator --password-file ~/.dmpd-pw status
                                               a cell: through its router, as the operator (docs/cell.md)
@@ -271,10 +273,17 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="current|X Y Z",
         help="approach this point first (default: play from where the arm is)",
     )
-    c.add_argument(
+    g = c.add_mutually_exclusive_group()
+    g.add_argument(
         "--queue",
         action="store_true",
         help="blend in before the running motion ends, taking over its position and velocity",
+    )
+    g.add_argument(
+        "--replace",
+        action="store_true",
+        help="stop the running motion smoothly, then play this one (without --replace or --queue a play "
+        "while another runs is refused, naming that run)",
     )
     c.add_argument("--wait", action="store_true", help="show progress until the motion ends")
     c = cmd("goal", "retarget the running motion (and the next play)")
@@ -816,7 +825,13 @@ def _play(c: Client, args: argparse.Namespace) -> int:
             raise UsageError(f"--start: {e}") from None
     if args.queue and start is not None:
         raise UsageError("--queue: a queued motion starts where the running one is; drop --start")
-    play_args = {"goal": args.goal, "tau": args.tau, "start": start, "queue": args.queue}
+    play_args = {
+        "goal": args.goal,
+        "tau": args.tau,
+        "start": start,
+        "queue": args.queue,
+        "replace": args.replace,
+    }
     if not args.wait:
         r = c.play(args.name, **play_args)
         _print(
@@ -824,6 +839,8 @@ def _play(c: Client, args: argparse.Namespace) -> int:
             r,
             f"playing {r['motion']} (run {r['run_id']}, {r['expected_duration']:.2f} s"
             + (f", goal {_fmt_vec(r['goal'])}" if r.get("goal") is not None else "")
+            + (f", replacing run {r['replaced']} after a smooth stop" if r.get("replaced") else "")
+            + (f", queued after run {r['queued_after']}" if r.get("queued_after") else "")
             + ")",
         )
         return 0

@@ -39,9 +39,12 @@ A runnable example: ``examples/stream_goals.py``.
 from __future__ import annotations
 
 import contextlib
+import getpass
 import json
 import math
+import os
 import queue
+import socket
 import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
@@ -135,6 +138,20 @@ def alive_daemons(session: zenoh.Session, prefix: str, timeout: float = 2.0) -> 
         if len(zids) > 1:
             raise claimed_twice(arm, zids)
     return {arm: next(iter(zids)) for arm, zids in found.items()}
+
+
+def requester(session: zenoh.Session | None = None) -> str:
+    """Who asks, as a play names its requester: ``user@host pid N`` (and the Zenoh id of ``session``). Not
+    authenticated: in a cell the router's access control says who may play at all (docs/cell.md)."""
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):  # no name for this uid (a container)
+        user = f"uid{os.getuid()}"
+    who = f"{user}@{socket.gethostname()} pid {os.getpid()}"
+    if session is not None:
+        with contextlib.suppress(Exception):
+            who += f" zid {str(session.info.zid())[:8]}"
+    return who[:120]
 
 
 def _replier(r: zenoh.Reply) -> str | None:
@@ -341,10 +358,19 @@ class Client:
         tau: float | None = None,
         start: str | Sequence[float] | None = None,
         queue: bool = False,
+        replace: bool = False,
+        by: str | None = None,
     ) -> dict[str, Any]:
-        req: dict[str, Any] = {"motion": motion}
+        """Play ``motion``. While another run plays the daemon refuses it (naming that run) unless ``queue``
+        (start before the running one ends, taking over its position and velocity) or ``replace`` (stop the
+        running one smoothly, then play this one). ``by`` names the requester in the refusal, the reply and
+        the replaced run's end (default: :func:`requester`). The reply names the run it ``replaced`` or is
+        ``queued_after``."""
+        req: dict[str, Any] = {"motion": motion, "by": by if by is not None else requester(self.session)}
         if queue:
             req["queue"] = True
+        if replace:
+            req["replace"] = True
         if goal is not None:
             req["goal"] = list(goal)
         if tau is not None:

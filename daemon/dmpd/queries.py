@@ -19,6 +19,7 @@ import dmpd
 from dmpd.bus.payloads import PlayRequest, decode_json, parse_play
 from dmpd.config import CameraConfig, Config
 from dmpd.errors import RequestError
+from dmpd.generator.messages import Accepted
 from dmpd.store import MotionStore, UnknownMotion
 from dmpd.supervisor import EventFn, GeneratorSupervisor
 
@@ -151,14 +152,38 @@ async def play(
         "tau": req.tau,
         "start": start,
         "queue": req.queue,
+        "replace": req.replace,
+        "by": req.by,
     }
     goal = plan["goal"] if plan["goal"] is not None else gen.status.get("pending_goal")
-    # the generator answers a refusal at once and reports the new run in its next status
+    # the generator answers a refusal at once, a later start (queued, replacing) at once too, and reports a
+    # run that starts now in its next status
     confirmed = await gen.play(key, plan, start_by)
-    if confirmed is not None and confirmed.fields.get("goal") is not None:
+    replaced = after = None
+    if isinstance(confirmed, Accepted):
+        replaced, after = confirmed.replaced, confirmed.after
+        goal = confirmed.goal if confirmed.goal is not None else goal
+    elif confirmed is not None and confirmed.fields.get("goal") is not None:
         goal = confirmed.fields["goal"]  # the goal it really plays to (a goal put while idle)
     tau = req.tau if req.tau is not None else motion.tau
-    event("info", "play", f"playing {req.motion}", run_id=run_id, motion=req.motion, tau=tau, goal=goal)
+    text = f"playing {req.motion}"
+    if replaced:
+        text += f", replacing run {replaced} (stopped smoothly first)"
+    elif after:
+        text += f" after run {after} (queued)"
+    if req.by:
+        text += f", asked by {req.by}"
+    event(
+        "info",
+        "play",
+        text,
+        run_id=run_id,
+        motion=req.motion,
+        tau=tau,
+        goal=goal,
+        replaced=replaced,
+        by=req.by,
+    )
     return {
         "run_id": run_id,
         "motion": req.motion,
@@ -166,6 +191,9 @@ async def play(
         "expected_duration": tau,
         "goal": goal,
         "start": start,
+        "replaced": replaced,
+        "queued_after": after,
+        "by": req.by or None,
     }
 
 

@@ -84,7 +84,7 @@ class GeneratorSupervisor:
         self._dead = asyncio.Event()
         self._fd: int | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._pending_plays: dict[str, asyncio.Future[msg.Status]] = {}
+        self._pending_plays: dict[str, asyncio.Future[msg.Status | msg.Accepted]] = {}
         self._pending_acks: dict[str, asyncio.Future[msg.Acked]] = {}
         robot = config.robot
         self._arm = model_file.arm_identity(robot.backend, robot.host, robot.port)
@@ -116,13 +116,16 @@ class GeneratorSupervisor:
             await asyncio.wait_for(self.first_try.wait(), FIRST_START_WAIT)
 
     # -- requests ------------------------------------------------------------------------------------------
-    async def play(self, key: str, plan: dict[str, Any], deadline_ns: int | None = None) -> msg.Status | None:
+    async def play(
+        self, key: str, plan: dict[str, Any], deadline_ns: int | None = None
+    ) -> msg.Status | msg.Accepted | None:
         """Hand ``plan`` to the generator, to start by ``deadline_ns`` (CLOCK_MONOTONIC, or None); the status
-        confirming the run, None when none came in time (it is playing: a refusal comes first), or a
+        confirming the run, or the generator's word that it starts later (queued, or after the smooth stop of
+        the run it replaces), None when neither came in time (it is playing: a refusal comes first), or a
         RequestError with the generator's refusal."""
         gp = self.require(key)
         run_id = plan["run_id"]
-        accepted: asyncio.Future[msg.Status] = asyncio.get_running_loop().create_future()
+        accepted: asyncio.Future[msg.Status | msg.Accepted] = asyncio.get_running_loop().create_future()
         self._pending_plays[run_id] = accepted
         wait = PLAY_ACCEPT_WAIT
         if deadline_ns is not None:  # the generator starts it by then or refuses it; the answer follows
@@ -325,9 +328,16 @@ class GeneratorSupervisor:
             if fut is not None and not fut.done():
                 fut.set_result(m)
             self._status_changed()
+        elif isinstance(m, msg.Accepted):
+            fut = self._pending_plays.get(m.run_id)
+            if fut is not None and not fut.done():
+                fut.set_result(m)
         elif isinstance(m, msg.Finished):
             how = f"ended by FAULT: {m.fault}" if m.fault else ("stopped" if m.stopped else "finished")
-            extra = {"fault": m.fault} if m.fault else {}
+            extra: dict[str, Any] = {"fault": m.fault} if m.fault else {}
+            if m.replaced_by:
+                how += f": replaced by run {m.replaced_by}" + (f", asked by {m.by}" if m.by else "")
+                extra.update(replaced_by=m.replaced_by, by=m.by)
             self._event(
                 "error" if m.fault else "info",
                 "generator",

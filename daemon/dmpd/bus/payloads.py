@@ -182,8 +182,11 @@ class PlayRequest:
     ``start`` is ``None`` (start where the robot is; the motion's shape is played from there),
     ``"current"`` (the same, stated) or a point to approach first. ``queue``: start this motion before the
     running one ends, taking over its position and velocity (sequencing, thesis 2.7); otherwise a play
-    replaces the running motion. ``deadline``: when the client stops waiting for the answer (CLOCK_REALTIME,
-    Unix seconds), after which the play must not start (``dmpd.queries.play``); ``None``: no deadline.
+    is refused while another one runs, unless ``replace`` (a smooth stop of the running one, then this
+    one). ``by``: who asks, as the requester names itself (``user@host``; named in refusals, replies and the
+    replaced run's end; not authenticated). ``deadline``: when the client stops waiting for the answer
+    (CLOCK_REALTIME, Unix seconds), after which the play must not start (``dmpd.queries.play``); ``None``:
+    no deadline.
     """
 
     motion: str
@@ -192,6 +195,12 @@ class PlayRequest:
     start: np.ndarray | str | None = None
     queue: bool = False
     deadline: float | None = None
+    replace: bool = False
+    by: str = ""
+
+
+MAX_BY = 120
+"""Characters of a play's ``by`` (who asked)."""
 
 
 def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
@@ -199,7 +208,12 @@ def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
     queue, deadline."""
     if isinstance(v, str):  # `dmp/play` with a bare name is what people type first
         v = {"motion": v}
-    d = _object(key, v, ("motion", "goal", "tau", "duration", "start", "queue", "deadline"), ("motion",))
+    d = _object(
+        key,
+        v,
+        ("motion", "goal", "tau", "duration", "start", "queue", "replace", "by", "deadline"),
+        ("motion",),
+    )
     name = check_motion_name(key, d["motion"])
     goal = parse_goal(key, d["goal"], ws) if d.get("goal") is not None else None
     if d.get("tau") is not None and d.get("duration") is not None:
@@ -222,12 +236,26 @@ def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
         raise PayloadError(key, "queue", f"expected true or false, got {_show(queue)}")
     if queue and start is not None:
         raise PayloadError(key, "start", "a queued motion starts where the running one is; give no start")
+    replace = d.get("replace", False)
+    if not isinstance(replace, bool):
+        raise PayloadError(key, "replace", f"expected true or false, got {_show(replace)}")
+    if replace and queue:
+        raise PayloadError(
+            key, "replace", "give replace (stop the running motion, then play) or queue, not both"
+        )
+    by = d.get("by") or ""
+    if not isinstance(by, str) or len(by) > MAX_BY or not by.isprintable():
+        raise PayloadError(
+            key, "by", f"expected a printable name of at most {MAX_BY} characters, got {_show(by)}"
+        )
     deadline = None
     if d.get("deadline") is not None:
         deadline = _number(key, "deadline", d["deadline"])
         if deadline <= 0:
             raise PayloadError(key, "deadline", f"expected Unix time in seconds, got {deadline:g}")
-    return PlayRequest(motion=name, goal=goal, tau=tau, start=start, queue=queue, deadline=deadline)
+    return PlayRequest(
+        motion=name, goal=goal, tau=tau, start=start, queue=queue, deadline=deadline, replace=replace, by=by
+    )
 
 
 @dataclass(frozen=True)

@@ -249,6 +249,7 @@ class ArmHealth:
         sent without relying on the replies (a lost link; an arm that may still follow); ``end_session``:
         then END (a lost link). Without: nothing moves any more (an alarm: the controller stopped the arm)."""
         self._finished(stopped=True, fault=reason)
+        self._drop_replacing(fault=reason)
         self.fault = self._fault_cause = reason
         self.queued = None
         self.integ = None

@@ -234,7 +234,7 @@ class GeneratorLoop(Player, ArmHealth, Inputs, Telemetry):
             plan = self.plan
             assert plan is not None
             self._start_integrator(plan, lim.position, None)
-        elif mode == Mode.STOPPING and lim.at_rest:
+        elif mode == Mode.STOPPING and lim.at_rest and not self._begin_replacing():
             self._set_mode(Mode.HOLD)
         return cmd
 

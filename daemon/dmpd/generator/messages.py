@@ -2,7 +2,7 @@
 
 Daemon -> generator: :class:`Play`, :class:`Stop`, :class:`Ack`, :class:`Shutdown`, :class:`UseArmModel`.
 Generator -> daemon: :class:`Ready`, :class:`Status`, :class:`Finished`, :class:`Fault`, :class:`Rejected`,
-:class:`Acked`, :class:`ArmIdentified`.
+:class:`Accepted`, :class:`Acked`, :class:`ArmIdentified`.
 
 On the wire (a ``multiprocessing`` Pipe, pickled) every message is a plain dict with an ``op`` naming its
 kind: plain data only, so the two ends need not share class definitions beyond this module, and a message
@@ -132,18 +132,23 @@ class Status(Message):
 
 @dataclass(frozen=True)
 class Finished(Message):
-    """A run ended: finished, ``stopped`` early, or by ``fault``; ``final_error``: the arm to the goal."""
+    """A run ended: finished, ``stopped`` early, or by ``fault``; ``final_error``: the arm to the goal.
+    ``replaced_by``: the run whose ``replace`` stopped it, asked ``by`` (the requester as it named
+    itself)."""
 
     op: ClassVar[str] = "finished"
     run_id: str
     final_error: float | None = None
     stopped: bool = False
     fault: str | None = None
+    replaced_by: str | None = None
+    by: str | None = None
 
     def to_wire(self) -> dict[str, Any]:
         out = super().to_wire()
-        if self.fault is None:
-            del out["fault"]
+        for name in ("fault", "replaced_by", "by"):  # absent unless they say something
+            if out[name] is None:
+                del out[name]
         return out
 
 
@@ -162,6 +167,21 @@ class Rejected(Message):
     op: ClassVar[str] = "rejected"
     run_id: str
     reason: str
+
+
+@dataclass(frozen=True)
+class Accepted(Message):
+    """The play ``run_id`` was taken but starts later: ``starts`` "queued" (after run ``after`` hands over)
+    or "after_stop" (run ``replaced`` is being stopped smoothly first; ``replaced`` also names a deferred
+    play it replaced). ``goal``: where it will go, as known now. (A play that starts at once is confirmed by
+    the status showing it.)"""
+
+    op: ClassVar[str] = "accepted"
+    run_id: str
+    starts: str
+    replaced: str | None = None
+    after: str | None = None
+    goal: list[float] | None = None
 
 
 @dataclass(frozen=True)
@@ -194,7 +214,7 @@ class ArmIdentified(Message):
 
 
 ToGenerator = Play | Stop | Ack | Shutdown | UseArmModel
-FromGenerator = Ready | Status | Finished | Fault | Rejected | Acked | ArmIdentified
+FromGenerator = Ready | Status | Finished | Fault | Rejected | Accepted | Acked | ArmIdentified
 
 KINDS: dict[str, type[Message]] = {
     k.op: k
@@ -209,6 +229,7 @@ KINDS: dict[str, type[Message]] = {
         Finished,
         Fault,
         Rejected,
+        Accepted,
         Acked,
         ArmIdentified,
     )

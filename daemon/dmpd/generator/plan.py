@@ -22,6 +22,11 @@ class Plan:
     tau: float | None
     start: np.ndarray | None
     queue: bool
+    replace: bool = False
+    """Stop a run that is playing smoothly, then play this one (without it, or ``queue``, such a play is
+    refused)."""
+    by: str = ""
+    """Who asked, as the requester named itself (for the refusal, the reply and the replaced run's end)."""
 
 
 def parse_plan(msg: dict[str, Any], config: Config) -> Plan:
@@ -47,4 +52,12 @@ def parse_plan(msg: dict[str, Any], config: Config) -> Plan:
     queue = msg.get("queue", False)
     if not isinstance(queue, bool):
         raise PayloadError(key, "queue", f"expected true or false, got {queue!r}")
-    return Plan(run_id, motion, goal, tau, start_arr, queue)
+    replace = msg.get("replace", False)
+    if not isinstance(replace, bool):
+        raise PayloadError(key, "replace", f"expected true or false, got {replace!r}")
+    if replace and queue:
+        raise PayloadError(key, "replace", "give replace or queue, not both")
+    by = msg.get("by") or ""
+    if not isinstance(by, str):
+        raise PayloadError(key, "by", f"expected a string, got {type(by).__name__}")
+    return Plan(run_id, motion, goal, tau, start_arr, queue, replace, by)

@@ -7,6 +7,11 @@ follows it; near the end the landing (a ruckig move onto the goal, see ``_land``
 the running motion's phase is ``HANDOVER_PROGRESS`` done, from the commanded position and velocity, so the
 arm does not stop between motions.
 
+One run at a time: a play while a run approaches, plays or settles (or waits to replace one) is refused,
+naming that run, unless it is queued (``queue``: one queued plan at most) or ``replace``: the running run
+ends as stopped (``replaced_by`` the new run, ``by`` whoever asked), the arm comes to rest by the same
+jerk-limited stop as a stop put, and the new plan begins from rest (``replacing``).
+
 May touch: its own state (below), the limiter, the mode (through the loop's ``_set_mode``), the arm's health
 (``tracking_error``, ``_tracking_error``, ``_arm_arrived``, the last reply) and the telemetry's ``_emit`` /
 ``publish_event``.
@@ -60,12 +65,14 @@ class Player:
     coupling: TemporalCoupling | None
     plan: Plan | None
     queued: Plan | None
+    replacing: Plan | None
 
     def _init_play(self) -> None:
         self.integ = None
         self.coupling = None  # temporal coupling of the running play, if on
         self.plan = None  # the running (or approaching) plan
         self.queued = None
+        self.replacing = None  # a plan that begins once the stop of the run it replaced is at rest
         self._landing = False  # the last stretch: a ruckig move onto the goal (see _play_cycle, _land)
         self._peak_speed = 0.0  # the running play's peak command speed (m/s), for the landing rule
         self._settle_since = 0  # cycle_index when SETTLING began (or a goal/tau put arrived in it)
@@ -92,12 +99,49 @@ class Player:
             if not self.limiter.at_rest:
                 return self._reject(run_id, f"still stopping after a limiter error ({self.limiter.error})")
             self.limiter.reset(self.limiter.position)
-        if plan.queue and self.mode in (Mode.APPROACH, Mode.PLAYING, Mode.SETTLING):
+        running = self.plan if self.mode in (Mode.APPROACH, Mode.PLAYING, Mode.SETTLING) else None
+        waiting = running or self.replacing  # the run a new play would displace
+        if plan.queue and waiting is not None:
+            if self.queued is not None:
+                return self._reject(
+                    run_id, f"run {self.queued.run_id} ({self.queued.motion.name}) is already queued"
+                )
             self.queued = plan
+            self._emit(messages.Accepted(run_id, "queued", after=waiting.run_id, goal=goal.tolist()))
+            return True
+        if waiting is not None and not plan.replace:
+            what = "waits to start" if running is None else f"is {self.mode.value}"
+            asker = f" (asked by {waiting.by})" if waiting.by else ""
+            return self._reject(
+                run_id,
+                f"run {waiting.run_id} ({waiting.motion.name}{asker}) {what}; replace stops it smoothly and "
+                "plays this one (dmpctl play --replace), queue plays this one after it (--queue)",
+            )
+        if waiting is not None:
+            self.queued = None
+            self._replace(plan, running)
             return True
         self.queued = None
         self._begin(plan)
         return True
+
+    def _replace(self, plan: Plan, running: Plan | None) -> None:
+        """``replace``: the run playing (or the plan waiting to replace one) ends as replaced by ``plan``; a
+        moving arm stops smoothly and ``plan`` begins once it is at rest."""
+        old = running if running is not None else self.replacing
+        assert old is not None
+        if running is not None:
+            self._finished(stopped=True, replaced_by=plan.run_id, by=plan.by)
+            self.limiter.stop()
+            self._set_mode(Mode.STOPPING, f"replaced by run {plan.run_id}")
+        else:  # never started: its end is said all the same (its requester waits for it)
+            self._emit(messages.Finished(old.run_id, None, stopped=True, replaced_by=plan.run_id, by=plan.by))
+        self.replacing = plan
+        self._emit(
+            messages.Accepted(
+                plan.run_id, "after_stop", replaced=old.run_id, goal=self._goal_for(plan).tolist()
+            )
+        )
 
     def _goal_for(self, plan: Plan) -> np.ndarray:
         if plan.goal is not None:
@@ -158,28 +202,51 @@ class Player:
         self._set_mode(Mode.PLAYING)
 
     def stop(self, why: str = "stop") -> None:
-        """Jerk-limited stop then HOLD; drops the queued plan. Nothing to do at rest or in FAULT."""
+        """Jerk-limited stop then HOLD; drops the queued plan (and one waiting to replace a run: ended as
+        stopped). Nothing to do at rest or in FAULT."""
         self.queued = None
+        self._drop_replacing()
         if self.mode in (Mode.PLAYING, Mode.SETTLING, Mode.APPROACH):
             self._finished(stopped=True)
             self.limiter.stop()
             self._set_mode(Mode.STOPPING, why)
+
+    def _drop_replacing(self, fault: str | None = None) -> None:
+        """A plan waiting for a stop to begin does not begin: its end (stopped, or by ``fault``)."""
+        waiting, self.replacing = self.replacing, None
+        if waiting is not None:
+            self._emit(messages.Finished(waiting.run_id, None, stopped=True, fault=fault))
+
+    def _begin_replacing(self) -> bool:
+        """Once the replaced run's stop is at rest: begin the plan that replaced it (False: there is none)."""
+        plan, self.replacing = self.replacing, None
+        if plan is None:
+            return False
+        self._begin(plan)
+        return True
 
     def _reject(self, run_id: str, reason: str) -> bool:
         self._emit(messages.Rejected(run_id, reason))
         self.publish_event("error", f"play refused: {reason}", key="plan", run_id=run_id)
         return False
 
-    def _finished(self, stopped: bool, fault: str | None = None) -> None:
-        """Report the end of the running plan (``stopped``: ended early; ``fault``: by that FAULT) and forget
-        it. The final error is the arm's: its encoder pose against the goal."""
+    def _finished(
+        self, stopped: bool, fault: str | None = None, replaced_by: str | None = None, by: str | None = None
+    ) -> None:
+        """Report the end of the running plan (``stopped``: ended early; ``fault``: by that FAULT;
+        ``replaced_by``: by that run's play, asked ``by``) and forget it. The final error is the arm's: its
+        encoder pose against the goal."""
         plan, self.plan = self.plan, None
         if plan is None:
             return
         goal = self.integ.goal_target if self.integ is not None else plan.goal
         where = self.robot.feedback_pose if self.robot is not None else self.limiter.position
         final_error = norm3(where, goal) if goal is not None else None
-        self._emit(messages.Finished(plan.run_id, final_error=final_error, stopped=stopped, fault=fault))
+        self._emit(
+            messages.Finished(
+                plan.run_id, final_error, stopped=stopped, fault=fault, replaced_by=replaced_by, by=by or None
+            )
+        )
 
     # -- the cycle -----------------------------------------------------------------------------------------
     def _play_cycle(self, mode: Mode, elapsed: float) -> list[float]:
