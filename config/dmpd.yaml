@@ -58,6 +58,10 @@ robot:
   sim_reply_delay: 0
   # sim backend, boundary: the simulated controller's cycle is cycle * (1 + sim_drift)
   sim_drift: 0.0
+  # sim backend: dmpctl ack is the in-process controller's reset (it has no operation panel): a latched alarm is cleared and its program started again, as an operator's RESET and start would
+  sim_reset_on_ack: true
+  # a plan keeps |J5| at least this far from the wrist singularity (J5 = 0), deg; 0: not checked
+  singularity_margin_deg: 5.0
 limits:
   # max Cartesian velocity per axis, m/s
   velocity: [0.25, 0.25, 0.25]

@@ -180,6 +180,16 @@ class RobotConfig:
         "sim backend, boundary: the simulated controller's cycle is cycle * (1 + sim_drift)",
         _range(-0.01, 0.01),
     )
+    sim_reset_on_ack: bool = _opt(
+        True,
+        "sim backend: dmpctl ack is the in-process controller's reset (it has no operation panel): a latched "
+        "alarm is cleared and its program started again, as an operator's RESET and start would",
+    )
+    singularity_margin_deg: float = _opt(
+        5.0,
+        "a plan keeps |J5| at least this far from the wrist singularity (J5 = 0), deg; 0: not checked",
+        _range(0.0, 45.0),
+    )
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,8 @@ divergence held beyond ``robot.feedback_tolerance`` for ``robot.feedback_time``,
 make a FAULT (``_enter_fault``); a FAULT cycle (``_fault_cycle``) sends the blind stop of a lost link or a
 diverging arm, else one NULL a cycle while the session is open or an acknowledgement waits; the replies of a
 FAULT come to ``_fault_reply``. ``acknowledge`` is answered by the next reply to such a NULL: IDLE at the
-arm's encoder pose if it reports no alarm.
+arm's encoder pose if it reports no alarm. The in-process simulator with ``reset_on_ack`` (dmpd's default
+``robot.sim_reset_on_ack``) is reset first, as an operator resets a real controller: it has no panel.
 
 May touch: its own state (below), the limiter (a stop, a reset at the arm's pose), the mode (through the
 loop's ``_set_mode``), the play (``_finished`` when a FAULT ends it), the robot I/O (:mod:`.arm_io`) and the
@@ -30,7 +31,7 @@ from dmpd.generator.feedback import FeedbackModel
 from dmpd.generator.limiter import LimiterMode
 from dmpd.generator.modes import Mode
 from dmpd.generator.vec3 import norm3
-from dmpd.robot import Backend, RobotError, RobotState
+from dmpd.robot import Backend, InProcessSim, RobotError, RobotState
 
 log = logging.getLogger("dmpd.generator")
 
@@ -64,6 +65,7 @@ class ArmHealth:
         self._end_after_stop = False  # ... then END (a lost link)
         # (id, deadline ns, the first packet after it) of an acknowledgement being answered
         self._ack: tuple[Any, int, int] | None = None
+        self._reset_for_ack = False  # the in-process simulator's reset is still to be done for it
         self._fault_cause: str | None = None  # what made the FAULT (self.fault may say an ack failed since)
         self._arrival_cycles = 0
         self._fb_step = math.inf  # encoder movement of the last reply, m
@@ -190,6 +192,12 @@ class ArmHealth:
             return time.perf_counter_ns() - t_io
         if self._ack is None and not backend.is_open:
             return 0
+        if self._reset_for_ack and isinstance(backend, InProcessSim):
+            # its operator's RESET and start: the alarm's cause (the command it latched on) is gone, since
+            # only NULLs went out since; the arm stays where it stopped, and the next NULL opens a session
+            self._reset_for_ack = False
+            backend.reset()
+            self.publish_event("info", "acknowledging: the in-process simulated controller was reset")
         try:
             arm_io.probe()
         except RobotError as e:
@@ -235,6 +243,8 @@ class ArmHealth:
             return
         timeout_ns = round(self.config.robot.open_timeout * 1e9)
         self._ack = (ack_id, self.clock.now_ns() + timeout_ns, self.arm_io.lock.count)
+        backend = self.backend
+        self._reset_for_ack = isinstance(backend, InProcessSim) and backend.reset_on_ack
         self.publish_event("info", "acknowledging: asking the robot (NULL)")
 
     def _refault(self, reason: str, ack_id: Any) -> None:

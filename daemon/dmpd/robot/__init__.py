@@ -22,8 +22,8 @@ KINDS = ("sim", "melfa")
 
 def backend_options(robot: RobotConfig) -> dict[str, object]:
     """The options of the backend ``robot`` (the config's ``robot`` section) describes: every key that
-    concerns the backend, under the name the backend takes it. (``feedback_tolerance`` and ``feedback_time``
-    are the generator's, which reads them from the config.)"""
+    concerns the backend, under the name the backend takes it. (``feedback_tolerance``, ``feedback_time`` and
+    ``singularity_margin_deg`` are the generator's and the plan's, which read them from the config.)"""
     options: dict[str, object] = {
         "cycle": robot.cycle,
         "lost_after": robot.lost_after,
@@ -38,7 +38,12 @@ def backend_options(robot: RobotConfig) -> dict[str, object]:
             alarm_bit_top=robot.alarm_bit_top,
         )
     else:
-        options.update(reply=robot.sim_reply, reply_delay=robot.sim_reply_delay, drift=robot.sim_drift)
+        options.update(
+            reply=robot.sim_reply,
+            reply_delay=robot.sim_reply_delay,
+            drift=robot.sim_drift,
+            reset_on_ack=robot.sim_reset_on_ack,
+        )
         if robot.alarm_bit_top is not None:  # the simulator reports on, and the session reads, these bits
             options["alarm_bit_top"] = robot.alarm_bit_top
     return options

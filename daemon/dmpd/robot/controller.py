@@ -13,9 +13,10 @@ The model, per control cycle of length dt (the controller's clock):
 Alarms latch until :meth:`SimController.reset`; the arm stops where its encoders are and refuses to move
 meanwhile. ``speed_exceed``: ``|q_k - q_{k-1}| / dt`` exceeds a joint's speed limit (a command jump the
 filter cannot smooth). ``out_of_reach``: the commanded pose puts the wrist beyond the arm's reach, or IK finds
-no solution for the filtered pose. ``joint_range``: the solution leaves a joint range. ``comm_timeout``: more
-than ``timeout_cycles`` consecutive cycles pass without a packet (TCount counts every such cycle); the Mxt
-line then ends and the controller answers nothing until reset.
+no solution for the filtered pose (the message says whether the position or the orientation was not reached,
+and where J5 stood: near 0 the wrist is singular). ``joint_range``: the solution leaves a joint range.
+``comm_timeout``: more than ``timeout_cycles`` consecutive cycles pass without a packet (TCount counts
+every such cycle); the Mxt line then ends and the controller answers nothing until reset.
 
 The controller serves the first client address that sends a packet; packets from other addresses, and
 datagrams that are not MXT packets, are counted, logged and dropped. END ends ``Mxt`` as on a real controller:
@@ -47,7 +48,7 @@ import numpy as np
 
 from . import codec
 from .codec import Command, IOType, Joint, Monitor, Packet, Pose, Pulse
-from .kinematics import HOME_JOINTS, RV3SB, Arm, forward, inverse, wrist_reach
+from .kinematics import HOME_JOINTS, RV3SB, Arm, IKResult, forward, inverse, wrist_reach
 from .state import Alarm
 
 log = logging.getLogger("dmpd.robot.sim")
@@ -196,6 +197,25 @@ def check_faults(faults: dict[str, object], current: Faults | None = None) -> Fa
     return Faults(**values)  # type: ignore[arg-type]
 
 
+def unreached(pose: np.ndarray, ik: IKResult) -> str:
+    """What an inverse kinematics that did not converge failed at, for the out_of_reach alarm: the position or
+    the orientation (by how much), and J5 where it stopped (near 0 the wrist is singular: the orientation
+    about the forearm cannot be held)."""
+    where = f"pose ({pose[0]:.1f}, {pose[1]:.1f}, {pose[2]:.1f}) mm"
+    j5 = f"J5 at {math.degrees(ik.q[4]):.1f} deg"
+    rot = f"{math.degrees(ik.orientation_error):.2g} deg"
+    if ik.position_error <= POSITION_TOL:
+        singular = " (the wrist is singular at J5 = 0)" if abs(ik.q[4]) < SINGULAR_J5 else ""
+        return f"{where}: orientation not reached (off by {rot}), {j5}{singular}"
+    return f"{where}: position not reached (off by {ik.position_error:.2f} mm, orientation by {rot}), {j5}"
+
+
+POSITION_TOL = 1e-3
+"""mm: the inverse kinematics' position tolerance (:func:`dmpd.robot.kinematics.inverse`)."""
+SINGULAR_J5 = math.radians(10.0)
+"""|J5| below which an orientation the inverse kinematics missed is said to be the wrist singularity's."""
+
+
 def _wrap(angle: float) -> float:
     """Angle in [-pi, pi)."""
     return (angle + math.pi) % (2 * math.pi) - math.pi
@@ -334,11 +354,7 @@ class SimController:
                 f[i] = _wrap(f[i] + k * _wrap(target[i] - f[i]))
             ik = inverse(arm, f, self.q)
             if not ik.converged:
-                self._raise(
-                    "out_of_reach",
-                    f"pose ({f[0]:.1f}, {f[1]:.1f}, {f[2]:.1f}) mm has no joint solution "
-                    f"(residual {ik.position_error:.2f} mm)",
-                )
+                self._raise("out_of_reach", unreached(f, ik))
             else:
                 self._check_and_move(f, ik.q)
         q = self.q

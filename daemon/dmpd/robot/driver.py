@@ -121,6 +121,7 @@ class MelfaDriver:
         self.late_replies = 0
         self.refused = 0
         self.refusal: str | None = None
+        self.reset_on_ack = False  # a real controller is reset by its operator (RESET, then the program)
         self.dropped_foreign = 0
         self.dropped_malformed = 0
 

@@ -36,11 +36,19 @@ _SENDER = "in-process"
 class InProcessSim:
     """Backend around a :class:`SimController`; options are :class:`SimConfig` fields or ``controller=``.
 
-    ``lost_after``: seconds without a reply that make ``link_lost`` True.
+    ``lost_after``: seconds without a reply that make ``link_lost`` True. ``reset_on_ack``: an
+    acknowledgement of a FAULT is this controller's reset (:meth:`reset`, what an operator's RESET and start
+    of the program do on a real one): the in-process simulator has no operation panel, so without it a
+    latched alarm would stay until dmpd restarts. (Off, it behaves as a real controller: tests of that.)
     """
 
     def __init__(
-        self, controller: SimController | None = None, *, lost_after: float = 0.1, **options: object
+        self,
+        controller: SimController | None = None,
+        *,
+        lost_after: float = 0.1,
+        reset_on_ack: bool = False,
+        **options: object,
     ) -> None:
         if isinstance(lost_after, bool) or not (isinstance(lost_after, (int, float)) and 0 < lost_after < 60):
             raise ValueError(f"lost_after: must be a number of seconds in (0, 60), got {lost_after!r}")
@@ -52,6 +60,7 @@ class InProcessSim:
             except TypeError as exc:
                 raise ValueError(f"InProcessSim options: {exc} (SimConfig fields or lost_after)") from None
         self.controller = controller
+        self.reset_on_ack = bool(reset_on_ack)
         cfg = controller.config
         self.cycle = cfg.cycle
         self.filter_ms = cfg.filter_ms
