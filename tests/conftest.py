@@ -28,6 +28,7 @@ SLOW = {
     "test_e2e_daemon_killed.py",
     "test_e2e_nonstop.py",
     "test_play_one_at_a_time.py",
+    "test_dry_run.py",
     "test_e2e_demo.py",
     "test_e2e_fault.py",
     "test_forged_telemetry.py",

@@ -21,6 +21,7 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     m, demo = motion("wave")
     MotionStore(tmp / "motions").save(m, [demo])
     with running_daemon(tmp, free_port()) as d:
+        d.wait_generator()  # a plot of a play plans it from the arm: the generator must be there
         yield d
 
 

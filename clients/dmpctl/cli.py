@@ -60,6 +60,8 @@ examples:
   dmpctl play wave --start 0.3 -0.1 0.3 --tau 4
                                               approach a start point first, then play in 4 s
   dmpctl play place --queue                   blend into "place" before the running motion ends
+  dmpctl play wave --goal 0.4 0.1 0.3 --tau 1 --dry-run
+                                              the plan only: feasible?, duration, slowed where, peaks
   dmpctl play place --replace                 stop the running motion smoothly, then play "place"
                                               (a play while another runs is refused without either)
   dmpctl --connect tcp/192.168.0.10:7447 --json status
@@ -286,6 +288,13 @@ def build_parser() -> argparse.ArgumentParser:
         "while another runs is refused, naming that run)",
     )
     c.add_argument("--wait", action="store_true", help="show progress until the motion ends")
+    c.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="nothing moves: the plan the generator would run (its own play code on a virtual clock, "
+        "against the arm's kinematics): feasible or the first failure, the duration, where temporal "
+        "coupling slows it, the peaks against the limits; exit 1 if it is not feasible",
+    )
     c = cmd("goal", "retarget the running motion (and the next play)")
     for axis in "xyz":
         c.add_argument(axis, type=float, help=f"{axis} in metres (robot base frame)")
@@ -318,8 +327,10 @@ def build_parser() -> argparse.ArgumentParser:
     c = cmd(
         "plot",
         "PNG of demonstration and reproduction, 3-D and per axis",
-        "PNG of demonstration and reproduction, 3-D and per axis. With --goal or --tau, also a preview of "
-        "that play: from where the arm is now, in the workspace box; a goal a play would refuse is refused.",
+        "PNG of demonstration and reproduction, 3-D and per axis. With --goal, --tau or --from, the plan of "
+        "that play instead (the dry run of `dmpctl play --dry-run`): from where the arm is now, in its real "
+        "timing, where temporal coupling slows it, the joints against their ranges and the wrist "
+        "singularity's margin; a goal a play would refuse is refused.",
     )
     c.add_argument("name")
     c.add_argument("-o", "--output", help="PNG file (default NAME.png)")
@@ -331,7 +342,7 @@ def build_parser() -> argparse.ArgumentParser:
         nargs=3,
         type=float,
         metavar=("X", "Y", "Z"),
-        help="preview from this point (default: where the arm is; the motion's start without a daemon arm)",
+        help="plan from this point: approached first, as play --start does (default: where the arm is)",
     )
     c = cmd("rm", "remove a motion from the library")
     c.add_argument("name")
@@ -825,6 +836,12 @@ def _play(c: Client, args: argparse.Namespace) -> int:
             raise UsageError(f"--start: {e}") from None
     if args.queue and start is not None:
         raise UsageError("--queue: a queued motion starts where the running one is; drop --start")
+    if args.dry_run:
+        if args.wait or args.queue or args.replace:
+            raise UsageError("--dry-run: nothing plays, so no --wait, --queue or --replace")
+        report = c.dry_run(args.name, goal=args.goal, tau=args.tau, start=start)
+        _print(args, report, _plan_text(report))
+        return 0 if report["feasible"] else 1
     play_args = {
         "goal": args.goal,
         "tau": args.tau,
@@ -869,6 +886,36 @@ def _play(c: Client, args: argparse.Namespace) -> int:
     tail = f", final error {1000 * err:.2f} mm" if isinstance(err, int | float) else ""
     _print(args, {"play": reply, "end": end}, f"{args.name}: run {reply['run_id']} done{tail}")
     return 0
+
+
+def _plan_text(r: dict[str, Any]) -> str:
+    """A dry run's report for a person: the verdict, the duration, the slowing, the peaks."""
+    if r.get("cycles") is None:  # refused before it was planned (a goal outside the box, ...)
+        return f"{r['motion']}: not feasible: {r['reason']}"
+    verdict = "feasible" if r["feasible"] else f"NOT feasible: {r['reason']}"
+    lines = [f"{r['motion']}: {verdict}", f"  duration {r['duration_s']:.2f} s from {_fmt_vec(r['from'])}"]
+    if r.get("goal") is not None:
+        lines[-1] += f" to {_fmt_vec(r['goal'])} (tau {r['tau']:g} s)"
+    ts = r["time_scale"]
+    slowed = ", ".join(f"{a:.2f}-{b:.2f} s (r {m:.2f})" for a, b, m in r["slowed"]) or "nowhere"
+    lines.append(
+        f"  time scale lowest {ts['min']:.2f} at {ts['t']:.2f} s {_fmt_vec(ts['at'])}; slowed {slowed}"
+    )
+    for name, unit in (("velocity", "m/s"), ("acceleration", "m/s^2"), ("jerk", "m/s^3")):
+        c = r["cartesian"][name]
+        peaks = " ".join(f"{p:.3g}/{lim:.3g}" for p, lim in zip(c["peak"], c["limit"], strict=True))
+        lines.append(f"  {name:<12} peak/limit x y z: {peaks} {unit}")
+    j = r["joints"]
+    speeds = " ".join(
+        f"{p:.0f}/{lim:.0f}" for p, lim in zip(j["peak_speed_deg_s"], j["speed_limit_deg_s"], strict=True)
+    )
+    lines.append(f"  joint speed peak/limit J1-J6: {speeds} deg/s")
+    lines.append(
+        f"  |J5| at least {j['min_abs_j5_deg']:.1f} deg (margin {j['singularity_margin_deg']:g} deg)"
+    )
+    if r.get("from_moving"):
+        lines.append("  (planned from the arm's pose now, as if at rest: it is moving)")
+    return "\n".join(lines)
 
 
 def _follow(
@@ -961,7 +1008,7 @@ def _events(c: Client, args: argparse.Namespace) -> int:
 
 
 def _plot(c: Client, args: argparse.Namespace) -> int:
-    from dmpctl.plot import plot_motion
+    from dmpctl.plot import plot_motion, plot_plan
     from dmpd.learn import Demonstration
     from dmpd.motion import Motion, check_playable
 
@@ -977,34 +1024,33 @@ def _plot(c: Client, args: argparse.Namespace) -> int:
     st = c.status()
     ws = st["workspace"]
     lo, hi = ws["min"], ws["max"]
-    x0 = args.start
-    preview = args.goal is not None or args.tau is not None or x0 is not None
-    if preview:
-        if args.goal is not None and not WorkspaceConfig(tuple(lo), tuple(hi)).contains(args.goal):
-            # the same check as the play's: what would be refused is not drawn as if it would happen
-            raise DmpdError(
-                f"goal {args.goal} is outside the workspace box {lo} .. {hi}; a play would refuse it",
-                "goal",
-            )
-        if x0 is None and st.get("x") is not None:
-            x0 = st["x"]  # where the arm is commanded now: a play starts there
-        if args.goal is None and st.get("pending_goal") is not None:
-            args.goal = st["pending_goal"]  # a goal put while idle: the play without --goal goes there
-        if x0 is not None and not all(a <= v <= b for v, a, b in zip(x0, lo, hi, strict=True)):
-            x0 = [min(max(v, a), b) for v, a, b in zip(x0, lo, hi, strict=True)]  # it approaches the box
-    out = plot_motion(
-        motion,
-        demos,
-        args.output or f"{args.name}.png",
-        goal=args.goal,
-        tau=args.tau,
-        x0=x0 if preview else None,
-        workspace=(lo, hi),
-    )
+    output = args.output or f"{args.name}.png"
+    if args.goal is None and args.tau is None and args.start is None:
+        out = plot_motion(motion, demos, output, workspace=(lo, hi))
+        _print(args, {"plot": str(out), "motion": args.name, "from": None}, f"wrote {out}")
+        return 0
+    if args.goal is not None and not WorkspaceConfig(tuple(lo), tuple(hi)).contains(args.goal):
+        # the same check as the play's: what would be refused is not drawn as if it would happen
+        raise DmpdError(
+            f"goal {args.goal} is outside the workspace box {lo} .. {hi}; a play would refuse it", "goal"
+        )
+    # the plan a play would run, from where the arm is (--from: approached first), as the generator plays it
+    plan = c.dry_run(args.name, goal=args.goal, tau=args.tau, start=args.start, trajectory=True)
+    if plan.get("trajectory") is None:  # refused before it was planned
+        raise DmpdError(f"{args.name}: no plan: {plan['reason']}", "plan")
+    out = plot_plan(motion, plan, output, workspace=(lo, hi))
+    verdict = "feasible" if plan["feasible"] else f"NOT feasible: {plan['reason']}"
     _print(
         args,
-        {"plot": str(out), "motion": args.name, "from": x0 if preview else None},
-        f"wrote {out}" + (f" (preview from {_fmt_vec(x0)})" if preview and x0 is not None else ""),
+        {
+            "plot": str(out),
+            "motion": args.name,
+            "from": plan["from"],
+            "feasible": plan["feasible"],
+            "duration_s": plan["duration_s"],
+            "reason": plan["reason"],
+        },
+        f"wrote {out}: the plan from {_fmt_vec(plan['from'])}, {plan['duration_s']:.2f} s, {verdict}",
     )
     return 0
 

@@ -61,6 +61,9 @@ GOAL_CONFIRM_SECONDS = 1.0
 """How long :meth:`Client.goal` waits for the daemon's status to show the goal it put."""
 
 
+DRY_RUN_WAIT = 60.0
+"""Seconds :meth:`Client.dry_run` waits at least for the plan (computed 2-8x faster than real time)."""
+
 END_MODES = ("IDLE", "HOLD", "FAULT")
 MAX_FOLLOW_SECONDS = 4 * 3600.0
 """Longest a client follows one run (tau is at most an hour)."""
@@ -382,6 +385,34 @@ class Client:
         req["deadline"] = time.time() + self.timeout
         return expect(self.keys.play, self.get(self.keys.play, req, timeout=self.timeout), PLAY_FIELDS)
 
+    def dry_run(
+        self,
+        motion: str,
+        goal: Sequence[float] | None = None,
+        tau: float | None = None,
+        start: str | Sequence[float] | None = None,
+        trajectory: bool = False,
+    ) -> dict[str, Any]:
+        """The plan a play would be, from where the arm is (or ``start``), with ``goal`` and ``tau``:
+        computed by the daemon with the generator's own play code (temporal coupling, the landing, the
+        limiter) against the arm's kinematics (joint ranges and speeds, reach, the singularity margin, the
+        workspace box). Nothing moves. The reply: ``feasible``, ``duration_s``, ``reason`` (the first
+        failure: pose, joint, margin), ``time_scale`` (its lowest value and where), ``slowed``,
+        ``cartesian`` (v/a/j peaks and limits per axis), ``joints`` (peaks, ranges, |J5|); with
+        ``trajectory`` its samples too (t, x, time_scale, joints_deg, mode)."""
+        req: dict[str, Any] = {"motion": motion, "dry_run": True}
+        if goal is not None:
+            req["goal"] = list(goal)
+        if tau is not None:
+            req["tau"] = tau
+        if start is not None:
+            req["start"] = start if isinstance(start, str) else list(start)
+        if trajectory:
+            req["trajectory"] = True
+        # nothing moves, so waiting longer than for a play is harmless: a long motion takes seconds to plan
+        wait = max(self.timeout, DRY_RUN_WAIT)
+        return expect(self.keys.play, self.get(self.keys.play, req, timeout=wait), DRY_RUN_FIELDS)
+
     def teach(
         self,
         name: str,
@@ -660,6 +691,7 @@ STATUS_FIELDS: dict[str, type | tuple[type, ...]] = {
     "generator": dict,
 }
 PLAY_FIELDS: dict[str, type | tuple[type, ...]] = {"run_id": str, "motion": str, "expected_duration": _NUMBER}
+DRY_RUN_FIELDS: dict[str, type | tuple[type, ...]] = {"motion": str, "feasible": bool}
 
 
 def _error_text(raw: bytes) -> str:

@@ -129,3 +129,90 @@ def _draw_box(ax3d: Any, axes: Sequence[Any], lo: np.ndarray, hi: np.ndarray) ->
     for i, ax in enumerate(axes):
         for v in (lo[i], hi[i]):
             ax.axhline(v, color="tab:red", lw=0.6, ls=":", alpha=0.7)
+
+
+JOINT_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+
+
+def plot_plan(
+    motion: Motion,
+    plan: dict[str, Any],
+    path: str | Path,
+    *,
+    workspace: tuple[Sequence[float], Sequence[float]] | None = None,
+) -> Path:
+    """Write the figure of a dry run (``plan``: the daemon's report with its ``trajectory``) to ``path``: the
+    planned path in 3-D beside the motion's own reproduction, per axis against the plan's real time, the
+    time scale with the slowed stretches shaded, and the joints against their ranges with the wrist
+    singularity's margin about J5 = 0; the first failure marked."""
+    tr = plan["trajectory"]
+    t, x = np.asarray(tr["t"]), np.asarray(tr["x"])
+    r = np.array([np.nan if v is None else v for v in tr["time_scale"]], dtype=float)  # None: no DMP runs
+    q = np.asarray(tr["joints_deg"])
+    fig = plt.figure(figsize=(14, 9), constrained_layout=True)
+    grid = fig.add_gridspec(5, 2, width_ratios=(1.1, 1))
+    ax3d = fig.add_subplot(grid[:3, 0], projection="3d")
+    axes = [fig.add_subplot(grid[i, 1]) for i in range(3)]
+    ax_r = fig.add_subplot(grid[3, 1], sharex=axes[0])
+    ax_q = fig.add_subplot(grid[3:, 0])
+    ax_j5 = fig.add_subplot(grid[4, 1], sharex=axes[0])
+    rollout = reproduce(motion)
+    ax3d.plot(*rollout.x.T, color="0.6", lw=1, label="reproduction (as taught)")
+    ax3d.plot(*x.T, color="tab:orange", lw=2, label="plan")
+    ax3d.scatter(*x[0], color="k", marker="o", s=30, label="arm now")
+    if plan.get("goal") is not None:
+        ax3d.scatter(*plan["goal"], color="tab:red", marker="*", s=90, label="goal")
+    failure = plan.get("failure") or {}
+    if failure.get("pose") is not None:
+        ax3d.scatter(*failure["pose"], color="red", marker="x", s=80, label=f"fails: {failure['what']}")
+    for i, ax in enumerate(axes):
+        ax.plot(t, x[:, i], color="tab:orange", lw=1.5)
+        ax.set_ylabel(f"{AXES[i]} [m]")
+        ax.grid(alpha=0.3)
+    if workspace is not None:
+        _draw_box(ax3d, axes, np.asarray(workspace[0], float), np.asarray(workspace[1], float))
+    ax_r.plot(t, r, color="tab:green")
+    ax_r.set_ylim(0, 1.05)
+    ax_r.set_ylabel("time scale r")
+    for ax in (*axes, ax_r, ax_j5):
+        for a, b, _ in plan.get("slowed", []):
+            ax.axvspan(a, b, color="tab:green", alpha=0.12, lw=0)
+        if failure.get("t") is not None:
+            ax.axvline(failure["t"], color="red", lw=1, ls="--")
+    ax_r.grid(alpha=0.3)
+    joints = plan["joints"]
+    for i in range(6):
+        lo, hi = joints["range_deg"][i]
+        colour = JOINT_COLOURS[i]
+        ax_q.plot(t, q[:, i], color=colour, label=f"J{i + 1}")
+        if i < 5:  # J6's +-360 deg would flatten every other curve
+            ax_q.axhline(lo, color=colour, lw=0.6, ls=":")
+            ax_q.axhline(hi, color=colour, lw=0.6, ls=":")
+    ax_q.set_xlabel("t [s]")
+    ax_q.set_ylabel("joints [deg] (dotted: ranges)")
+    ax_q.legend(loc="upper right", fontsize=8, ncol=6)
+    ax_q.grid(alpha=0.3)
+    margin = joints["singularity_margin_deg"]
+    ax_j5.plot(t, q[:, 4], color=JOINT_COLOURS[4])
+    ax_j5.axhspan(-margin, margin, color="red", alpha=0.15, lw=0)
+    ax_j5.axhline(0.0, color="red", lw=0.6)
+    ax_j5.set_ylabel("J5 [deg]")
+    ax_j5.set_xlabel("t [s] (shaded green: slowed)")
+    ax_j5.grid(alpha=0.3)
+    ax3d.set_xlabel("x [m]")
+    ax3d.set_ylabel("y [m]")
+    ax3d.set_zlabel("z [m]")
+    ax3d.legend(loc="upper left", fontsize=8)
+    verdict = "feasible" if plan["feasible"] else f"NOT feasible: {plan['reason']}"
+    ts = plan["time_scale"]
+    fig.suptitle(
+        f"{motion.name}: plan of {plan['duration_s']:.2f} s, tau {plan['tau']:g} s, time scale down to "
+        f"{ts['min']:.2f} at {ts['t']:.2f} s; |J5| >= {joints['min_abs_j5_deg']:.1f} deg (margin {margin:g})"
+        f"\n{verdict}",
+        fontsize=10,
+    )
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out

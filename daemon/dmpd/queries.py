@@ -141,10 +141,20 @@ async def play(
         raise RequestError(
             f"{key}: no motion named {req.motion!r}; `dmpctl list` shows the library"
         ) from None
+    start: Any = req.start.tolist() if hasattr(req.start, "tolist") else req.start
+    report = await _dry_run(key, req, motion, start, config, gen)
+    if req.dry_run:
+        return {"motion": req.motion, "dry_run": True, **report}
+    if not report["feasible"]:
+        reason = (
+            f"{key}: {req.motion} not played: its plan is not feasible: {report['reason']} (nothing moved; "
+            f"`dmpctl play {req.motion} --dry-run` shows the plan)"
+        )
+        event("error", "play", reason, motion=req.motion, key=key, failure=report.get("failure"))
+        raise RequestError(reason)
     if start_by is not None and time.monotonic_ns() >= start_by:
         _refuse_late(key, req, (time.monotonic_ns() - start_by) / 1e9, event)
     run_id = uuid.uuid4().hex[:12]
-    start: Any = req.start.tolist() if hasattr(req.start, "tolist") else req.start
     plan = {
         "run_id": run_id,
         "motion": motion.to_dict(),
@@ -188,13 +198,36 @@ async def play(
         "run_id": run_id,
         "motion": req.motion,
         "tau": tau,
-        "expected_duration": tau,
+        "expected_duration": report["duration_s"],
         "goal": goal,
         "start": start,
+        "plan": {k: report[k] for k in ("duration_s", "time_scale", "slowed", "from_moving") if k in report},
         "replaced": replaced,
         "queued_after": after,
         "by": req.by or None,
     }
+
+
+async def _dry_run(
+    key: str, req: PlayRequest, motion: Any, start: Any, config: Config, gen: GeneratorSupervisor
+) -> dict[str, Any]:
+    """The plan of this play from where the arm is (its joints as the generator last reported them), by the
+    generator's own play code on a virtual clock in a worker thread (``dmpd.generator.dryrun``): never in the
+    generator's hard-timed loop. A play while another runs (queue, replace) is planned from the arm's pose
+    now, as if at rest (``from_moving``): where it really begins is not known yet."""
+    from dmpd.generator.dryrun import dry_run
+
+    st = gen.status
+    joints = (st.get("arm") or {}).get("joints")
+    if joints is None:
+        raise RequestError(f"{key}: the arm's joints are not known yet (no reply from the robot); try again")
+    goal = req.goal.tolist() if req.goal is not None else st.get("pending_goal")
+    plan = {"motion": motion.to_dict(), "goal": goal, "tau": req.tau, "start": start}
+    report = await asyncio.to_thread(
+        dry_run, config, plan, joints, position=st.get("x"), trajectory=req.trajectory
+    )
+    report["from_moving"] = st.get("mode") not in ("IDLE", "HOLD", "FAULT")
+    return report
 
 
 def _start_by(key: str, req: PlayRequest, event: EventFn) -> int | None:

@@ -197,8 +197,26 @@ class PlayRequest:
     deadline: float | None = None
     replace: bool = False
     by: str = ""
+    dry_run: bool = False
+    """Answer with the plan (``dmpd.generator.dryrun``) instead of playing: nothing moves."""
+    trajectory: bool = False
+    """With ``dry_run``: the plan's samples too (t, x, time scale, joints), for a plot."""
 
 
+PLAY_FIELDS = (
+    "motion",
+    "goal",
+    "tau",
+    "duration",
+    "start",
+    "queue",
+    "replace",
+    "by",
+    "deadline",
+    "dry_run",
+    "trajectory",
+)
+"""The fields a ``play`` request may have."""
 MAX_BY = 120
 """Characters of a play's ``by`` (who asked)."""
 
@@ -211,7 +229,7 @@ def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
     d = _object(
         key,
         v,
-        ("motion", "goal", "tau", "duration", "start", "queue", "replace", "by", "deadline"),
+        PLAY_FIELDS,
         ("motion",),
     )
     name = check_motion_name(key, d["motion"])
@@ -253,8 +271,23 @@ def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
         deadline = _number(key, "deadline", d["deadline"])
         if deadline <= 0:
             raise PayloadError(key, "deadline", f"expected Unix time in seconds, got {deadline:g}")
+    dry_run, trajectory = d.get("dry_run", False), d.get("trajectory", False)
+    for field, flag in (("dry_run", dry_run), ("trajectory", trajectory)):
+        if not isinstance(flag, bool):
+            raise PayloadError(key, field, f"expected true or false, got {_show(flag)}")
+    if trajectory and not dry_run:
+        raise PayloadError(key, "trajectory", "only with dry_run (a play answers with its run, not a plan)")
     return PlayRequest(
-        motion=name, goal=goal, tau=tau, start=start, queue=queue, deadline=deadline, replace=replace, by=by
+        motion=name,
+        goal=goal,
+        tau=tau,
+        start=start,
+        queue=queue,
+        deadline=deadline,
+        replace=replace,
+        by=by,
+        dry_run=dry_run,
+        trajectory=trajectory,
     )
 
 
