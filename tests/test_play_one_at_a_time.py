@@ -126,7 +126,7 @@ def test_replace_stops_the_running_run_smoothly_then_plays(daemon, bus) -> None:
 
 
 def test_queue_plays_the_second_after_the_first(daemon, bus) -> None:
-    first = _play(daemon, bus, tau=2.0, goal=[0.35, 0.15, 0.30])
+    first = _play(daemon, bus, tau=6.0, goal=[0.35, 0.15, 0.30])  # still playing after two plans
     bus.state(run_id=first["run_id"], mode="PLAYING")
     second = _play(daemon, bus, goal=[0.45, -0.10, 0.35], queue=True)
     assert second["queued_after"] == first["run_id"] and second["replaced"] is None

@@ -368,8 +368,16 @@ class Client:
         (start before the running one ends, taking over its position and velocity) or ``replace`` (stop the
         running one smoothly, then play this one). ``by`` names the requester in the refusal, the reply and
         the replaced run's end (default: :func:`requester`). The reply names the run it ``replaced`` or is
-        ``queued_after``."""
+        ``queued_after``. The play is planned first (:meth:`dry_run`) and refused by the daemon if that plan
+        is not feasible, with its reason; a plan made while the arm moves (``queue``, ``replace``) is made
+        again with the play."""
+        # plan first (a dry run may take seconds: it waits longer than a play), then play that plan: the
+        # daemon reuses it if the arm has not moved since, so the play's own deadline covers no planning
         req: dict[str, Any] = {"motion": motion, "by": by if by is not None else requester(self.session)}
+        if not (queue or replace):  # (planned from a moving arm, a plan is made again with the play)
+            plan = self.dry_run(motion, goal=goal, tau=tau, start=start)
+            if plan.get("plan_id"):
+                req["plan_id"] = plan["plan_id"]
         if queue:
             req["queue"] = True
         if replace:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import json
 import os
 import time
 import uuid
@@ -122,8 +123,36 @@ async def cameras(cam: CameraConfig) -> dict[str, Any]:
     }
 
 
+class Plans:
+    """The newest dry runs, so that a play of one is not planned twice (``Client.play`` asks for the plan,
+    then plays it by its ``plan_id``): a plan is reused only for the same motion document, goal, tau and
+    start, from the arm at rest where it was planned (the generator's hold and joints unchanged)."""
+
+    KEEP = 16
+
+    def __init__(self) -> None:
+        self._plans: dict[str, tuple[tuple[Any, ...], dict[str, Any]]] = {}
+
+    def keep(self, signature: tuple[Any, ...], report: dict[str, Any]) -> str:
+        plan_id = uuid.uuid4().hex[:12]
+        self._plans[plan_id] = (signature, report)
+        while len(self._plans) > self.KEEP:
+            del self._plans[next(iter(self._plans))]
+        return plan_id
+
+    def take(self, plan_id: str | None, signature: tuple[Any, ...]) -> dict[str, Any] | None:
+        kept = self._plans.get(plan_id) if plan_id else None
+        return kept[1] if kept is not None and kept[0] == signature else None
+
+
 async def play(
-    key: str, payload: bytes, config: Config, store: MotionStore, gen: GeneratorSupervisor, event: EventFn
+    key: str,
+    payload: bytes,
+    config: Config,
+    store: MotionStore,
+    gen: GeneratorSupervisor,
+    event: EventFn,
+    plans: Plans | None = None,
 ) -> dict[str, Any]:
     """A get on ``play``: the motion loaded from the library, handed to the generator, the run's reply.
 
@@ -142,9 +171,14 @@ async def play(
             f"{key}: no motion named {req.motion!r}; `dmpctl list` shows the library"
         ) from None
     start: Any = req.start.tolist() if hasattr(req.start, "tolist") else req.start
-    report = await _dry_run(key, req, motion, start, config, gen)
+    plans = plans if plans is not None else Plans()
+    signature = _plan_signature(req, motion, start, gen.status)
+    report = plans.take(req.plan_id, signature) if not req.trajectory else None
+    if report is None:
+        report = await _dry_run(key, req, motion, start, config, gen)
     if req.dry_run:
-        return {"motion": req.motion, "dry_run": True, **report}
+        plan_id = plans.keep(signature, report) if signature[-1] else None
+        return {"motion": req.motion, "dry_run": True, "plan_id": plan_id, **report}
     if not report["feasible"]:
         reason = (
             f"{key}: {req.motion} not played: its plan is not feasible: {report['reason']} (nothing moved; "
@@ -206,6 +240,19 @@ async def play(
         "queued_after": after,
         "by": req.by or None,
     }
+
+
+def _plan_signature(req: PlayRequest, motion: Any, start: Any, st: dict[str, Any]) -> tuple[Any, ...]:
+    """What a plan depends on: the motion document, goal (or the pending one), tau, start, and the arm at
+    rest where it was planned (its last element: False while it moves, when no plan is reused)."""
+    arm = st.get("arm") or {}
+    goal = req.goal.tolist() if req.goal is not None else st.get("pending_goal")
+    at_rest = st.get("mode") in ("IDLE", "HOLD")
+    return (
+        json.dumps(motion.to_dict(), sort_keys=True),
+        json.dumps([goal, req.tau, start, st.get("x"), arm.get("joints")]),
+        at_rest,
+    )
 
 
 async def _dry_run(

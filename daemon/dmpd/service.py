@@ -89,6 +89,7 @@ class Daemon:
         self._events_pub: zenoh.Publisher | None = None
         self._tasks: set[asyncio.Task[Any]] = set()
         self.jobs = Jobs(self.store, self._event, lambda: self._set_status(self._idle_status()))
+        self.plans = queries.Plans()  # the newest dry runs, played by their plan_id without planning again
         self._started = time.monotonic()
         self._status_text = ""
         self.generator = GeneratorSupervisor(
@@ -358,7 +359,7 @@ class Daemon:
 
     async def _on_play(self, query: zenoh.Query) -> dict[str, Any]:
         return await queries.play(
-            self.keys.play, _payload(query), self.config, self.store, self.generator, self._event
+            self.keys.play, _payload(query), self.config, self.store, self.generator, self._event, self.plans
         )
 
     async def _on_arm_identify(self, query: zenoh.Query) -> dict[str, Any]:

@@ -201,6 +201,8 @@ class PlayRequest:
     """Answer with the plan (``dmpd.generator.dryrun``) instead of playing: nothing moves."""
     trajectory: bool = False
     """With ``dry_run``: the plan's samples too (t, x, time scale, joints), for a plot."""
+    plan_id: str | None = None
+    """A dry run's ``plan_id``: its plan is reused when nothing it depends on changed (else planned anew)."""
 
 
 PLAY_FIELDS = (
@@ -215,6 +217,7 @@ PLAY_FIELDS = (
     "deadline",
     "dry_run",
     "trajectory",
+    "plan_id",
 )
 """The fields a ``play`` request may have."""
 MAX_BY = 120
@@ -277,6 +280,9 @@ def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
             raise PayloadError(key, field, f"expected true or false, got {_show(flag)}")
     if trajectory and not dry_run:
         raise PayloadError(key, "trajectory", "only with dry_run (a play answers with its run, not a plan)")
+    plan_id = d.get("plan_id")
+    if plan_id is not None and (not isinstance(plan_id, str) or not plan_id.isalnum() or len(plan_id) > 32):
+        raise PayloadError(key, "plan_id", f"expected the plan_id of a dry run, got {_show(plan_id)}")
     return PlayRequest(
         motion=name,
         goal=goal,
@@ -288,6 +294,7 @@ def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
         by=by,
         dry_run=dry_run,
         trajectory=trajectory,
+        plan_id=plan_id,
     )
 
 

@@ -51,6 +51,8 @@ SLOWED = 0.999
 MAX_TRAJECTORY_POINTS = 1500
 """Samples of the trajectory a dry run returns when asked (every k-th cycle, the last one always)."""
 BOX_TOLERANCE = 1e-9
+HOLD_NEAR = 1e-4
+"""m: a hold this close to the joints' pose is the plan's start (else the joints' pose is)."""
 
 
 class _PlanController(SimController):
@@ -127,7 +129,13 @@ def _plan(
     out: list[dict[str, Any]] = []
     loop = GeneratorLoop(config, sim, None, VirtualClock(), on_message=out.append)
     loop.open()
-    if position is not None:  # the generator's hold, exactly (the joints' pose carries their rounding)
+    here = loop.limiter.position
+    if (
+        position is not None
+        and max(abs(float(a) - b) for a, b in zip(position, here, strict=True)) < HOLD_NEAR
+    ):
+        # the generator's hold, exactly (the joints' pose carries their rounding); a hold elsewhere (a FAULT:
+        # the acknowledgement holds the arm where its encoders are) is not where a play would start
         loop.limiter.reset([float(v) for v in position])
     origin = [float(v) for v in loop.limiter.position]
     plan = {**plan, "run_id": DRY_RUN_ID, "queue": False, "replace": False}
