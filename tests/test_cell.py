@@ -113,8 +113,8 @@ def test_operator_plays_both_arms_and_retargets_one_the_other_unaffected(cell: C
         }
         g1, g2, new = [0.42, 0.05, 0.30], [0.44, 0.10, 0.32], [0.40, -0.05, 0.36]
         # long enough that arm 1 still plays once arm 2's play is planned and started (each is planned first)
-        r1 = arm1.play("wave", goal=g1, tau=8.0)
-        r2 = arm2.play("wave", goal=g2, tau=8.0)
+        r1 = arm1.play("wave", goal=g1, tau=12.0)
+        r2 = arm2.play("wave", goal=g2, tau=12.0)
         feeds["s1"].wait(lambda s: s["run_id"] == r1["run_id"] and s["mode"] == "PLAYING")
         feeds["s2"].wait(lambda s: s["run_id"] == r2["run_id"] and s["mode"] == "PLAYING")
         arm1.goal(new)  # through the router, mid-motion

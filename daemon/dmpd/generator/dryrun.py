@@ -152,7 +152,8 @@ def _plan(
     limit = round(plan_bound(config, tau) / dt)
     pos, vel, acc, scale, q, modes = [], [], [], [], [], []
     failure: dict[str, Any] | None = None
-    finished = None
+    finished: dict[str, Any] | None = None
+    seen = len(out)
     lim = loop.limiter
     for k in range(limit):
         loop.cycle()
@@ -187,8 +188,13 @@ def _plan(
         if mode == Mode.FAULT:
             failure = failure or _failure("alarm", t, p, f"the simulated arm: {loop.fault}")
             break
-        finished = next((m for m in out if m["op"] == "finished" and m["run_id"] == DRY_RUN_ID), None)
+        while seen < len(out):  # the messages of this cycle: the run's end?
+            m, seen = out[seen], seen + 1
+            if m["op"] == "finished" and m["run_id"] == DRY_RUN_ID:
+                finished = m
         if finished is not None:
+            if finished.get("stopped") and failure is None:  # e.g. it did not land within its bound
+                failure = _failure("stopped", t, p, "the run would end stopped, not on its goal")
             break
     else:
         failure = failure or _failure(
