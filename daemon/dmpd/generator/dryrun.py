@@ -227,7 +227,7 @@ def _plan(
             "at": P[i_min].tolist(),
             "ramp_s": round((ramp.stop - ramp.start) * dt, 4),
         },
-        "slowed": _stretches(t, r),
+        "slowed": _stretches(t, r, ramp),
         "cartesian": {
             "velocity": {"peak": np.abs(V).max(axis=0).tolist(), "limit": list(lims.velocity)},
             "acceleration": {"peak": np.abs(A).max(axis=0).tolist(), "limit": list(lims.acceleration)},
@@ -305,10 +305,13 @@ def _ramp(modes: list[str], r: np.ndarray) -> range:
     return range(first, min(k + 1, n))
 
 
-def _stretches(t: np.ndarray, r: np.ndarray) -> list[list[float]]:
-    """[t_from, t_to, r_min] of every stretch where the time scale is below SLOWED."""
+def _stretches(t: np.ndarray, r: np.ndarray, ramp: range) -> list[list[float]]:
+    """[t_from, t_to, r_min] of every stretch where the time scale is below SLOWED; r_min leaves out the
+    first rise from rest (``ramp``: it starts at 0), unless the stretch is nothing else."""
     out: list[list[float]] = []
     slow = r < SLOWED
+    after = r.copy()
+    after[ramp.start : ramp.stop] = np.inf
     k, n = 0, len(r)
     while k < n:
         if not slow[k]:
@@ -317,6 +320,8 @@ def _stretches(t: np.ndarray, r: np.ndarray) -> list[list[float]]:
         j = k
         while j < n and slow[j]:
             j += 1
-        out.append([round(float(t[k]), 4), round(float(t[j - 1]), 4), round(float(r[k:j].min()), 4)])
+        low = float(after[k:j].min())
+        low = low if math.isfinite(low) else float(r[k:j].max())
+        out.append([round(float(t[k]), 4), round(float(t[j - 1]), 4), round(low, 4)])
         k = j
     return out

@@ -111,7 +111,7 @@ class Player:
             return True
         if waiting is not None and not plan.replace:
             what = "waits to start" if running is None else f"is {self.mode.value}"
-            asker = f" (asked by {waiting.by})" if waiting.by else ""
+            asker = f", asked by {waiting.by}" if waiting.by else ""
             return self._reject(
                 run_id,
                 f"run {waiting.run_id} ({waiting.motion.name}{asker}) {what}; replace stops it smoothly and "
