@@ -1,7 +1,7 @@
 """Temporal coupling planned off the cycle: the look-ahead and its profile are computed in the idle time after
 a cycle's command is sent (never in the cycle's own compute), in slices bounded by the time left before the
-next deadline; a goal put's new profile is in use within a few cycles; and a play's duration is known before
-it plays (``planned_duration``).
+next deadline; a goal put's new profile is in use within a few cycles. (A play's duration known before it
+plays: the dry run, tests/test_dry_run.py.)
 
 In-process: the real generator loop on the in-process simulated controller with the virtual clock, and the
 coupling on its own with an idle budget given slice by slice.
@@ -13,12 +13,11 @@ import json
 
 import numpy as np
 import pytest
-from test_generator_temporal_coupling import CFG, DT, OFF, A, J, V, _demo, _play, check_limits
+from test_generator_temporal_coupling import CFG, DT, A, J, V, _demo, _play, check_limits
 
 import dmpd.dmp.temporal as temporal
 from dmpd.dmp import Integrator
 from dmpd.dmp.temporal import PLAN_LEAD, SCOUT_CHUNK, TemporalCoupling
-from dmpd.generator.plan import parse_plan, planned_duration
 from dmpd.learn import Demonstration, learn
 
 
@@ -138,33 +137,6 @@ def test_a_planning_cut_into_few_slices_a_cycle_still_plays_within_the_limits(fa
     for k, limit in ((1, V), (2, A), (3, J)):
         d = np.abs(np.diff(x, k, axis=0)).max(axis=0) / DT**k
         assert np.all(d <= limit * 1.001), (k, d)
-
-
-@pytest.mark.parametrize(("seed", "ratio"), [(3, 2.0), (5, 0.7), (9, 3.5)])
-def test_the_planned_duration_is_the_played_one(seed, ratio) -> None:
-    # The duration from the start of the DMP to the landing point (the command speed below 5 % of its
-    # peak), known before the play: within two cycles of the stream the controller received.
-    motion = learn(_demo(seed, ratio), "fast", n_bases=20)
-    plan = parse_plan({"run_id": "d", "motion": motion.to_dict(), "start": list(motion.x0)}, CFG)
-    planned = planned_duration(plan, CFG)
-    p, _, _ = _play(motion)
-    assert abs(planned - _played(np.asarray(p))) <= 2 * DT
-    if ratio > 1.0:  # faster than the limits: slower than taught
-        assert planned > motion.tau * 1.1
-
-
-def test_without_coupling_the_planned_duration_is_the_dmps_own() -> None:
-    # within the limits (the limiter passes it through): the DMP at its tau
-    motion = learn(_demo(5, 0.7), "slow", n_bases=20)
-    plan = parse_plan({"run_id": "d", "motion": motion.to_dict(), "start": list(motion.x0)}, OFF)
-    p, _, _ = _play(motion, OFF)
-    assert abs(planned_duration(plan, OFF) - _played(np.asarray(p))) <= 2 * DT
-
-
-def _played(p: np.ndarray) -> float:
-    speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / DT
-    k = int(speed.argmax())
-    return (k + 1 + int(np.nonzero(speed[k:] < 0.05 * speed.max())[0][0])) * DT
 
 
 def test_a_goal_put_on_a_fast_play_keeps_the_limiter_out() -> None:

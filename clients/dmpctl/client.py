@@ -39,10 +39,13 @@ A runnable example: ``examples/stream_goals.py``.
 from __future__ import annotations
 
 import contextlib
+import getpass
 import json
 import math
+import os
 import queue
 import re
+import socket
 import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
@@ -58,6 +61,9 @@ PUT_CHECK_SECONDS = 0.3
 GOAL_CONFIRM_SECONDS = 1.0
 """How long :meth:`Client.goal` waits for the daemon's status to show the goal it put."""
 
+
+DRY_RUN_WAIT = 60.0
+"""Seconds :meth:`Client.dry_run` waits at least for the plan (computed 2-8x faster than real time)."""
 
 END_MODES = ("IDLE", "HOLD", "FAULT")
 MAX_FOLLOW_SECONDS = 4 * 3600.0
@@ -136,6 +142,20 @@ def alive_daemons(session: zenoh.Session, prefix: str, timeout: float = 2.0) -> 
         if len(zids) > 1:
             raise claimed_twice(arm, zids)
     return {arm: next(iter(zids)) for arm, zids in found.items()}
+
+
+def requester(session: zenoh.Session | None = None) -> str:
+    """Who asks, as a play names its requester: ``user@host pid N`` (and the Zenoh id of ``session``). Not
+    authenticated: in a cell the router's access control says who may play at all (docs/cell.md)."""
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):  # no name for this uid (a container)
+        user = f"uid{os.getuid()}"
+    who = f"{user}@{socket.gethostname()} pid {os.getpid()}"
+    if session is not None:
+        with contextlib.suppress(Exception):
+            who += f" zid {str(session.info.zid())[:8]}"
+    return who[:120]
 
 
 def _replier(r: zenoh.Reply) -> str | None:
@@ -366,10 +386,27 @@ class Client:
         tau: float | None = None,
         start: str | Sequence[float] | None = None,
         queue: bool = False,
+        replace: bool = False,
+        by: str | None = None,
     ) -> dict[str, Any]:
-        req: dict[str, Any] = {"motion": motion}
+        """Play ``motion``. While another run plays the daemon refuses it (naming that run) unless ``queue``
+        (start before the running one ends, taking over its position and velocity) or ``replace`` (stop the
+        running one smoothly, then play this one). ``by`` names the requester in the refusal, the reply and
+        the replaced run's end (default: :func:`requester`). The reply names the run it ``replaced`` or is
+        ``queued_after``. The play is planned first (:meth:`dry_run`) and refused by the daemon if that plan
+        is not feasible, with its reason; a plan made while the arm moves (``queue``, ``replace``) is made
+        again with the play."""
+        # plan first (a dry run may take seconds: it waits longer than a play), then play that plan: the
+        # daemon reuses it if the arm has not moved since, so the play's own deadline covers no planning
+        req: dict[str, Any] = {"motion": motion, "by": by if by is not None else requester(self.session)}
+        if not (queue or replace):  # (planned from a moving arm, a plan is made again with the play)
+            plan = self.dry_run(motion, goal=goal, tau=tau, start=start)
+            if plan.get("plan_id"):
+                req["plan_id"] = plan["plan_id"]
         if queue:
             req["queue"] = True
+        if replace:
+            req["replace"] = True
         if goal is not None:
             req["goal"] = list(goal)
         if tau is not None:
@@ -380,6 +417,34 @@ class Client:
         # e.g. one that was stopped meanwhile, is refused there instead of moving the arm unannounced
         req["deadline"] = time.time() + self.timeout
         return expect(self.keys.play, self.get(self.keys.play, req, timeout=self.timeout), PLAY_FIELDS)
+
+    def dry_run(
+        self,
+        motion: str,
+        goal: Sequence[float] | None = None,
+        tau: float | None = None,
+        start: str | Sequence[float] | None = None,
+        trajectory: bool = False,
+    ) -> dict[str, Any]:
+        """The plan a play would be, from where the arm is (or ``start``), with ``goal`` and ``tau``:
+        computed by the daemon with the generator's own play code (temporal coupling, the landing, the
+        limiter) against the arm's kinematics (joint ranges and speeds, reach, the singularity margin, the
+        workspace box). Nothing moves. The reply: ``feasible``, ``duration_s``, ``reason`` (the first
+        failure: pose, joint, margin), ``time_scale`` (its lowest value and where), ``slowed``,
+        ``cartesian`` (v/a/j peaks and limits per axis), ``joints`` (peaks, ranges, |J5|); with
+        ``trajectory`` its samples too (t, x, time_scale, joints_deg, mode)."""
+        req: dict[str, Any] = {"motion": motion, "dry_run": True}
+        if goal is not None:
+            req["goal"] = list(goal)
+        if tau is not None:
+            req["tau"] = tau
+        if start is not None:
+            req["start"] = start if isinstance(start, str) else list(start)
+        if trajectory:
+            req["trajectory"] = True
+        # nothing moves, so waiting longer than for a play is harmless: a long motion takes seconds to plan
+        wait = max(self.timeout, DRY_RUN_WAIT)
+        return expect(self.keys.play, self.get(self.keys.play, req, timeout=wait), DRY_RUN_FIELDS)
 
     def teach(
         self,
@@ -666,6 +731,7 @@ STATUS_FIELDS: dict[str, type | tuple[type, ...]] = {
     "generator": dict,
 }
 PLAY_FIELDS: dict[str, type | tuple[type, ...]] = {"run_id": str, "motion": str, "expected_duration": _NUMBER}
+DRY_RUN_FIELDS: dict[str, type | tuple[type, ...]] = {"motion": str, "feasible": bool}
 
 
 def _error_text(raw: bytes) -> str:

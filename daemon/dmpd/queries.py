@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import json
 import os
 import time
 import uuid
@@ -19,6 +20,7 @@ import dmpd
 from dmpd.bus.payloads import PlayRequest, decode_json, parse_play
 from dmpd.config import CameraConfig, Config
 from dmpd.errors import RequestError
+from dmpd.generator.messages import Accepted
 from dmpd.store import MotionStore, UnknownMotion
 from dmpd.supervisor import EventFn, GeneratorSupervisor
 
@@ -122,8 +124,36 @@ async def cameras(cam: CameraConfig) -> dict[str, Any]:
     }
 
 
+class Plans:
+    """The newest dry runs, so that a play of one is not planned twice (``Client.play`` asks for the plan,
+    then plays it by its ``plan_id``): a plan is reused only for the same motion document, goal, tau and
+    start, from the arm at rest where it was planned (the generator's hold and joints unchanged)."""
+
+    KEEP = 16
+
+    def __init__(self) -> None:
+        self._plans: dict[str, tuple[tuple[Any, ...], dict[str, Any]]] = {}
+
+    def keep(self, signature: tuple[Any, ...], report: dict[str, Any]) -> str:
+        plan_id = uuid.uuid4().hex[:12]
+        self._plans[plan_id] = (signature, report)
+        while len(self._plans) > self.KEEP:
+            del self._plans[next(iter(self._plans))]
+        return plan_id
+
+    def take(self, plan_id: str | None, signature: tuple[Any, ...]) -> dict[str, Any] | None:
+        kept = self._plans.get(plan_id) if plan_id else None
+        return kept[1] if kept is not None and kept[0] == signature else None
+
+
 async def play(
-    key: str, payload: bytes, config: Config, store: MotionStore, gen: GeneratorSupervisor, event: EventFn
+    key: str,
+    payload: bytes,
+    config: Config,
+    store: MotionStore,
+    gen: GeneratorSupervisor,
+    event: EventFn,
+    plans: Plans | None = None,
 ) -> dict[str, Any]:
     """A get on ``play``: the motion loaded from the library, handed to the generator, the run's reply.
 
@@ -141,10 +171,25 @@ async def play(
         raise RequestError(
             f"{key}: no motion named {req.motion!r}; `dmpctl list` shows the library"
         ) from None
+    start: Any = req.start.tolist() if hasattr(req.start, "tolist") else req.start
+    plans = plans if plans is not None else Plans()
+    signature = _plan_signature(req, motion, start, gen.status)
+    report = plans.take(req.plan_id, signature) if not req.trajectory else None
+    if report is None:
+        report = await _dry_run(key, req, motion, start, config, gen)
+    if req.dry_run:
+        plan_id = plans.keep(signature, report) if signature[-1] else None
+        return {"motion": req.motion, "dry_run": True, "plan_id": plan_id, **report}
+    if not report["feasible"]:
+        reason = (
+            f"{key}: {req.motion} not played: its plan is not feasible: {report['reason']} (nothing moved; "
+            f"`dmpctl play {req.motion} --dry-run` shows the plan)"
+        )
+        event("error", "play", reason, motion=req.motion, key=key, failure=report.get("failure"))
+        raise RequestError(reason)
     if start_by is not None and time.monotonic_ns() >= start_by:
         _refuse_late(key, req, (time.monotonic_ns() - start_by) / 1e9, event)
     run_id = uuid.uuid4().hex[:12]
-    start: Any = req.start.tolist() if hasattr(req.start, "tolist") else req.start
     plan = {
         "run_id": run_id,
         "motion": motion.to_dict(),
@@ -152,22 +197,85 @@ async def play(
         "tau": req.tau,
         "start": start,
         "queue": req.queue,
+        "replace": req.replace,
+        "by": req.by,
     }
     goal = plan["goal"] if plan["goal"] is not None else gen.status.get("pending_goal")
-    # the generator answers a refusal at once and reports the new run in its next status
+    # the generator answers a refusal at once, a later start (queued, replacing) at once too, and reports a
+    # run that starts now in its next status
     confirmed = await gen.play(key, plan, start_by)
-    if confirmed is not None and confirmed.fields.get("goal") is not None:
+    replaced = after = None
+    if isinstance(confirmed, Accepted):
+        replaced, after = confirmed.replaced, confirmed.after
+        goal = confirmed.goal if confirmed.goal is not None else goal
+    elif confirmed is not None and confirmed.fields.get("goal") is not None:
         goal = confirmed.fields["goal"]  # the goal it really plays to (a goal put while idle)
     tau = req.tau if req.tau is not None else motion.tau
-    event("info", "play", f"playing {req.motion}", run_id=run_id, motion=req.motion, tau=tau, goal=goal)
+    text = f"playing {req.motion}"
+    if replaced:
+        text += f", replacing run {replaced} (stopped smoothly first)"
+    elif after:
+        text += f" after run {after} (queued)"
+    if req.by:
+        text += f", asked by {req.by}"
+    event(
+        "info",
+        "play",
+        text,
+        run_id=run_id,
+        motion=req.motion,
+        tau=tau,
+        goal=goal,
+        replaced=replaced,
+        by=req.by,
+    )
     return {
         "run_id": run_id,
         "motion": req.motion,
         "tau": tau,
-        "expected_duration": tau,
+        "expected_duration": report["duration_s"],
         "goal": goal,
         "start": start,
+        "plan": {k: report[k] for k in ("duration_s", "time_scale", "slowed", "from_moving") if k in report},
+        "replaced": replaced,
+        "queued_after": after,
+        "by": req.by or None,
     }
+
+
+def _plan_signature(req: PlayRequest, motion: Any, start: Any, st: dict[str, Any]) -> tuple[Any, ...]:
+    """What a plan depends on: the motion document, goal (or the pending one), tau, start, and the arm at
+    rest where it was planned (its last element: False while it moves, when no plan is reused)."""
+    arm = st.get("arm") or {}
+    goal = req.goal.tolist() if req.goal is not None else st.get("pending_goal")
+    at_rest = st.get("mode") in ("IDLE", "HOLD")
+    return (
+        json.dumps(motion.to_dict(), sort_keys=True),
+        json.dumps([goal, req.tau, start, st.get("x"), arm.get("joints")]),
+        at_rest,
+    )
+
+
+async def _dry_run(
+    key: str, req: PlayRequest, motion: Any, start: Any, config: Config, gen: GeneratorSupervisor
+) -> dict[str, Any]:
+    """The plan of this play from where the arm is (its joints as the generator last reported them), by the
+    generator's own play code on a virtual clock in a worker thread (``dmpd.generator.dryrun``): never in the
+    generator's hard-timed loop. A play while another runs (queue, replace) is planned from the arm's pose
+    now, as if at rest (``from_moving``): where it really begins is not known yet."""
+    from dmpd.generator.dryrun import dry_run
+
+    st = gen.status
+    joints = (st.get("arm") or {}).get("joints")
+    if joints is None:
+        raise RequestError(f"{key}: the arm's joints are not known yet (no reply from the robot); try again")
+    goal = req.goal.tolist() if req.goal is not None else st.get("pending_goal")
+    plan = {"motion": motion.to_dict(), "goal": goal, "tau": req.tau, "start": start}
+    report = await asyncio.to_thread(
+        dry_run, config, plan, joints, position=st.get("x"), trajectory=req.trajectory
+    )
+    report["from_moving"] = st.get("mode") not in ("IDLE", "HOLD", "FAULT")
+    return report
 
 
 def _start_by(key: str, req: PlayRequest, event: EventFn) -> int | None:

@@ -183,8 +183,11 @@ class PlayRequest:
     ``start`` is ``None`` (start where the robot is; the motion's shape is played from there),
     ``"current"`` (the same, stated) or a point to approach first. ``queue``: start this motion before the
     running one ends, taking over its position and velocity (sequencing, thesis 2.7); otherwise a play
-    replaces the running motion. ``deadline``: when the client stops waiting for the answer (CLOCK_REALTIME,
-    Unix seconds), after which the play must not start (``dmpd.queries.play``); ``None``: no deadline.
+    is refused while another one runs, unless ``replace`` (a smooth stop of the running one, then this
+    one). ``by``: who asks, as the requester names itself (``user@host``; named in refusals, replies and the
+    replaced run's end; not authenticated). ``deadline``: when the client stops waiting for the answer
+    (CLOCK_REALTIME, Unix seconds), after which the play must not start (``dmpd.queries.play``); ``None``:
+    no deadline.
     """
 
     motion: str
@@ -193,6 +196,33 @@ class PlayRequest:
     start: np.ndarray | str | None = None
     queue: bool = False
     deadline: float | None = None
+    replace: bool = False
+    by: str = ""
+    dry_run: bool = False
+    """Answer with the plan (``dmpd.generator.dryrun``) instead of playing: nothing moves."""
+    trajectory: bool = False
+    """With ``dry_run``: the plan's samples too (t, x, time scale, joints), for a plot."""
+    plan_id: str | None = None
+    """A dry run's ``plan_id``: its plan is reused when nothing it depends on changed (else planned anew)."""
+
+
+PLAY_FIELDS = (
+    "motion",
+    "goal",
+    "tau",
+    "duration",
+    "start",
+    "queue",
+    "replace",
+    "by",
+    "deadline",
+    "dry_run",
+    "trajectory",
+    "plan_id",
+)
+"""The fields a ``play`` request may have."""
+MAX_BY = 120
+"""Characters of a play's ``by`` (who asked)."""
 
 
 def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
@@ -200,7 +230,12 @@ def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
     queue, deadline."""
     if isinstance(v, str):  # `dmp/play` with a bare name is what people type first
         v = {"motion": v}
-    d = _object(key, v, ("motion", "goal", "tau", "duration", "start", "queue", "deadline"), ("motion",))
+    d = _object(
+        key,
+        v,
+        PLAY_FIELDS,
+        ("motion",),
+    )
     name = check_motion_name(key, d["motion"])
     goal = parse_goal(key, d["goal"], ws) if d.get("goal") is not None else None
     if d.get("tau") is not None and d.get("duration") is not None:
@@ -223,12 +258,45 @@ def parse_play(key: str, v: Any, ws: WorkspaceConfig) -> PlayRequest:
         raise PayloadError(key, "queue", f"expected true or false, got {_show(queue)}")
     if queue and start is not None:
         raise PayloadError(key, "start", "a queued motion starts where the running one is; give no start")
+    replace = d.get("replace", False)
+    if not isinstance(replace, bool):
+        raise PayloadError(key, "replace", f"expected true or false, got {_show(replace)}")
+    if replace and queue:
+        raise PayloadError(
+            key, "replace", "give replace (stop the running motion, then play) or queue, not both"
+        )
+    by = d.get("by") or ""
+    if not isinstance(by, str) or len(by) > MAX_BY or not by.isprintable():
+        raise PayloadError(
+            key, "by", f"expected a printable name of at most {MAX_BY} characters, got {_show(by)}"
+        )
     deadline = None
     if d.get("deadline") is not None:
         deadline = _number(key, "deadline", d["deadline"])
         if deadline <= 0:
             raise PayloadError(key, "deadline", f"expected Unix time in seconds, got {deadline:g}")
-    return PlayRequest(motion=name, goal=goal, tau=tau, start=start, queue=queue, deadline=deadline)
+    dry_run, trajectory = d.get("dry_run", False), d.get("trajectory", False)
+    for field, flag in (("dry_run", dry_run), ("trajectory", trajectory)):
+        if not isinstance(flag, bool):
+            raise PayloadError(key, field, f"expected true or false, got {_show(flag)}")
+    if trajectory and not dry_run:
+        raise PayloadError(key, "trajectory", "only with dry_run (a play answers with its run, not a plan)")
+    plan_id = d.get("plan_id")
+    if plan_id is not None and (not isinstance(plan_id, str) or not plan_id.isalnum() or len(plan_id) > 32):
+        raise PayloadError(key, "plan_id", f"expected the plan_id of a dry run, got {_show(plan_id)}")
+    return PlayRequest(
+        motion=name,
+        goal=goal,
+        tau=tau,
+        start=start,
+        queue=queue,
+        deadline=deadline,
+        replace=replace,
+        by=by,
+        dry_run=dry_run,
+        trajectory=trajectory,
+        plan_id=plan_id,
+    )
 
 
 @dataclass(frozen=True)

@@ -1,11 +1,10 @@
 """A play plan, validated again in the generator (the daemon validated it first; the pipe is a boundary);
-the integrators a play of it runs; and its duration, known before it plays (:func:`planned_duration`).
+and the integrators a play of it runs (its duration, known before it plays, is the dry run's:
+:mod:`dmpd.generator.dryrun`).
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,11 +18,6 @@ from dmpd.motion import Motion, check_playable
 
 SCOUT_HORIZON = 4.0
 """Nominal seconds of look-ahead temporal coupling may compute, in taus (plus 2 s)."""
-LANDING_SPEED = 0.05
-"""The play's duration ends where the command speed falls below this fraction of its peak for good: where
-the landing rule's 5 % point is (docs/generator.md, "The landing"); the landing after it takes ~0.1 s."""
-LANDING_PROGRESS = 0.9
-"""... once the phase is this far (a slow stretch before it is not the end)."""
 
 
 @dataclass
@@ -36,6 +30,11 @@ class Plan:
     tau: float | None
     start: np.ndarray | None
     queue: bool
+    replace: bool = False
+    """Stop a run that is playing smoothly, then play this one (without it, or ``queue``, such a play is
+    refused)."""
+    by: str = ""
+    """Who asked, as the requester named itself (for the refusal, the reply and the replaced run's end)."""
 
 
 def parse_plan(msg: dict[str, Any], config: Config) -> Plan:
@@ -61,7 +60,15 @@ def parse_plan(msg: dict[str, Any], config: Config) -> Plan:
     queue = msg.get("queue", False)
     if not isinstance(queue, bool):
         raise PayloadError(key, "queue", f"expected true or false, got {queue!r}")
-    return Plan(run_id, motion, goal, tau, start_arr, queue)
+    replace = msg.get("replace", False)
+    if not isinstance(replace, bool):
+        raise PayloadError(key, "replace", f"expected true or false, got {replace!r}")
+    if replace and queue:
+        raise PayloadError(key, "replace", "give replace or queue, not both")
+    by = msg.get("by") or ""
+    if not isinstance(by, str):
+        raise PayloadError(key, "by", f"expected a string, got {type(by).__name__}")
+    return Plan(run_id, motion, goal, tau, start_arr, queue, replace, by)
 
 
 def play_tau(plan: Plan) -> float:
@@ -90,45 +97,3 @@ def play_coupling(plan: Plan, config: Config, integ: Integrator, dt: float) -> T
     horizon = SCOUT_HORIZON * play_tau(plan) + 2.0
     scout = play_integrator(plan, config, dt)
     return TemporalCoupling(integ, scout, lim.velocity, lim.acceleration, lim.jerk, horizon)
-
-
-def planned_duration(plan: Plan, config: Config, x0: Sequence[float] | None = None) -> float:
-    """Seconds a play of ``plan`` takes from the start of its DMP (at rest at ``x0``: the plan's start, else
-    the motion's own) to its landing point, where the command speed falls below ``LANDING_SPEED`` of its
-    peak for good (the landing onto the goal takes ~0.1 s more; an approach to the start is not counted).
-
-    A dry run of the play's own time scaling: the same integrator and temporal coupling (its planning done
-    as the idle time would, the limiter taken as passing the DMP through, which it does in all but ~1 % of
-    the cycles), or without coupling the DMP at its tau. No goal, tau or obstacle put is foreseen. Costs
-    ~30 us a cycle of the play (tens of milliseconds for a few seconds): for the daemon, not for the cycle.
-    """
-    dt = config.robot.cycle
-    motion = plan.motion
-    start = plan.start if x0 is None and plan.start is not None else (motion.x0 if x0 is None else x0)
-    goal = plan.goal if plan.goal is not None else np.asarray(motion.g, dtype=float)
-    tau = play_tau(plan)
-    integ = play_integrator(plan, config, dt)
-    integ.start(x0=list(start), goal=goal, tau=tau)
-    coupling = play_coupling(plan, config, integ, dt) if config.generator.temporal_coupling else None
-    if coupling is not None:
-        coupling.begin(0.0)
-    bound = round((SCOUT_HORIZON * tau + 2.0) / dt)
-    peak = 0.0
-    for k in range(bound):
-        if coupling is not None:
-            coupling.plan_ahead(_always)
-            coupling.advance(dt)
-            v = coupling.v
-        else:
-            integ.step(0.0, dt)
-            v = integ.xd
-        speed = math.sqrt(float(v[0]) ** 2 + float(v[1]) ** 2 + float(v[2]) ** 2)
-        if speed > peak:
-            peak = speed
-        elif integ.progress >= LANDING_PROGRESS and speed < LANDING_SPEED * peak:
-            return (k + 1) * dt
-    return bound * dt
-
-
-def _always() -> bool:
-    return True

@@ -122,6 +122,7 @@ class MelfaDriver:
         were overtaken on the way), oldest first: for the run record, which keeps every reply."""
         self.refused = 0
         self.refusal: str | None = None
+        self.reset_on_ack = False  # a real controller is reset by its operator (RESET, then the program)
         self.dropped_foreign = 0
         self.dropped_malformed = 0
 
