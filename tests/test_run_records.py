@@ -125,7 +125,8 @@ def test_a_play_on_the_simulator_is_recorded_as_what_the_controller_received(
     assert np.abs(sent - received).max() <= WIRE
     # ... and the run is the moving part: the controller held still before (if the play was not the
     # generator's first cycle) and after it
-    assert np.all(np.abs(arrived[: cycles[0]] - arrived[0]) <= WIRE)
+    # (arrived[k - 1] is cycle k's packet: the run's first command, which may already move, is not before it)
+    assert np.all(np.abs(arrived[: cycles[0] - 1] - arrived[0]) <= WIRE)
     assert np.all(np.abs(arrived[cycles[-1] :] - arrived[-1]) <= WIRE)
     assert np.ptp(sent, axis=0).max() > 0.05
 
