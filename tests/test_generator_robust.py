@@ -111,7 +111,9 @@ def test_any_valid_motion_and_any_put_sequence_never_crash_the_generator(motion,
         elif what == "stop":
             assert loop.apply_put("stop", b"")
         elif what == "play":
-            assert loop.play({"op": "play", "run_id": f"p{i + 1}", "motion": motion.to_dict(), "tau": value})
+            # (a play while one runs is refused unless it replaces it: this one does)
+            again = {"op": "play", "run_id": f"p{i + 1}", "motion": motion.to_dict(), "tau": value}
+            assert loop.play({**again, "replace": True})
         else:
             running = loop.mode in (Mode.APPROACH, Mode.PLAYING, Mode.SETTLING)
             # a tau with nothing running is refused (with an error event) and changes nothing

@@ -80,10 +80,11 @@ def test_a_play_that_reaches_the_daemon_after_its_client_gave_up_never_starts(tm
             "dmp/events", lambda s: events.put(json.loads(s.payload.to_bytes()))
         )
         with Client(d.endpoint, timeout=1.0) as client:
+            plan = client.dry_run("wave")  # look first (then the play itself needs no planning)
             os.kill(d.proc.pid, signal.SIGSTOP)  # dmpd holds the request (a loop stuck on something)
             try:
                 with pytest.raises(DmpdError, match=r"Timeout|no reply"):
-                    client.play("wave")  # the client gives up: Timeout
+                    client.play("wave", plan_id=plan["plan_id"])  # the client gives up: Timeout
             finally:
                 os.kill(d.proc.pid, signal.SIGCONT)
             seen = []

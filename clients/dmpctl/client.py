@@ -388,6 +388,7 @@ class Client:
         queue: bool = False,
         replace: bool = False,
         by: str | None = None,
+        plan_id: str | None = None,
     ) -> dict[str, Any]:
         """Play ``motion``. While another run plays the daemon refuses it (naming that run) unless ``queue``
         (start before the running one ends, taking over its position and velocity) or ``replace`` (stop the
@@ -395,14 +396,15 @@ class Client:
         the replaced run's end (default: :func:`requester`). The reply names the run it ``replaced`` or is
         ``queued_after``. The play is planned first (:meth:`dry_run`) and refused by the daemon if that plan
         is not feasible, with its reason; a plan made while the arm moves (``queue``, ``replace``) is made
-        again with the play."""
+        again with the play. ``plan_id``: the plan of an earlier :meth:`dry_run` with the same arguments
+        (look, then move: no second planning; the daemon plans again if the arm moved since)."""
         # plan first (a dry run may take seconds: it waits longer than a play), then play that plan: the
         # daemon reuses it if the arm has not moved since, so the play's own deadline covers no planning
         req: dict[str, Any] = {"motion": motion, "by": by if by is not None else requester(self.session)}
-        if not (queue or replace):  # (planned from a moving arm, a plan is made again with the play)
-            plan = self.dry_run(motion, goal=goal, tau=tau, start=start)
-            if plan.get("plan_id"):
-                req["plan_id"] = plan["plan_id"]
+        if plan_id is None and not (queue or replace):  # (from a moving arm, planned again with the play)
+            plan_id = self.dry_run(motion, goal=goal, tau=tau, start=start).get("plan_id")
+        if plan_id:
+            req["plan_id"] = plan_id
         if queue:
             req["queue"] = True
         if replace:
