@@ -26,6 +26,42 @@ from dmpd.store import MotionStore
 from dmpd.testing.synthetic import minimum_jerk
 
 
+class Bus:
+    """Queues of the daemon's events and state samples, as they come (``log``: every state sample)."""
+
+    def __init__(self, d: DaemonProcess) -> None:
+        self.events: queue.Queue[dict[str, Any]] = queue.Queue()
+        self.states: queue.Queue[dict[str, Any]] = queue.Queue()
+        s = d.session
+        self._subs = [
+            s.declare_subscriber("dmp/events", lambda x: self.events.put(json.loads(x.payload.to_bytes()))),
+            s.declare_subscriber("dmp/state", self._on_state),
+        ]
+        self.log: list[dict[str, Any]] = []  # every state sample, in order
+        d.get("dmp/status")
+
+    def _on_state(self, sample: Any) -> None:
+        st = json.loads(sample.payload.to_bytes())
+        self.log.append(st)
+        self.states.put(st)
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+
+    def event(self, **match: Any) -> dict[str, Any]:
+        while True:
+            e = self.events.get(timeout=20)
+            if all(e.get(k) == v for k, v in match.items()):
+                return e
+
+    def state(self, **match: Any) -> dict[str, Any]:
+        while True:
+            s = self.states.get(timeout=20)
+            if all(s.get(k) == v for k, v in match.items()):
+                return s
+
+
 def demonstration(
     start: tuple[float, float, float] = (0.30, -0.10, 0.30),
     duration: float = 2.0,

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import signal
 import subprocess
 import sys
@@ -17,7 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 from conftest import free_port
-from daemon_helpers import DaemonProcess, write_config
+from daemon_helpers import Bus, DaemonProcess, write_config
 
 from dmpd.config import Config
 from dmpd.vision import demo_recording
@@ -25,42 +24,6 @@ from dmpd.vision import demo_recording
 ZENOH_CLI = Path(sys.executable).parent / "zenoh"
 LIMITS = Config().limits
 WORKSPACE = Config().workspace
-
-
-class Bus:
-    """Queues of the daemon's events and state samples."""
-
-    def __init__(self, d: DaemonProcess) -> None:
-        self.events: queue.Queue[dict[str, Any]] = queue.Queue()
-        self.states: queue.Queue[dict[str, Any]] = queue.Queue()
-        s = d.session
-        self._subs = [
-            s.declare_subscriber("dmp/events", lambda x: self.events.put(json.loads(x.payload.to_bytes()))),
-            s.declare_subscriber("dmp/state", self._on_state),
-        ]
-        self.log: list[dict[str, Any]] = []  # every state sample, in order
-        d.get("dmp/status")
-
-    def _on_state(self, sample: Any) -> None:
-        st = json.loads(sample.payload.to_bytes())
-        self.log.append(st)
-        self.states.put(st)
-
-    def close(self) -> None:
-        for sub in self._subs:
-            sub.undeclare()
-
-    def event(self, **match: Any) -> dict[str, Any]:
-        while True:
-            e = self.events.get(timeout=20)
-            if all(e.get(k) == v for k, v in match.items()):
-                return e
-
-    def state(self, **match: Any) -> dict[str, Any]:
-        while True:
-            s = self.states.get(timeout=20)
-            if all(s.get(k) == v for k, v in match.items()):
-                return s
 
 
 @pytest.fixture(scope="module")

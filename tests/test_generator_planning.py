@@ -99,6 +99,19 @@ def test_a_goal_put_is_followed_on_its_new_profile_from_the_next_cycle(fast) -> 
     check_limits(p)
 
 
+def _count_steps(integ: Integrator) -> dict[str, int]:
+    """Count ``integ``'s steps from now on (``["n"]``): how much look-ahead a call computed."""
+    steps = {"n": 0}
+    step = integ.step
+
+    def counted_step(*args):
+        steps["n"] += 1
+        return step(*args)
+
+    integ.step = counted_step
+    return steps
+
+
 @pytest.mark.parametrize("slices", [1, 3])
 def test_a_planning_cut_into_few_slices_a_cycle_still_plays_within_the_limits(fast, slices) -> None:
     # An idle time that allows only `slices` slices of the planning per cycle (a short cycle, a busy one):
@@ -108,14 +121,7 @@ def test_a_planning_cut_into_few_slices_a_cycle_still_plays_within_the_limits(fa
     coupling = TemporalCoupling(integ, scout, tuple(V), tuple(A), tuple(J), 4 * fast.tau + 2)
     integ.start()
     coupling.begin(0.0)
-    steps = {"n": 0}
-    step = scout.step
-
-    def counted_step(*args):
-        steps["n"] += 1
-        return step(*args)
-
-    scout.step = counted_step
+    steps = _count_steps(scout)
     xs = []
     for _ in range(round(6.0 / DT)):
         budget = {"left": slices}
@@ -163,14 +169,7 @@ def test_a_long_motion_is_looked_ahead_a_bounded_stretch_per_put(fast) -> None:
     while loop.mode != Mode.PLAYING:
         loop.cycle()
     scout = loop.coupling.scout
-    steps = {"n": 0}
-    step = scout.step
-
-    def counted_step(*args):
-        steps["n"] += 1
-        return step(*args)
-
-    scout.step = counted_step
+    steps = _count_steps(scout)
     goals = [np.asarray(fast.g) + np.array([0.0, d, 0.0]) for d in (0.01, -0.01)]
     per_put = []
     for k in range(8):

@@ -5,56 +5,18 @@ running dmpd (in-process simulated controller) over real Zenoh on loopback."""
 from __future__ import annotations
 
 import json
-import queue
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from daemon_helpers import DaemonProcess, ctl, daemon_with_wave
+from daemon_helpers import Bus, DaemonProcess, ctl, daemon_with_wave
 
 from dmpctl.client import Client
 from dmpd.config import Config
 
 LIMITS = Config().limits
-
-
-class Bus:
-    """The daemon's events and state samples, as they come."""
-
-    def __init__(self, d: DaemonProcess) -> None:
-        assert d.session is not None
-        self.events: queue.Queue[dict[str, Any]] = queue.Queue()
-        self.log: list[dict[str, Any]] = []
-        self._states: queue.Queue[dict[str, Any]] = queue.Queue()
-        self._subs = [
-            d.session.declare_subscriber(
-                "dmp/events", lambda s: self.events.put(json.loads(s.payload.to_bytes()))
-            ),
-            d.session.declare_subscriber("dmp/state", self._on_state),
-        ]
-
-    def _on_state(self, sample: Any) -> None:
-        st = json.loads(sample.payload.to_bytes())
-        self.log.append(st)
-        self._states.put(st)
-
-    def event(self, **match: Any) -> dict[str, Any]:
-        while True:
-            e = self.events.get(timeout=20)
-            if all(e.get(k) == v for k, v in match.items()):
-                return e
-
-    def state(self, **match: Any) -> dict[str, Any]:
-        while True:
-            s = self._states.get(timeout=20)
-            if all(s.get(k) == v for k, v in match.items()):
-                return s
-
-    def close(self) -> None:
-        for sub in self._subs:
-            sub.undeclare()
 
 
 @pytest.fixture(scope="module")

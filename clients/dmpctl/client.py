@@ -409,12 +409,7 @@ class Client:
             req["queue"] = True
         if replace:
             req["replace"] = True
-        if goal is not None:
-            req["goal"] = list(goal)
-        if tau is not None:
-            req["tau"] = tau
-        if start is not None:
-            req["start"] = start if isinstance(start, str) else list(start)
+        req.update(_what_to_play(goal, tau, start))
         # when this client stops waiting (the get's own timeout): a play that reaches the daemon later,
         # e.g. one that was stopped meanwhile, is refused there instead of moving the arm unannounced
         req["deadline"] = time.time() + self.timeout
@@ -435,13 +430,7 @@ class Client:
         failure: pose, joint, margin), ``time_scale`` (its lowest value and where), ``slowed``,
         ``cartesian`` (v/a/j peaks and limits per axis), ``joints`` (peaks, ranges, |J5|); with
         ``trajectory`` its samples too (t, x, time_scale, joints_deg, mode)."""
-        req: dict[str, Any] = {"motion": motion, "dry_run": True}
-        if goal is not None:
-            req["goal"] = list(goal)
-        if tau is not None:
-            req["tau"] = tau
-        if start is not None:
-            req["start"] = start if isinstance(start, str) else list(start)
+        req: dict[str, Any] = {"motion": motion, "dry_run": True, **_what_to_play(goal, tau, start)}
         if trajectory:
             req["trajectory"] = True
         # nothing moves, so waiting longer than for a play is harmless: a long motion takes seconds to plan
@@ -732,6 +721,22 @@ STATUS_FIELDS: dict[str, type | tuple[type, ...]] = {
     "uptime": _NUMBER,
     "generator": dict,
 }
+
+
+def _what_to_play(
+    goal: Sequence[float] | None, tau: float | None, start: str | Sequence[float] | None
+) -> dict[str, Any]:
+    """The goal, tau and start of a play request (a play's and a dry run's alike), those given only."""
+    req: dict[str, Any] = {}
+    if goal is not None:
+        req["goal"] = list(goal)
+    if tau is not None:
+        req["tau"] = tau
+    if start is not None:
+        req["start"] = start if isinstance(start, str) else list(start)
+    return req
+
+
 PLAY_FIELDS: dict[str, type | tuple[type, ...]] = {"run_id": str, "motion": str, "expected_duration": _NUMBER}
 DRY_RUN_FIELDS: dict[str, type | tuple[type, ...]] = {"motion": str, "feasible": bool}
 
