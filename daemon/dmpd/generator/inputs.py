@@ -5,11 +5,12 @@ The newest goal, tau, stop and obstacles come from the Zenoh subscribers (RingCh
 the pipe. Every value is validated with :mod:`dmpd.bus.payloads`: a rejected one changes nothing and
 publishes an error event naming the key and the reason on ``events``; an accepted goal, tau or obstacles
 put is a debug event (at most one per key every ``ACCEPTED_EVERY`` s, counting the ones it stands for: a
-stream of goals at 500 Hz must not cost the cycle an event each).
+stream of goals at 500 Hz must not cost the cycle an event each), published a cycle or two later on a cycle of
+its own (``defer_event``), not on top of the put's own work.
 
 May touch: its own state (below), the play (``play``, ``stop``, the running integrator's goal, tau and
 obstacles, ``_retargeted``), the arm's health (``acknowledge``), the robot I/O's ``put_t_ns`` (benchmarks'
-put timestamps), ``request_shutdown`` and the telemetry's ``publish_event``.
+put timestamps), ``request_shutdown`` and the telemetry's ``publish_event`` and ``defer_event``.
 """
 
 from __future__ import annotations
@@ -141,7 +142,7 @@ class Inputs:
             return
         self._accepted[name] = (self.cycle_index, 0)
         more = f" ({since} more accepted since the last of these)" if since else ""
-        self.publish_event(
+        self.defer_event(
             "debug",
             f"{name} put accepted in {self.mode.value}: {value}{more}",
             key=key,

@@ -41,6 +41,7 @@ class Telemetry:
         self._summary: dict[str, float | int] = {}
         self._stats_due = False  # the summary / the status is due and waits for a cycle without state
         self._status_due = False
+        self._events_due: list[tuple[str, str, dict[str, Any]]] = []  # debug events for a cycle of their own
         self._last_plan: Plan | None = None  # the run a mode change is about, once it ended
         self._last_goal: list[float] | None = None  # ... and its goal in force when it ended
         self._pub_state = self._pub_events = None
@@ -55,9 +56,10 @@ class Telemetry:
         self._pub_state = self._pub_events = None
 
     def _publish_periodic(self, index: int) -> None:
-        """The periodic work of cycle ``index``: ``state`` keeps its cycles, the statistics summary and the
-        status each run on the first cycle at or after theirs that publishes no state and runs no other of
-        them (at once when every cycle publishes state), so no cycle carries two of them."""
+        """The periodic work of cycle ``index``: ``state`` keeps its cycles, the statistics summary, the
+        status and a deferred event (:meth:`defer_event`) each run on the first cycle at or after theirs that
+        publishes no state and runs no other of them (at once when every cycle publishes state), so no cycle
+        carries two of them."""
         state_every = self._state_every
         busy = index % state_every == 0
         if busy:
@@ -74,6 +76,16 @@ class Telemetry:
             if self._status_due and not busy:
                 self._status_due = False
                 self._emit_status()
+                busy = state_every > 1
+            if self._events_due and not busy:
+                level, message, extra = self._events_due.pop(0)
+                self.publish_event(level, message, **extra)
+
+    def defer_event(self, level: str, message: str, **extra: Any) -> None:
+        """An event that may wait a few cycles (a debug note): published by ``_publish_periodic`` on a cycle
+        of its own, not on the cycle that had the news (an event costs a JSON encoding and a Zenoh put, as
+        much again as a goal put's own work)."""
+        self._events_due.append((level, message, extra))
 
     def _report_mode(self, old: Mode, why: str) -> None:
         """A mode change (``old`` -> ``self.mode``): an event naming the run it is about, and a status."""
