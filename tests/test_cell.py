@@ -67,12 +67,25 @@ class Cell:
 
 
 @pytest.fixture(scope="module")
-def cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cell]:
+def cell_up(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cell]:
     c = Cell(tmp_path_factory.mktemp("cell"))
     try:
         yield c
     finally:
         c.close()
+
+
+@pytest.fixture
+def cell(cell_up: Cell) -> Iterator[Cell]:
+    """The module's cell, both arms at rest after each test: a run a test left playing or settling would
+    make the next test's play refused (one run at a time)."""
+    yield cell_up
+    with cell_up.client("operator") as op:
+        for c in (op, op.arm(A2)):
+            run_id = c.status().get("run_id")
+            if run_id is not None and c.status().get("mode") not in ("IDLE", "HOLD", "FAULT"):
+                c.stop()
+                c.wait_run(run_id, timeout=30.0)
 
 
 @pytest.mark.parametrize("name", ["arm1.yaml", "arm2.yaml", "arm1-tls.yaml", "arm2-tls.yaml"])

@@ -28,6 +28,10 @@ PLAY_REPLY_MARGIN = 0.25
 """Seconds before the client's deadline by which a play must have started: the reply's way back to the
 client (and a little disagreement between its clock and this machine's)."""
 
+ARM_JOINTS_WAIT = 5.0
+"""Seconds a play (or its dry run) waits for the arm's joints when none is known yet: right after dmpd or its
+generator started, the controller's first reply is still on its way; later, a link that is down."""
+
 
 def status(
     config: Config,
@@ -173,6 +177,11 @@ async def play(
         ) from None
     start: Any = req.start.tolist() if hasattr(req.start, "tolist") else req.start
     plans = plans if plans is not None else Plans()
+    if await gen.arm_joints(ARM_JOINTS_WAIT) is None:  # just started: the controller's first reply is due
+        raise RequestError(
+            f"{key}: the arm's joints are not known (no reply from the robot within {ARM_JOINTS_WAIT:g} s); "
+            "is the controller on and the link up? (dmpctl status)"
+        )
     signature = _plan_signature(req, motion, start, gen.status)
     report = plans.take(req.plan_id, signature) if not req.trajectory else None
     if report is None:
@@ -267,8 +276,6 @@ async def _dry_run(
 
     st = gen.status
     joints = (st.get("arm") or {}).get("joints")
-    if joints is None:
-        raise RequestError(f"{key}: the arm's joints are not known yet (no reply from the robot); try again")
     goal = req.goal.tolist() if req.goal is not None else st.get("pending_goal")
     plan = {"motion": motion.to_dict(), "goal": goal, "tau": req.tau, "start": start}
     report = await asyncio.to_thread(

@@ -96,6 +96,7 @@ class GeneratorSupervisor:
         robot = config.robot
         self._arm = model_file.arm_identity(robot.backend, robot.host, robot.port)
         self._arm_waiters: list[asyncio.Future[tuple[msg.ArmIdentified, str | None]]] = []
+        self._joints_waiters: list[asyncio.Future[None]] = []
         self.runs = RunWriter(config.runs_path(), config.runs.keep, self._run_recorded)
         """The run records' writer (``runs.record``); its ring is the running generator's."""
 
@@ -267,6 +268,24 @@ class GeneratorSupervisor:
         self._arm_waiters.append(fut)
         return fut
 
+    async def arm_joints(self, timeout: float) -> list[float] | None:
+        """The arm's joints as the generator last reported them; while none is known yet (the generator has
+        just started and the controller has not answered), wait for the first status that has them, at most
+        ``timeout`` s. None if none came."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
+        while (joints := (self.status.get("arm") or {}).get("joints")) is None:
+            left = deadline - loop.time()
+            if left <= 0:
+                return None
+            fut: asyncio.Future[None] = loop.create_future()
+            self._joints_waiters.append(fut)
+            try:
+                await asyncio.wait_for(fut, left)
+            except TimeoutError:
+                return None
+        return joints
+
     def _arm_model_done(self, m: msg.ArmIdentified, not_kept: str | None) -> None:
         waiters, self._arm_waiters = self._arm_waiters, []
         for fut in waiters:
@@ -369,6 +388,10 @@ class GeneratorSupervisor:
         mode changes, faults and refused plans.)"""
         if isinstance(m, msg.Status):
             self.status = m.fields
+            waiters, self._joints_waiters = self._joints_waiters, []
+            for w in waiters:
+                if not w.done():
+                    w.set_result(None)
             fut = self._pending_plays.get(m.run_id) if m.run_id else None
             if fut is not None and not fut.done():
                 fut.set_result(m)
