@@ -82,10 +82,13 @@ def cell(cell_up: Cell) -> Iterator[Cell]:
     yield cell_up
     with cell_up.client("operator") as op:
         for c in (op, op.arm(A2)):
-            run_id = c.status().get("run_id")
-            if run_id is not None and c.status().get("mode") not in ("IDLE", "HOLD", "FAULT"):
-                c.stop()
-                c.wait_run(run_id, timeout=30.0)
+            states = Feed(c.session, c.keys.state)
+            try:
+                if c.status()["mode"] not in ("IDLE", "HOLD", "FAULT"):
+                    c.stop()
+                    states.wait(lambda s: s["mode"] in ("IDLE", "HOLD"))
+            finally:
+                states.close()
 
 
 @pytest.mark.parametrize("name", ["arm1.yaml", "arm2.yaml", "arm1-tls.yaml", "arm2-tls.yaml"])

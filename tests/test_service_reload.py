@@ -64,6 +64,7 @@ def test_a_reload_from_a_fifo_is_refused_at_once_and_the_daemon_answers_on(tmp_p
             "dmp/events", lambda s: events.put(json.loads(s.payload.to_bytes()))
         )
         try:
+            d.get("dmp/status")  # a round trip after the subscriber's declaration: the daemon knows of it
             d.config.unlink()
             os.mkfifo(d.config)  # no writer: reading it waits for one (before: the daemon's loop, for ever)
             d.proc.send_signal(signal.SIGHUP)
