@@ -195,6 +195,40 @@ def test_a_reader_a_whole_ring_behind_loses_the_oldest_records_and_counts_them()
     assert ring.lost == 25
 
 
+def test_each_cycle_record_holds_its_reply_as_the_backend_decoded_it_and_the_dmp_state() -> None:
+    ring = CycleRing(bytearray(ring_size(512, 4)), init=True, cycle_slots=512, event_slots=4)
+    loop = _loop(ring)
+    m, _ = motion("wave")
+    loop.play({"run_id": "r", "motion": m.to_dict(), "tau": 2.0})
+    seen: list[tuple[Any, Any]] = []
+    for _ in range(200):
+        before = loop.robot
+        loop.cycle()
+        if loop.robot is not before:  # this cycle's reply, and the DMP's state after it (temporal coupling's)
+            integ, played = loop.integ, loop.coupling or loop.integ
+            seen.append((loop.robot, None if integ is None else (played.x.copy(), integ.s, integ.progress)))
+    records = [record.decode_cycle(c) for c in ring.take()[0]]
+    replies = [r for r in records if r["flags"] & record.FLAG_REPLY]
+    assert len(replies) == len(seen) > 100
+    dmp_seen = 0
+    for r, (state, dmp) in zip(replies, seen, strict=True):
+        assert [r[f"pose_{a}"] for a in ("x", "y", "z", "a", "b", "c")] == state.pose.tolist()
+        assert [r[f"filt_{a}"] for a in ("x", "y", "z", "a", "b", "c")] == state.filtered_pose.tolist()
+        assert [r[f"enc_{a}"] for a in ("x", "y", "z", "a", "b", "c")] == state.feedback_pose.tolist()
+        assert [r[f"j{i}"] for i in range(1, 7)] == state.joints.tolist()
+        assert (r["tcount"], r["ccount"], r["io_word"], r["arrival_ns"]) == (
+            state.tcount,
+            state.ccount,
+            state.io_word,
+            state.arrival_ns,
+        )
+        if dmp is not None and r["mode"] in ("PLAYING", "SETTLING"):
+            dmp_seen += 1
+            assert [r[f"dmp_{a}"] for a in "xyz"] == dmp[0].tolist()
+            assert (r["s"], r["progress"]) == (dmp[1], dmp[2])
+    assert dmp_seen > 50
+
+
 def test_an_event_longer_than_its_slot_is_cut_and_marked(tmp_path: Path) -> None:
     ring = CycleRing(bytearray(ring_size(16, 4)), init=True, cycle_slots=16, event_slots=4)
     ring.put_event(3, json.dumps({"message": "x" * 5000}).encode())

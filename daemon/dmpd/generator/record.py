@@ -1,16 +1,19 @@
 """The run record's hand-over: each cycle's fixed-size record and the events, through a preallocated ring.
 
 The hard-timed cycle must not write files, encode JSON or take a lock: it packs one fixed-size record of
-what it did into the next slot of a ring in shared memory (``struct.pack_into``: no allocation beyond the
-argument tuple) and moves the ring's counter on; the daemon (:mod:`dmpd.runs`) takes what is new a few times a
-second and writes the run's MCAP file. Events (rare: mode changes, refusals, faults) go into a second ring of
-fixed-size text slots, each stamped with the cycle it happened in, so the writer can put them in order with
-the cycles.
+what it did into the next slot of a ring in shared memory, with one ``struct.pack_into`` (no allocation
+beyond the argument tuple and the DMP vectors' bytes), and moves the ring's counter on; the daemon
+(:mod:`dmpd.runs`) takes what is new a few times a second, decodes it (the reply's datagram with the
+backends' own parser) and writes the run's MCAP file. The reply goes in as the 196 bytes the controller
+sent (``RobotState.datagram``), one copy instead of four arrays and three counters; what can be worked out
+later (the phase's progress from ``s`` and the motion's ``alpha``) is, off the cycle. Events (rare: mode
+changes, refusals, faults) go into a second ring of fixed-size text slots, each stamped with the cycle it
+happened in, so the writer can put them in order with the cycles.
 
 Layout of the buffer (little-endian)::
 
     header   HEADER: cycles written (u64), events written (u64), slots per ring (u32, u32), version (u32), 0
-    cycles   CYCLE_SLOTS x SLOT          (record k in slot k % CYCLE_SLOTS: HEAD, then its vectors as doubles)
+    cycles   CYCLE_SLOTS x SLOT          (record k in slot k % CYCLE_SLOTS: SLOT_STRUCT, padded to doubles)
     events   EVENT_SLOTS x EVENT_SIZE    (cycle i64, length u32, UTF-8 JSON; longer text is cut and marked)
 
 One writer (the generator's loop thread) and one reader (the daemon). The writer fills slot ``k % n`` and
@@ -19,19 +22,21 @@ reads the counter again: a slot the writer may have reused meanwhile (counter mo
 one) is discarded and counted as lost, never returned torn. A daemon that does not read for
 ``CYCLE_SLOTS`` cycles (~29 s at 7.1 ms) loses the oldest records, not the cycle's timing.
 
-A cycle record (``FIELDS``, in order): ``cycle``, ``t_ns`` (the loop's clock at the wake-up), ``late_ns``,
-``compute_ns`` (the cycle's work before the record, I/O excluded), ``mode`` (index into ``MODES``),
-``flags`` (``FLAG_*``), ``missed`` (cycles without a packet: woke late or sent late), ``obstacles`` (how
-many are in force), ``age`` (of the reply: packets sent after the one it answers), ``spare`` (0), ``run``
-(the running plan's run id, else empty), ``last_run`` (the run that ended last: a stop ramp after a run
-belongs to it), the reply's ``tcount``, ``ccount``, ``io_word``, ``alarm`` (its number, 0: none; the text
-comes as an event), ``arrival_ns``, then floats (metres, seconds, radians; NaN where there is nothing): the
-command sent ``cmd_*``, the DMP's phase ``s``, ``progress``, ``time_scale`` r, ``tau``, the phase stopping
-error ``e`` and factor ``phase_factor`` 1 / (1 + a_e e^2), the limiter's velocity ``v_*``, the divergence,
-the arm's lag behind the healthy-arm model ``lag_*`` (its prediction of the encoders is encoders + lag);
-then the vectors: the DMP's position and velocity ``dmp_*``/``dmp_v_*``, its goal ``g_*`` (the goal
-filter's state) and target ``goal_*``, and the reply's command monitor ``pose_*``, filtered ``filt_*``,
-encoders ``enc_*`` (x, y, z, a, b, c) and ``j1..j6``.
+A cycle record as packed (``SLOT_STRUCT``, in order): ``cycle``, ``t_ns`` (the loop's clock at the wake-up),
+``late_ns``, ``compute_ns`` (the cycle's work before the record, I/O excluded), the reply's ``arrival_ns``,
+``mode`` (index into ``MODES``), ``flags`` (``FLAG_*``), ``missed`` (cycles without a packet: woke late or
+sent late), ``obstacles`` (how many are in force), ``age`` (of the reply: packets sent after the one it
+answers), the reply's ``alarm`` (its number, 0: none; the text comes as an event), ``run`` (the running
+plan's run id, else empty), ``last_run`` (the run that ended last: a stop ramp after a run belongs to it),
+then doubles (metres, seconds, radians; NaN where there is nothing): the command sent ``cmd_*``, the DMP's
+phase ``s``, its motion's ``alpha``, ``time_scale`` r, ``tau``, the phase stopping error ``e`` and factor
+``phase_factor`` 1 / (1 + a_e e^2), the limiter's velocity ``v_*``, the divergence, the arm's lag behind the
+healthy-arm model ``lag_*`` (its prediction of the encoders is encoders + lag); then the DMP's position and
+velocity ``dmp_*``/``dmp_v_*``, its goal filter's offset ``g_*`` and target ``goal_*`` (each the three
+doubles' bytes), and the reply's datagram (zeros: no reply). :func:`decode_cycle` turns it into ``FIELDS``:
+the same with ``g_*`` the filtered goal, ``progress`` = min(1, -ln(s) / alpha), and the reply's ``tcount``,
+``ccount``, ``io_word``, command monitor ``pose_*``, filtered ``filt_*``, encoders ``enc_*`` (x, y, z, a, b,
+c) and ``j1..j6``.
 """
 
 from __future__ import annotations
@@ -44,6 +49,8 @@ from typing import Any
 import numpy as np
 
 from dmpd.generator.modes import Mode
+from dmpd.robot import codec
+from dmpd.robot.session import MxtSession
 
 MODES = tuple(m.value for m in Mode)
 """Mode names by the index a cycle record carries."""
@@ -70,24 +77,20 @@ FLAG_EXTRA = 256
 """A reply only: one the cycle read with a newer one (or overtaken on the way), which the loop did not use;
 the record carries the reply's fields, nothing else of the cycle (it comes before the cycle's own)."""
 
-_INTS = (
+_HEAD = (
     ("cycle", "q"),
     ("t_ns", "q"),
     ("late_ns", "q"),
     ("compute_ns", "q"),
+    ("arrival_ns", "q"),
     ("mode", "B"),
     ("flags", "H"),
     ("missed", "H"),
     ("obstacles", "H"),
     ("age", "h"),
-    ("spare", "H"),
+    ("alarm", "I"),
     ("run", f"{RUN_ID_BYTES}s"),
     ("last_run", f"{RUN_ID_BYTES}s"),
-    ("tcount", "I"),
-    ("ccount", "I"),
-    ("io_word", "I"),
-    ("alarm", "I"),
-    ("arrival_ns", "q"),
 )
 
 
@@ -102,7 +105,7 @@ def _pose(name: str) -> list[str]:
 _SCALARS = (
     *_xyz("cmd"),
     "s",
-    "progress",
+    "alpha",
     "time_scale",
     "tau",
     "e",
@@ -111,21 +114,32 @@ _SCALARS = (
     "divergence",
     *_xyz("lag"),
 )
-_DMP_VECTORS = (*_xyz("dmp"), *_xyz("dmp_v"), *_xyz("g"), *_xyz("goal"))
+_DMP_VECTORS = ("dmp", "dmp_v", "g", "goal")
+"""Each three doubles, as the arrays' bytes (``g``: the goal filter's offset from the target ``goal``)."""
+_REPLY_INTS = ("tcount", "ccount", "io_word")
 _ARM_VECTORS = (*_pose("pose"), *_pose("filt"), *_pose("enc"), *(f"j{i}" for i in range(1, 7)))
-FIELDS = tuple(n for n, _ in _INTS) + _SCALARS + _DMP_VECTORS + _ARM_VECTORS
-"""The names of a cycle record's values, in order."""
-HEAD = struct.Struct("<" + "".join(f for _, f in _INTS) + "d" * len(_SCALARS))
-"""A cycle record's integers and scalars; its vectors follow as doubles, copied from the arrays as they are
-(a numpy array into a memoryview is one copy: the cycle converts none of them to Python floats)."""
-_HEAD_DOUBLES = -(-HEAD.size // 8)  # the vectors start on a double's boundary
-_N_DMP, _N_ARM = len(_DMP_VECTORS), len(_ARM_VECTORS)
-SLOT_DOUBLES = _HEAD_DOUBLES + _N_DMP + _N_ARM
-SLOT = 8 * SLOT_DOUBLES
-"""Bytes of one cycle record."""
-_VECTORS = struct.Struct(f"<{_N_DMP + _N_ARM}d")
+FIELDS = (
+    tuple(n for n, _ in _HEAD)
+    + _REPLY_INTS
+    + _SCALARS
+    + tuple(n for v in _DMP_VECTORS for n in _xyz(v))
+    + _ARM_VECTORS
+    + ("progress",)
+)
+"""The names of a decoded cycle record's values (:func:`decode_cycle`'s keys)."""
+SLOT_STRUCT = struct.Struct(
+    "<"
+    + "".join(f for _, f in _HEAD)
+    + "d" * len(_SCALARS)
+    + "24s" * len(_DMP_VECTORS)
+    + f"{codec.PACKET_SIZE}s"
+)
+"""A cycle record as the cycle packs it, in one call: the integers, the scalars, the DMP's vectors as the
+arrays' bytes, and the reply's datagram whole (zeros: no reply)."""
+SLOT = -(-SLOT_STRUCT.size // 8) * 8
+"""Bytes of one cycle record (a whole number of doubles)."""
 HEADER = struct.Struct("<QQIIII")  # the last u32 is reserved (keeps the slots on doubles)
-VERSION = 1
+VERSION = 2
 CYCLE_SLOTS = 4096
 """Cycle records the ring holds (~29 s at 7.1 ms, ~14 s at 3.5 ms)."""
 EVENT_SLOTS = 512
@@ -136,11 +150,10 @@ _COUNT = struct.Struct("<Q")
 CUT = b'..."cut"'
 """Ends an event cut to its slot (no longer valid JSON: the reader marks it)."""
 NAN = math.nan
-_NAN_DMP = np.full(_N_DMP, NAN)
-_NAN_ARM = np.full(_N_ARM, NAN)
-_NAN_DMP_BYTES = _NAN_DMP.tobytes()
-_NAN_ARM_BYTES = _NAN_ARM.tobytes()
-_VECTORS_AT = 8 * _HEAD_DOUBLES
+_NAN3 = np.full(3, NAN).tobytes()
+_NO_REPLY = b""  # (struct pads it with zeros)
+_pack = SLOT_STRUCT.pack_into
+_pack_count = _COUNT.pack_into
 
 
 def ring_size(cycle_slots: int = CYCLE_SLOTS, event_slots: int = EVENT_SLOTS) -> int:
@@ -159,12 +172,12 @@ class CycleRing:
         self.buffer = memoryview(buffer).cast("B")
         if HEADER.size % 8 or len(self.buffer) % 8:
             raise ValueError("a run record ring is a whole number of doubles")
-        self.doubles = self.buffer.cast("d")
         if init:
             HEADER.pack_into(self.buffer, 0, 0, 0, cycle_slots, event_slots, VERSION, 0)
         _, _, self.cycle_slots, self.event_slots, version, _ = HEADER.unpack_from(self.buffer, 0)
         if version != VERSION or len(self.buffer) < ring_size(self.cycle_slots, self.event_slots):
             raise ValueError(f"not a run record ring of version {VERSION} ({len(self.buffer)} bytes)")
+        self.cycles_at = HEADER.size
         self._events_at = HEADER.size + self.cycle_slots * SLOT
         self.written, self.events_written, *_ = HEADER.unpack_from(self.buffer, 0)
         self.taken = self.written  # the reader's position
@@ -195,8 +208,7 @@ class CycleRing:
         return cycles, events
 
     def _cycle(self, buf: memoryview, k: int) -> tuple[Any, ...]:
-        at = HEADER.size + (k % self.cycle_slots) * SLOT
-        return HEAD.unpack_from(buf, at) + _VECTORS.unpack_from(buf, at + 8 * _HEAD_DOUBLES)
+        return SLOT_STRUCT.unpack_from(buf, HEADER.size + (k % self.cycle_slots) * SLOT)
 
     def _event(self, k: int) -> tuple[int, bytes]:
         at = self._events_at + (k % self.event_slots) * EVENT_SIZE
@@ -238,6 +250,8 @@ class Recording:
         self._rec_mode: Any = None
         self._rec_mode_index = 0
         self._rec_gain = self.config.generator.phase_stop_gain
+        self._rec_integ: Any = None  # the integrator whose motion's alpha is cached
+        self._rec_alpha = NAN
         # the replies the backend read but did not return, a list it keeps (cleared in place): looked up once
         self._rec_superseded: list[Any] | None = getattr(self.backend, "superseded", None)
 
@@ -252,8 +266,8 @@ class Recording:
             ring.put_event(self.cycle_index, payload)
 
     def _record_cycle(self, woke: int, late: int, compute: int, sent: Any, reply: Any, missed: int) -> None:
-        """This cycle's record (see the module docstring). ``sent``: the command that went out, or None;
-        ``reply``: this cycle's reply, or None."""
+        """This cycle's record (see the module docstring), one ``pack_into``. ``sent``: the command that went
+        out, or None; ``reply``: this cycle's reply, or None."""
         ring = self.ring
         assert ring is not None
         extra = self._rec_superseded
@@ -281,10 +295,6 @@ class Recording:
             | (FLAG_BLIND_STOP if self._blind_stop else 0)
         )
         c = sent if sent is not None else _NO_COMMAND
-        k = ring.written
-        at = HEADER.size + (k % ring.cycle_slots) * SLOT
-        vec = at + _VECTORS_AT  # where this slot's vectors start (bytes)
-        buf = ring.buffer
         integ = self.integ
         if integ is not None and (mode is Mode.PLAYING or mode is Mode.SETTLING):
             coupling = self.coupling
@@ -294,56 +304,50 @@ class Recording:
                 x, xd, r, tau = coupling.x, coupling.v, coupling.time_scale, coupling.tau
             else:
                 x, xd, r, tau = integ.x, integ.xd, 1.0, integ.tau
-            # bytes copied whole (tobytes: a numpy array's buffer export costs more, a fresh array's most)
-            buf[vec : vec + 24] = x.tobytes()
-            buf[vec + 24 : vec + 48] = xd.tobytes()
             target, offset = integ.goal_state  # (the goal filter's offset: g = target + offset)
-            buf[vec + 48 : vec + 72] = offset.tobytes()
-            buf[vec + 72 : vec + 96] = target.tobytes()
+            # (tobytes: one copy into a bytes object, which pack_into copies on; cheaper than a slice
+            # assignment into the ring, which builds a memoryview per vector)
+            x, xd, offset, target = x.tobytes(), xd.tobytes(), offset.tobytes(), target.tobytes()
             e = self.tracking_error
-            s, progress, factor = integ.s, integ.progress, 1.0 / (1.0 + self._rec_gain * e * e)
+            if integ is not self._rec_integ:  # the phase's rate: the writer works out the progress from s
+                self._rec_integ = integ
+                played = plan if plan is not None else last
+                self._rec_alpha = played.motion.alpha if played is not None else NAN
+            s, alpha, factor = integ.s, self._rec_alpha, 1.0 / (1.0 + self._rec_gain * e * e)
         else:
-            buf[vec : vec + 96] = _NAN_DMP_BYTES
-            s = progress = r = tau = e = factor = NAN
-        vec += 96
+            x = xd = offset = target = _NAN3
+            s = alpha = r = tau = e = factor = NAN
         if reply is not None:
             flags |= FLAG_REPLY
             alarm = reply.alarm
-            tcount, ccount, io_word, arrival = reply.tcount, reply.ccount, reply.io_word, reply.arrival_ns
+            datagram, arrival = reply.datagram, reply.arrival_ns
             number = 0 if alarm is None else max(1, alarm.number)
-            buf[vec : vec + 48] = reply.pose.tobytes()
-            buf[vec + 48 : vec + 96] = reply.filtered_pose.tobytes()
-            buf[vec + 96 : vec + 144] = reply.feedback_pose.tobytes()
-            buf[vec + 144 : vec + 192] = reply.joints.tobytes()
         else:
-            tcount = ccount = io_word = number = arrival = 0
-            buf[vec : vec + 192] = _NAN_ARM_BYTES
+            datagram, arrival, number = _NO_REPLY, 0, 0
         v, lag = lim.velocity, fb.lag
-        HEAD.pack_into(
-            ring.buffer,
-            at,
+        k = ring.written
+        buf = ring.buffer
+        _pack(
+            buf,
+            ring.cycles_at + (k % ring.cycle_slots) * SLOT,
             self.cycle_index,
             woke,
             late,
             compute,
+            arrival,
             self._rec_mode_index,
             flags,
             missed,
-            self.obstacles.shape[0],
+            len(self.obstacles),
             self.arm_io.age,
-            0,
+            number,
             self._rec_run,
             self._rec_last_run,
-            tcount,
-            ccount,
-            io_word,
-            number,
-            arrival,
             c[0],
             c[1],
             c[2],
             s,
-            progress,
+            alpha,
             r,
             tau,
             e,
@@ -355,59 +359,82 @@ class Recording:
             lag[0],
             lag[1],
             lag[2],
+            x,
+            xd,
+            offset,
+            target,
+            datagram,
         )
         ring.written = k = k + 1  # the record is published once whole (see CycleRing)
-        _COUNT.pack_into(ring.buffer, 0, k)
+        _pack_count(buf, 0, k)
 
     def _record_reply(self, ring: CycleRing, woke: int, reply: Any) -> None:
         """A record of a reply the loop read but did not use (``FLAG_EXTRA``)."""
         k = ring.written
-        at = HEADER.size + (k % ring.cycle_slots) * SLOT
-        vec = (at >> 3) + _HEAD_DOUBLES
-        doubles = ring.doubles
-        doubles[vec : vec + _N_DMP] = _NAN_DMP
-        vec += _N_DMP
-        doubles[vec : vec + 6] = reply.pose
-        doubles[vec + 6 : vec + 12] = reply.filtered_pose
-        doubles[vec + 12 : vec + 18] = reply.feedback_pose
-        doubles[vec + 18 : vec + 24] = reply.joints
         alarm = reply.alarm
-        HEAD.pack_into(
+        _pack(
             ring.buffer,
-            at,
+            ring.cycles_at + (k % ring.cycle_slots) * SLOT,
             self.cycle_index,
             woke,
             0,
             0,
+            reply.arrival_ns,
             self._rec_mode_index,
             FLAG_EXTRA | FLAG_REPLY,
             0,
             0,
             -1,
-            0,
+            0 if alarm is None else max(1, alarm.number),
             self._rec_run,
             self._rec_last_run,
-            reply.tcount,
-            reply.ccount,
-            reply.io_word,
-            0 if alarm is None else max(1, alarm.number),
-            reply.arrival_ns,
             *_NO_SCALARS,
+            _NAN3,
+            _NAN3,
+            _NAN3,
+            _NAN3,
+            reply.datagram,
         )
         ring.written = k = k + 1
-        _COUNT.pack_into(ring.buffer, 0, k)
+        _pack_count(ring.buffer, 0, k)
 
 
 _NO_COMMAND = (NAN, NAN, NAN)
 _NO_SCALARS = (NAN,) * len(_SCALARS)
+_PARSER = MxtSession()
+"""Decodes a recorded reply as the backends decode it (the alarm number is recorded apart: the text of a
+controller's alarm comes as an event)."""
+_N_HEAD = len(_HEAD)
+_HEAD_NAMES = tuple(n for n, _ in _HEAD)
+_DMP_NAMES = tuple(n for v in _DMP_VECTORS for n in _xyz(v))
+_DMP_DOUBLES = struct.Struct(f"<{len(_DMP_NAMES)}d")
+_NO_ARM = {**dict.fromkeys(_REPLY_INTS, 0), **dict.fromkeys(_ARM_VECTORS, NAN)}
 
 
 def decode_cycle(values: tuple[Any, ...]) -> dict[str, Any]:
-    """A cycle record as a dict by ``FIELDS`` (run ids as text, the mode by name, ``g_*`` the filtered goal:
-    the cycle records the filter's offset from the target there)."""
-    out = dict(zip(FIELDS, values, strict=True))
+    """A cycle record (as :meth:`CycleRing.take` returns it) as a dict by ``FIELDS``: run ids as text, the
+    mode by name, ``g_*`` the filtered goal, ``progress`` from ``s`` and ``alpha``, the reply's fields decoded
+    from its datagram by the backends' own parser (NaN and 0 where the cycle had no reply, or one whose
+    backend gave no datagram)."""
+    n_scalars = _N_HEAD + len(_SCALARS)
+    out = dict(zip(_HEAD_NAMES, values[:_N_HEAD], strict=True))
+    out.update(zip(_SCALARS, values[_N_HEAD:n_scalars], strict=True))
+    out.update(zip(_DMP_NAMES, _DMP_DOUBLES.unpack(b"".join(values[n_scalars:-1])), strict=True))
     for a in "xyz":
         out[f"g_{a}"] += out[f"goal_{a}"]
+    flags, s = out["flags"], out["s"]  # the integrator's progress, -ln(s) / alpha clipped to [0, 1]
+    out["progress"] = min(1.0, -math.log(s) / out["alpha"]) if flags & FLAG_DMP and s > 0 else NAN
+    out.update(_NO_ARM)
+    datagram = values[-1]
+    if flags & FLAG_REPLY and any(datagram):
+        try:
+            state = _PARSER.parse(datagram)
+        except codec.CodecError:
+            pass
+        else:
+            out["tcount"], out["ccount"], out["io_word"] = state.tcount, state.ccount, state.io_word
+            arm = (*state.pose.tolist(), *state.filtered_pose.tolist(), *state.feedback_pose.tolist())
+            out.update(zip(_ARM_VECTORS, (*arm, *state.joints.tolist()), strict=True))
     out["run"] = out["run"].rstrip(b"\0").decode(errors="replace")
     out["last_run"] = out["last_run"].rstrip(b"\0").decode(errors="replace")
     out["mode"] = MODES[out["mode"]] if out["mode"] < len(MODES) else "?"

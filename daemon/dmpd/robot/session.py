@@ -122,6 +122,7 @@ class MxtSession:
             ccount=r.ccount,
             alarm=alarm,
             io_word=r.io_data,
+            datagram=bytes(data),  # (no copy of a bytes object; the driver's receive buffer is reused)
         )
 
     def hold_from(self, data: bytes | bytearray | memoryview) -> RobotState:

@@ -54,7 +54,8 @@ class RobotState:
     communication counter of the reply, ``alarm`` is None or the latched alarm. ``arrival_ns``: when the
     reply arrived, in the backend's clock (CLOCK_MONOTONIC from the kernel's stamp over UDP, the loop's
     clock in-process), set by the backend. ``io_word``: the 16 signal bits the reply carries (IoData: the
-    alarm outputs from ``alarm_bit_top`` when they are asked for, else 0).
+    alarm outputs from ``alarm_bit_top`` when they are asked for, else 0). ``datagram``: the reply's 196 bytes
+    as they came (the run record copies them whole and decodes them off the cycle).
     """
 
     pose: np.ndarray
@@ -66,6 +67,7 @@ class RobotState:
     alarm: Alarm | None = None
     arrival_ns: int = 0
     io_word: int = 0
+    datagram: bytes = b""
 
     @property
     def position(self) -> np.ndarray:
