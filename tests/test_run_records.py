@@ -301,6 +301,74 @@ def test_a_run_that_faults_is_recorded_with_its_blind_stop_to_rest(tmp_path: Pat
     assert any(e["level"] == "error" and "FAULT" in e["message"] for e in run.messages["/events"])
 
 
+def test_a_stopped_run_is_recorded_with_its_stop_ramp_to_rest(tmp_path: Path) -> None:
+    ring = CycleRing(bytearray(ring_size()), init=True)
+    writer = RunWriter(tmp_path, keep=3)
+    writer.attach(ring)
+    loop = _loop(ring)
+    m, _ = motion("wave")
+    plan = {"run_id": "stopped", "motion": m.to_dict(), "tau": 2.0}
+    writer.expect(plan)
+    loop.play(plan)
+    n = 0
+    while loop.mode.value != "PLAYING" or loop.integ.progress < 0.3:
+        loop.cycle()
+        n += 1
+        assert n < 3000
+    loop.stop("stop")  # what dmp/stop (dmpctl stop) does in the generator
+    while not (loop.mode.value == "HOLD" and loop.limiter.at_rest):
+        loop.cycle()
+        n += 1
+        assert n < 5000
+    for _ in range(3):
+        loop.cycle()
+    writer.drain()
+    meta = find_run(tmp_path, "stopped")
+    run = read_run(meta["path"])
+    assert run.complete and meta["outcome"] == "stopped"
+    modes = [c["mode"] for c in run.messages["/cycle"]]
+    assert modes.count("STOPPING") >= 5 and modes[-1] == "HOLD"
+    assert run.messages["/limiter"][-1]["at_rest"]
+
+
+def test_a_run_the_loop_aborts_is_recorded_with_its_stop_ramp_to_rest(tmp_path: Path) -> None:
+    ring = CycleRing(bytearray(ring_size()), init=True)
+    writer = RunWriter(tmp_path, keep=3)
+    writer.attach(ring)
+    loop = _loop(ring)
+    m, _ = motion("wave")
+    plan = {"run_id": "aborted", "motion": m.to_dict(), "tau": 2.0}
+    writer.expect(plan)
+    loop.play(plan)
+    n = 0
+    while loop.mode.value != "PLAYING" or loop.integ.progress < 0.3:  # well into the motion: moving
+        loop.cycle()
+        n += 1
+        assert n < 3000
+    writer.drain()
+
+    def broken() -> None:
+        raise RuntimeError("injected")
+
+    loop._poll_pipe = broken  # an error in the loop: abort's blind stop ramp, then END
+    with pytest.raises(RuntimeError, match="injected"):
+        loop.run()
+    writer.drain()
+    meta = find_run(tmp_path, "aborted")
+    run = read_run(meta["path"])
+    assert run.complete and meta["outcome"] == "fault" and "injected" in meta["fault"]
+    faulted = [c for c in run.messages["/cycle"] if c["mode"] == "FAULT"]
+    ramp = [c for c in faulted if c["sent"]]
+    assert len(ramp) >= 5 and not faulted[-1]["sent"]
+    cycles = [c["cycle"] for c in run.messages["/cycle"]]
+    assert cycles == list(range(cycles[0], cycles[0] + len(cycles)))  # the ramp's cycles follow the play's
+    by_cycle = {c["cycle"]: c for c in run.messages["/command"]}
+    steps = np.array([[by_cycle[c["cycle"]]["position"][a] for a in "xyz"] for c in ramp])
+    step = np.linalg.norm(np.diff(steps, axis=0), axis=1)
+    assert step[-1] < step[0]  # braking to rest, not cut
+    assert run.messages["/limiter"][-1]["at_rest"] and run.messages["/limiter"][-2]["blind_stop"]
+
+
 def test_only_the_newest_runs_are_kept(tmp_path: Path) -> None:
     for i in range(4):
         _play_recorded(tmp_path, f"run{i}")

@@ -156,6 +156,10 @@ class GeneratorLoop(Player, ArmHealth, Inputs, Telemetry, Recording):
     def abort(self, reason: str, max_seconds: float = 5.0) -> None:
         """After an error in the loop: FAULT, a blind jerk-limited stop to rest (no reply is relied on, no
         other part of the cycle runs), then END. Never raises; the session is closed whatever happens."""
+        try:  # the running plan ends by this fault, as in any FAULT (and its run record with the ramp)
+            self._finished(stopped=True, fault=reason)
+        except Exception:
+            log.exception("abort: reporting the end of the plan failed")
         try:
             self.fault = self._fault_cause = reason
             self._emit(messages.Fault(reason))
@@ -166,12 +170,18 @@ class GeneratorLoop(Player, ArmHealth, Inputs, Telemetry, Recording):
             lim = self.limiter
             if self.backend.is_open and lim.error is None:
                 lim.stop()
+                self.mode, self._blind_stop = Mode.FAULT, True  # what the ramp's records say
                 for _ in range(round(max_seconds / self.dt)):
                     if lim.at_rest or lim.error is not None:
                         break
-                    self.clock.sleep_until(self._next_deadline)
+                    deadline = self._next_deadline
+                    self.clock.sleep_until(deadline)
+                    woke = self.clock.now_ns()
                     self._next_deadline += self._dt_ns
                     self.arm_io.send(lim.step())
+                    self._record_stop(woke, woke - deadline, sent=True)
+                self._blind_stop = False
+                self._record_stop(self.clock.now_ns(), 0, sent=False)  # at rest: the run's record ends
         except Exception:
             log.exception("abort: the stop ramp failed")
         finally:

@@ -368,6 +368,17 @@ class Recording:
         ring.written = k = k + 1  # the record is published once whole (see CycleRing)
         _pack_count(buf, 0, k)
 
+    def _record_stop(self, woke: int, late: int, sent: bool) -> None:
+        """A record of a cycle of ``abort``'s stop ramp (``sent``: a packet of it went out; False: the ramp
+        is over), where nothing but the ramp runs (no reply is read). Never raises: recording just ends."""
+        if self.ring is None:
+            return
+        self.cycle_index += 1
+        try:
+            self._record_cycle(woke, late, 0, self.limiter.position if sent else None, None, 0)
+        except Exception:
+            self.ring = None
+
     def _record_reply(self, ring: CycleRing, woke: int, reply: Any) -> None:
         """A record of a reply the loop read but did not use (``FLAG_EXTRA``)."""
         k = ring.written
