@@ -58,7 +58,7 @@ from mcap.writer import CompressionType, Writer
 
 from dmpd.files import atomic_write
 from dmpd.generator import record as rec
-from dmpd.generator.record import CycleRing, decode_cycle
+from dmpd.generator.record import CycleRing, decode_cycle, decode_reply
 
 log = logging.getLogger("dmpd")
 
@@ -276,7 +276,7 @@ class RunWriter:
     def _dispatch(self, cycles: list[tuple[Any, ...]], events: list[tuple[int, bytes]]) -> None:
         pending = deque(events)
         for values in cycles:
-            r = decode_cycle(values)
+            r = decode_cycle(values, reply=False)  # (the reply's fields: only for a record written)
             cycle = r["cycle"]
             run = r["run"]
             cur = self.current
@@ -292,6 +292,7 @@ class RunWriter:
             if run == "" and r["last_run"] != cur.run_id:  # another run ended since: not this one's tail
                 self._close(self._outcome(cur), {})
                 continue
+            decode_reply(values, r)
             self._cycle(cur, r)
             if cur.ended_at is not None and not run and self._at_rest(r):
                 self._close(self._outcome(cur), {})

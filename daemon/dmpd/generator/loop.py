@@ -154,8 +154,9 @@ class GeneratorLoop(Player, ArmHealth, Inputs, Telemetry, Recording):
         self.arm_io.end(self._next_deadline)
 
     def abort(self, reason: str, max_seconds: float = 5.0) -> None:
-        """After an error in the loop: FAULT, a blind jerk-limited stop to rest (no reply is relied on, no
-        other part of the cycle runs), then END. Never raises; the session is closed whatever happens."""
+        """After an error in the loop: the running plan ends by the fault, FAULT, a blind jerk-limited stop
+        to rest (no reply is relied on, no other part of the cycle runs; each packet and the rest at its end
+        go into the run record), then END. Never raises; the session is closed whatever happens."""
         try:  # the running plan ends by this fault, as in any FAULT (and its run record with the ramp)
             self._finished(stopped=True, fault=reason)
         except Exception:

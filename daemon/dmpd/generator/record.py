@@ -422,11 +422,10 @@ _DMP_DOUBLES = struct.Struct(f"<{len(_DMP_NAMES)}d")
 _NO_ARM = {**dict.fromkeys(_REPLY_INTS, 0), **dict.fromkeys(_ARM_VECTORS, NAN)}
 
 
-def decode_cycle(values: tuple[Any, ...]) -> dict[str, Any]:
+def decode_cycle(values: tuple[Any, ...], reply: bool = True) -> dict[str, Any]:
     """A cycle record (as :meth:`CycleRing.take` returns it) as a dict by ``FIELDS``: run ids as text, the
-    mode by name, ``g_*`` the filtered goal, ``progress`` from ``s`` and ``alpha``, the reply's fields decoded
-    from its datagram by the backends' own parser (NaN and 0 where the cycle had no reply, or one whose
-    backend gave no datagram)."""
+    mode by name, ``g_*`` the filtered goal, ``progress`` from ``s`` and ``alpha``, and (``reply``; else
+    later by :func:`decode_reply`) the reply's fields."""
     n_scalars = _N_HEAD + len(_SCALARS)
     out = dict(zip(_HEAD_NAMES, values[:_N_HEAD], strict=True))
     out.update(zip(_SCALARS, values[_N_HEAD:n_scalars], strict=True))
@@ -435,18 +434,25 @@ def decode_cycle(values: tuple[Any, ...]) -> dict[str, Any]:
         out[f"g_{a}"] += out[f"goal_{a}"]
     flags, s = out["flags"], out["s"]  # the integrator's progress, -ln(s) / alpha clipped to [0, 1]
     out["progress"] = min(1.0, -math.log(s) / out["alpha"]) if flags & FLAG_DMP and s > 0 else NAN
-    out.update(_NO_ARM)
-    datagram = values[-1]
-    if flags & FLAG_REPLY and any(datagram):
-        try:
-            state = _PARSER.parse(datagram)
-        except codec.CodecError:
-            pass
-        else:
-            out["tcount"], out["ccount"], out["io_word"] = state.tcount, state.ccount, state.io_word
-            arm = (*state.pose.tolist(), *state.filtered_pose.tolist(), *state.feedback_pose.tolist())
-            out.update(zip(_ARM_VECTORS, (*arm, *state.joints.tolist()), strict=True))
     out["run"] = out["run"].rstrip(b"\0").decode(errors="replace")
     out["last_run"] = out["last_run"].rstrip(b"\0").decode(errors="replace")
     out["mode"] = MODES[out["mode"]] if out["mode"] < len(MODES) else "?"
+    if reply:
+        decode_reply(values, out)
     return out
+
+
+def decode_reply(values: tuple[Any, ...], out: dict[str, Any]) -> None:
+    """Add to ``out`` (``values`` decoded without its reply) the reply's fields, decoded from its datagram by
+    the backends' own parser (the writer's most costly step, ~30 us: only for the records it writes); NaN
+    and 0 where the cycle had no reply, or one whose backend gave no datagram."""
+    out.update(_NO_ARM)
+    datagram = values[-1]
+    if out["flags"] & FLAG_REPLY and any(datagram):
+        try:
+            state = _PARSER.parse(datagram)
+        except codec.CodecError:
+            return
+        out["tcount"], out["ccount"], out["io_word"] = state.tcount, state.ccount, state.io_word
+        arm = (*state.pose.tolist(), *state.filtered_pose.tolist(), *state.feedback_pose.tolist())
+        out.update(zip(_ARM_VECTORS, (*arm, *state.joints.tolist()), strict=True))
