@@ -246,8 +246,12 @@ def _cycle_loop(
     loop = GeneratorLoop(cfg, backend, session, VirtualClock(), conn, keep=cycles, ring=ring)
     loop.open()
     loop.play({"op": "play", "run_id": "c", "motion": motion, "start": [0.33, -0.10, 0.32], "tau": 60.0})
-    while loop.mode.value != "PLAYING":
+    for _ in range(round(10.0 / loop.dt)):  # the approach (a FAULT on a loaded machine never ends it)
+        if loop.mode.value == "PLAYING":
+            break
         loop.cycle()
+    else:
+        raise RuntimeError(f"the bench's play did not start: {loop.mode.value} ({loop.fault})")
     loop.stats = CycleStats(keep=cycles)
     return loop
 
