@@ -251,9 +251,15 @@ def _cycle_loop(
             break
         loop.cycle()
     else:
-        raise RuntimeError(f"the bench's play did not start: {loop.mode.value} ({loop.fault})")
+        loop.finish()
+        loop.close()
+        raise _NotStarted(f"the bench's play did not start: {loop.mode.value} ({loop.fault})")
     loop.stats = CycleStats(keep=cycles)
     return loop
+
+
+class _NotStarted(RuntimeError):
+    """The bench's play faulted in its approach (the UDP simulator starved on a loaded machine)."""
 
 
 def _cycles(loop: Any, cycles: int, goal_pub: Any, reader: Any, after: Any = None) -> None:
@@ -353,8 +359,17 @@ def _compute_back_to_back(motion: dict, cycles: int) -> list[list]:
                 on = "on" if coupling else "off"
                 # the run record off and on, twice in turn, in the same run: its cost against the noise
                 for record in (False, True, False, True):
-                    p = controller_port() if udp else None
-                    loop = _cycle_loop(motion, cycles, coupling, session, conn, p, record)
+                    for attempt in range(3):  # a fresh controller for a play that faulted in its approach
+                        p = controller_port() if udp else None
+                        try:
+                            loop = _cycle_loop(motion, cycles, coupling, session, conn, p, record)
+                            break
+                        except _NotStarted:
+                            if attempt == 2:
+                                raise
+                        finally:
+                            while reader.poll():
+                                reader.recv()
                     goal_pub = session.declare_publisher(loop.keys.goal)
                     _cycles(loop, cycles, goal_pub, reader)
                     whole = loop.stats.all_compute[:cycles]
