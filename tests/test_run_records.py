@@ -195,6 +195,40 @@ def test_a_reader_a_whole_ring_behind_loses_the_oldest_records_and_counts_them()
     assert ring.lost == 25
 
 
+def test_each_cycle_record_holds_its_reply_as_the_backend_decoded_it_and_the_dmp_state() -> None:
+    ring = CycleRing(bytearray(ring_size(512, 4)), init=True, cycle_slots=512, event_slots=4)
+    loop = _loop(ring)
+    m, _ = motion("wave")
+    loop.play({"run_id": "r", "motion": m.to_dict(), "tau": 2.0})
+    seen: list[tuple[Any, Any]] = []
+    for _ in range(200):
+        before = loop.robot
+        loop.cycle()
+        if loop.robot is not before:  # this cycle's reply, and the DMP's state after it (temporal coupling's)
+            integ, played = loop.integ, loop.coupling or loop.integ
+            seen.append((loop.robot, None if integ is None else (played.x.copy(), integ.s, integ.progress)))
+    records = [record.decode_cycle(c) for c in ring.take()[0]]
+    replies = [r for r in records if r["flags"] & record.FLAG_REPLY]
+    assert len(replies) == len(seen) > 100
+    dmp_seen = 0
+    for r, (state, dmp) in zip(replies, seen, strict=True):
+        assert [r[f"pose_{a}"] for a in ("x", "y", "z", "a", "b", "c")] == state.pose.tolist()
+        assert [r[f"filt_{a}"] for a in ("x", "y", "z", "a", "b", "c")] == state.filtered_pose.tolist()
+        assert [r[f"enc_{a}"] for a in ("x", "y", "z", "a", "b", "c")] == state.feedback_pose.tolist()
+        assert [r[f"j{i}"] for i in range(1, 7)] == state.joints.tolist()
+        assert (r["tcount"], r["ccount"], r["io_word"], r["arrival_ns"]) == (
+            state.tcount,
+            state.ccount,
+            state.io_word,
+            state.arrival_ns,
+        )
+        if dmp is not None and r["mode"] in ("PLAYING", "SETTLING"):
+            dmp_seen += 1
+            assert [r[f"dmp_{a}"] for a in "xyz"] == dmp[0].tolist()
+            assert (r["s"], r["progress"]) == (dmp[1], dmp[2])
+    assert dmp_seen > 50
+
+
 def test_an_event_longer_than_its_slot_is_cut_and_marked(tmp_path: Path) -> None:
     ring = CycleRing(bytearray(ring_size(16, 4)), init=True, cycle_slots=16, event_slots=4)
     ring.put_event(3, json.dumps({"message": "x" * 5000}).encode())
@@ -265,6 +299,74 @@ def test_a_run_that_faults_is_recorded_with_its_blind_stop_to_rest(tmp_path: Pat
     step = np.linalg.norm(np.diff(ramp, axis=0), axis=1)
     assert step[-1] < step[0]  # braking to rest, not cut
     assert any(e["level"] == "error" and "FAULT" in e["message"] for e in run.messages["/events"])
+
+
+def test_a_stopped_run_is_recorded_with_its_stop_ramp_to_rest(tmp_path: Path) -> None:
+    ring = CycleRing(bytearray(ring_size()), init=True)
+    writer = RunWriter(tmp_path, keep=3)
+    writer.attach(ring)
+    loop = _loop(ring)
+    m, _ = motion("wave")
+    plan = {"run_id": "stopped", "motion": m.to_dict(), "tau": 2.0}
+    writer.expect(plan)
+    loop.play(plan)
+    n = 0
+    while loop.mode.value != "PLAYING" or loop.integ.progress < 0.3:
+        loop.cycle()
+        n += 1
+        assert n < 3000
+    loop.stop("stop")  # what dmp/stop (dmpctl stop) does in the generator
+    while not (loop.mode.value == "HOLD" and loop.limiter.at_rest):
+        loop.cycle()
+        n += 1
+        assert n < 5000
+    for _ in range(3):
+        loop.cycle()
+    writer.drain()
+    meta = find_run(tmp_path, "stopped")
+    run = read_run(meta["path"])
+    assert run.complete and meta["outcome"] == "stopped"
+    modes = [c["mode"] for c in run.messages["/cycle"]]
+    assert modes.count("STOPPING") >= 5 and modes[-1] == "HOLD"
+    assert run.messages["/limiter"][-1]["at_rest"]
+
+
+def test_a_run_the_loop_aborts_is_recorded_with_its_stop_ramp_to_rest(tmp_path: Path) -> None:
+    ring = CycleRing(bytearray(ring_size()), init=True)
+    writer = RunWriter(tmp_path, keep=3)
+    writer.attach(ring)
+    loop = _loop(ring)
+    m, _ = motion("wave")
+    plan = {"run_id": "aborted", "motion": m.to_dict(), "tau": 2.0}
+    writer.expect(plan)
+    loop.play(plan)
+    n = 0
+    while loop.mode.value != "PLAYING" or loop.integ.progress < 0.3:  # well into the motion: moving
+        loop.cycle()
+        n += 1
+        assert n < 3000
+    writer.drain()
+
+    def broken() -> None:
+        raise RuntimeError("injected")
+
+    loop._poll_pipe = broken  # an error in the loop: abort's blind stop ramp, then END
+    with pytest.raises(RuntimeError, match="injected"):
+        loop.run()
+    writer.drain()
+    meta = find_run(tmp_path, "aborted")
+    run = read_run(meta["path"])
+    assert run.complete and meta["outcome"] == "fault" and "injected" in meta["fault"]
+    faulted = [c for c in run.messages["/cycle"] if c["mode"] == "FAULT"]
+    ramp = [c for c in faulted if c["sent"]]
+    assert len(ramp) >= 5 and not faulted[-1]["sent"]
+    cycles = [c["cycle"] for c in run.messages["/cycle"]]
+    assert cycles == list(range(cycles[0], cycles[0] + len(cycles)))  # the ramp's cycles follow the play's
+    by_cycle = {c["cycle"]: c for c in run.messages["/command"]}
+    steps = np.array([[by_cycle[c["cycle"]]["position"][a] for a in "xyz"] for c in ramp])
+    step = np.linalg.norm(np.diff(steps, axis=0), axis=1)
+    assert step[-1] < step[0]  # braking to rest, not cut
+    assert run.messages["/limiter"][-1]["at_rest"] and run.messages["/limiter"][-2]["blind_stop"]
 
 
 def test_only_the_newest_runs_are_kept(tmp_path: Path) -> None:
