@@ -17,10 +17,8 @@ $(VENV)/.bench-installed: $(VENV)/.installed
 
 install: $(VENV)/.installed
 
-# Two workers, a test file each at a time (--dist loadfile), then the files marked alone (tests/conftest.py).
 test: $(VENV)/.bench-installed
-	$(PY) -m pytest -q -n 2 --dist loadfile -m "not alone" --durations=25
-	$(PY) -m pytest -q -m alone --durations=10
+	$(PY) -m pytest -q --durations=25
 
 test-fast: $(VENV)/.bench-installed
 	$(PY) -m pytest -q -m "not slow"

@@ -62,26 +62,10 @@ SLOW = {
 """Test files marked ``slow`` (``make test-fast`` leaves them out: ``pytest -m "not slow"``)."""
 
 
-ALONE = {
-    "test_robot_clock.py",  # a controller on its own clock, one packet per cycle counted
-    "test_e2e_nonstop.py",  # a packet every cycle while dmpd is stopped for 30 s
-    "test_lost_link_stop.py",  # a 0.5 s silence told from a busy machine's stall
-    "test_sim_clock.py",
-    "test_sim_faults.py",  # the simulator on its own clock in a thread of the test process
-    "test_robot_udp.py",
-    "test_cell.py",  # a router, two daemons, two generators, two simulators at once
-    "test_cell_tls.py",
-}
-"""Test files marked ``alone``: their real-time processes need the machine's cores, so ``make test`` runs them
-after the rest, one at a time (the rest runs in two pytest-xdist workers: ``-m "not alone"``)."""
-
-
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if item.path.name in SLOW:
             item.add_marker(pytest.mark.slow)
-        if item.path.name in ALONE:
-            item.add_marker(pytest.mark.alone)
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
