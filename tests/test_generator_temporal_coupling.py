@@ -251,3 +251,32 @@ def test_the_coupled_step_allocates_no_array() -> None:
     # are all preallocated (a missing out= would add at least one (3,) or (3, 3) array, 120-200 bytes,
     # per call, and a (3, 6) temporary of the interpolation 256)
     assert worst < 700
+
+
+def _velocity_bound(motion) -> float:
+    """A lower bound on any play of the motion's path to its 5 % point (s): at every point of the
+    reproduction the path speed is at most the taught one and at most V on each axis, so dsigma/dt <=
+    min(1, min_i V_i / |x'_i|)."""
+    roll = reproduce(motion, dt=0.001)
+    speed = np.linalg.norm(roll.xd, axis=1)
+    k = int(speed.argmax())
+    k5 = k + int(np.nonzero(speed[k:] < 0.05 * speed[k])[0][0])
+    return float(np.maximum(1.0, (np.abs(roll.xd[:k5]) / V).max(axis=1)).sum() * 0.001)
+
+
+@pytest.mark.parametrize(("seed", "ratio", "within"), [(5, 3.0, 1.85), (9, 3.5, 1.61)])
+def test_a_fast_play_is_not_held_below_its_profile_after_a_slow_stretch(seed, ratio, within) -> None:
+    # The profile's kinks are rounded over a window of real time; its floor of 4 points of nominal time
+    # was 16 points of real time at r = 0.25 and held the play at the slow stretch's speed long before and
+    # after it (play / bound 1.917 and 1.641 here then, 1.797 and 1.582 with a floor of 2 points).
+    motion = learn(_demo(seed, ratio), "fast", n_bases=20)
+    roll = reproduce(motion, dt=0.0005, duration=4 * motion.tau)
+    p, limited, _ = _play(motion)
+    p = np.asarray(p)
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / DT
+    k = int(speed.argmax())
+    play = (k + int(np.nonzero(speed[k:] < 0.05 * speed[k])[0][0]) + 1) * DT
+    assert play <= within * _velocity_bound(motion)
+    assert limited <= 0.01
+    assert distance_to_path(p, roll.x).max() <= 0.2e-3
+    check_limits(p)

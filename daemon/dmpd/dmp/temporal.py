@@ -91,27 +91,35 @@ SCOUT_FIRST = 24
 one would brake to its end at once."""
 VELOCITY_MARGIN = 0.97
 """The profile keeps the DMP's velocity within this fraction of V (the limiter clips at 0.999 V)."""
-MVC_MARGIN = 0.8
-"""mu: the profile stays below this fraction of the maximum velocity curve of the acceleration limit."""
+MVC_MARGIN = 0.92
+"""mu: the profile stays below this fraction of the maximum velocity curve of the acceleration limit (the
+online step keeps the command's acceleration within ``ONLINE_ACCEL_SHARE`` of A in any case; 0.8 cost the
+bench's loops 1-3 % of their duration for nothing)."""
 BRAKE_PASSES = 2
 """Backward passes of the braking bound, the slope of each taken at the b of the one before (the first at
 b_max): each is safe (b only goes lower than what its slope was taken at) and closer."""
-BRAKE_SHARE = 0.9
-"""kappa: the share of the braking headroom the profile plans with (the online step keeps the limits)."""
+BRAKE_SHARE = 1.0
+"""kappa: the share of the braking headroom the profile plans with (the headroom is already that of
+``ONLINE_ACCEL_SHARE`` of A, and the online step keeps the limits)."""
 JERK_SHARE = 0.5
 """beta: the share of J given to the leading jerk term r^3 x'''."""
 ONLINE_RATE = 0.25
 """omega dt of the critically damped tracking of r_target by rddot (a time constant of 4 cycles)."""
 ONLINE_ACCEL_SHARE = 0.9
 """The online step keeps the command's acceleration within this fraction of A."""
-ONLINE_JERK_SHARE = 0.75
+ONLINE_JERK_SHARE = 0.8
 """... and its change per cycle within this fraction of J dt (the limiter passes the DMP's state through
-while the stream of commands stays within the limits; the DMP's own jerk needs the rest)."""
+while the stream's third differences stay within 0.9 J; the DMP's own jerk within the cycle needs the
+rest)."""
 SMOOTH = 5
 """Half-width of the erosion-then-average that rounds the profile's kinks: grid points of real time (at
 r = 1, 0.14 s), r times that in nominal time."""
-SMOOTH_MIN = 4
-"""... and at least this many points of nominal time."""
+SMOOTH_MIN = 2
+"""... and at least this many points of nominal time. (It was 4: at r = 0.25 a window of 4 nominal points
+is 16 points of real time, and the window's minimum held the play below the profile for 0.2-0.4 s before
+and after every slow stretch. At 1, or with SMOOTH 3, the bench's cases gained another 2-5 %, but the
+limiter acted in 1-2.5 % of the cycles of the fast plays of tests/test_generator_planning.py near their
+end, where the DMP's own jerk is large against its velocity.)"""
 MIN_SCALE = 1e-3
 """r never goes below this outside a phase stop (a profile b = 0 only marks the end of the known path)."""
 
