@@ -301,6 +301,11 @@ def _puts_section(cases: list, limits, dt: float) -> dict:
                 with SimServer(port=0, cycle=dt) as server:
                     played = _play(motion, coupling, server, puts=((0.4, *put),))
                 p = played["p"]
+                if len(p) < 3:  # no stream to measure (the arm faulted before it moved)
+                    on = "on" if coupling else "off (phase stopping)"
+                    rows.append([name, label, on, f"no motion (ended in {played['mode']})"] + ["-"] * 4)
+                    print(" | ".join(str(c) for c in rows[-1]), flush=True)
+                    continue
                 path = f"{distance_to_path(p, roll.x).max() * 1e3:.2f}" if put[0] == "tau" else "-"
                 fd = []
                 for k, lim in ((2, limits.acceleration), (3, limits.jerk)):
@@ -434,6 +439,11 @@ def run(quick: bool = False, seeds: int | None = None) -> list[dict]:
         for coupling in (True, False):
             with SimServer(port=0, cycle=dt) as server:
                 played = _play(motion, coupling, server)
+            if len(played["p"]) < 3:  # no stream to measure: say so and go on with the other rows
+                rows.append([name, "on" if coupling else "off (phase stopping)", f"{taught_v:.2f}"])
+                rows[-1] += [f"no motion (ended in {played['mode']})"] + ["-"] * 11
+                print(" | ".join(str(c) for c in rows[-1]), flush=True)
+                continue
             m = _metrics(motion, played["p"], dt, limits)
             if topp_bound is None:
                 topp_bound = _topp(m["roll"], limits, True)
