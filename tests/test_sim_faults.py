@@ -20,6 +20,9 @@ WAIT = 0.1
 and its thread shares this (loaded) process."""
 
 
+SIM_LAG2 = ["--fault", "lag=2", "--reply", "immediate"]
+
+
 @pytest.fixture
 def server() -> Iterator[SimServer]:
     with SimServer(alarm_bit_top=900, timeout_cycles=-1) as srv:
@@ -48,15 +51,18 @@ def test_the_looping_program_takes_the_next_session_after_end() -> None:
                 assert d.open().alarm is None
 
 
-def test_lag_executes_the_commands_n_cycles_late(server: SimServer) -> None:
-    server.inject(lag=3)
-    with _driver(server) as d:
-        start = d.open().position
-        sent = [start + np.array([0.0002 * k, 0.0, 0.0]) for k in range(1, 9)]
-        monitor = []
-        for p in sent:
-            d.send(p)
-            monitor.append(d.receive(WAIT).position)
+def test_lag_executes_the_commands_n_cycles_late() -> None:
+    # one cycle per packet (reply immediate): on its own clock a cycle this loaded test process missed would
+    # execute the held command once more and shift the lag line by a packet (as a real controller does)
+    with SimServer(alarm_bit_top=900, timeout_cycles=-1, reply="immediate") as server:
+        server.inject(lag=3)
+        with _driver(server) as d:
+            start = d.open().position
+            sent = [start + np.array([0.0002 * k, 0.0, 0.0]) for k in range(1, 9)]
+            monitor = []
+            for p in sent:
+                d.send(p)
+                monitor.append(d.receive(WAIT).position)
     np.testing.assert_allclose(monitor[3:], sent[:-3], atol=2e-6)  # the command of 3 cycles before
 
 
@@ -120,7 +126,8 @@ def test_a_bad_fault_is_refused_naming_it(spec: str, named: str, capsys) -> None
 
 def test_the_program_loops_with_loop_and_injects_faults_from_the_command_line() -> None:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "dmpd.robot.simserver", "--port", "0", "--loop", "--fault", "lag=2"],
+        # --reply immediate: one cycle per packet, so that a cycle missed by this test does not shift the lag
+        [sys.executable, "-m", "dmpd.robot.simserver", "--port", "0", "--loop", *SIM_LAG2],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
