@@ -35,8 +35,8 @@ def _start(tmp: Path, server: SimServer, new_session: bool = False) -> tuple[Dae
     MotionStore(tmp / "motions").save(m, [demo])
     port = free_port()
     # lost_after: the simulator is a thread of this busy test process (a stall of its is not what this is
-    # about; the stream is judged at the controller)
-    robot = {"backend": "melfa", "port": server.port, "lost_after": 0.25}
+    # about; the stream is judged at the controller). 0.25 s was too short on a VM losing CPU to others
+    robot = {"backend": "melfa", "port": server.port, "lost_after": 1.0}
     config = write_config(tmp, port, robot=robot)
     d = DaemonProcess(config, port, new_session=new_session)
     try:
@@ -56,8 +56,10 @@ def _playing_past(d: DaemonProcess, progress: float, **play: Any) -> str:
     try:
         ok, r = d.get("dmp/play", {"motion": "wave", **play})
         assert ok, r
+        deadline = time.monotonic() + 20.0
         while not ((s := states.get(timeout=20))["mode"] == "PLAYING" and s["progress"] > progress):
-            pass
+            # a play that faulted keeps publishing states: fail with its state, not at the suite's timeout
+            assert time.monotonic() < deadline and s["mode"] != "FAULT", s
     finally:
         sub.undeclare()
     return r["run_id"]
