@@ -301,20 +301,27 @@ def test_a_run_that_faults_is_recorded_with_its_blind_stop_to_rest(tmp_path: Pat
     assert any(e["level"] == "error" and "FAULT" in e["message"] for e in run.messages["/events"])
 
 
-def test_a_stopped_run_is_recorded_with_its_stop_ramp_to_rest(tmp_path: Path) -> None:
+def _recorded_play_past(tmp_path: Path, run_id: str, progress: float) -> tuple[Any, RunWriter]:
+    """An in-process loop recording into a writer under ``tmp_path``, playing ``wave`` as ``run_id`` until
+    its phase is past ``progress`` (PLAYING)."""
     ring = CycleRing(bytearray(ring_size()), init=True)
     writer = RunWriter(tmp_path, keep=3)
     writer.attach(ring)
     loop = _loop(ring)
     m, _ = motion("wave")
-    plan = {"run_id": "stopped", "motion": m.to_dict(), "tau": 2.0}
+    plan = {"run_id": run_id, "motion": m.to_dict(), "tau": 2.0}
     writer.expect(plan)
     loop.play(plan)
-    n = 0
-    while loop.mode.value != "PLAYING" or loop.integ.progress < 0.3:
+    for _ in range(3000):
+        if loop.mode.value == "PLAYING" and loop.integ.progress >= progress:
+            return loop, writer
         loop.cycle()
-        n += 1
-        assert n < 3000
+    raise AssertionError(f"{run_id}: not past {progress} of its phase in 3000 cycles")
+
+
+def test_a_stopped_run_is_recorded_with_its_stop_ramp_to_rest(tmp_path: Path) -> None:
+    loop, writer = _recorded_play_past(tmp_path, "stopped", 0.3)
+    n = 0
     loop.stop("stop")  # what dmp/stop (dmpctl stop) does in the generator
     while not (loop.mode.value == "HOLD" and loop.limiter.at_rest):
         loop.cycle()
@@ -332,19 +339,7 @@ def test_a_stopped_run_is_recorded_with_its_stop_ramp_to_rest(tmp_path: Path) ->
 
 
 def test_a_run_the_loop_aborts_is_recorded_with_its_stop_ramp_to_rest(tmp_path: Path) -> None:
-    ring = CycleRing(bytearray(ring_size()), init=True)
-    writer = RunWriter(tmp_path, keep=3)
-    writer.attach(ring)
-    loop = _loop(ring)
-    m, _ = motion("wave")
-    plan = {"run_id": "aborted", "motion": m.to_dict(), "tau": 2.0}
-    writer.expect(plan)
-    loop.play(plan)
-    n = 0
-    while loop.mode.value != "PLAYING" or loop.integ.progress < 0.3:  # well into the motion: moving
-        loop.cycle()
-        n += 1
-        assert n < 3000
+    loop, writer = _recorded_play_past(tmp_path, "aborted", 0.3)  # well into the motion: moving
     writer.drain()
 
     def broken() -> None:
