@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import zenoh
 from conftest import free_port
 from daemon_helpers import DaemonProcess, motion, write_config
 from fs_faults import DiskFile
@@ -102,10 +103,13 @@ def test_puts_and_deletes_on_one_key_are_applied_in_the_order_sent(daemon, wave)
     with _client(daemon) as c:
         sub = c.session.declare_subscriber(c.keys.events, lambda s: q.put(json.loads(s.payload.to_bytes())))
         c.status()  # a round trip: the daemon knows the subscription now
+        # BLOCK, as Client.put_checked sends: the default (DROP) may drop a put or delete when the transmit
+        # queue is full, which a loaded machine reached with these 100 in a burst (one event never came)
+        block = zenoh.CongestionControl.BLOCK
         for i in range(50):
             key = c.keys.motion(f"o{i}")
-            c.session.put(key, json.dumps(doc))
-            c.session.delete(key)
+            c.session.put(key, json.dumps(doc), congestion_control=block)
+            c.session.delete(key, congestion_control=block)
         confirmed = 0
         while confirmed < 100:
             e = q.get(timeout=30)
