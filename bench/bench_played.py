@@ -3,13 +3,15 @@
 Each case is a demonstration rendered with the project's renderer (``dmpd.vision.render``: the stereo rig,
 the red ball, 60 Hz with jitter), tracked, reconstructed and learned exactly as ``dmpctl teach`` does, and
 played through the UDP simulated controller (``SimServer``, the MXT protocol over loopback, in a thread) by
-the generator loop on the virtual clock; what is measured is the stream of positions the controller
-received. Cases: a lifted arc whose peak axis speed is 0.8x, 1.2x, 2x and 4x the velocity limit, and two
-small loops whose taught peak acceleration is 1.3x and 2.2x the acceleration limit (at that timing they
-are also 1.3x and 1.8x over the velocity limit).
+the generator loop on the virtual clock; what is measured is the stream of positions the PC sent
+(``SimServer.arrived``: the simulated controller runs its own clock in a thread, and on a loaded machine it
+misses a packet now and then; the positions it took then show a skipped command as a spike of 1.2 V and 7 J
+that the PC never sent). Cases: a lifted arc whose peak axis speed is 0.8x, 1.2x, 2x and 4x the velocity
+limit, and two small loops whose taught peak acceleration is 1.3x and 2.2x the acceleration limit (at that
+timing they are also 1.3x and 1.8x over the velocity limit).
 
 Columns (per case, with temporal coupling on, and the baseline with it off in the same process):
-- path: the largest distance of a received position from the motion's own unconstrained reproduction
+- path: the largest distance of a position sent from the motion's own unconstrained reproduction
   (``dmpd.learn.reproduce`` at 0.5 ms, as a polyline), mm. Goal: <= 1 mm.
 - stalls: times the speed fell below 1 % of the play's peak between the start of motion and the landing.
 - play: seconds from the start of the DMP to the landing point (the command speed below 5 % of its peak).
@@ -24,7 +26,7 @@ Columns (per case, with temporal coupling on, and the baseline with it off in th
 - limited: the fraction of cycles in which the ruckig limiter changed its target.
 - landing: seconds from the 5 % point to the command at rest within 0.01 mm of the goal (rule: <= 0.5 s,
   and the speed never above 5 % again: "rises" counts the cycles where it was).
-- v, a, j: the largest per-axis finite differences of the received positions (stride 4 cycles) over the
+- v, a, j: the largest per-axis finite differences of the positions sent (stride 4 cycles) over the
   limits.
 """
 
@@ -115,13 +117,12 @@ def _play(motion, coupling: bool, server: SimServer, puts: tuple = ()) -> dict:
     driver = MelfaDriver("127.0.0.1", server.port, cycle=cfg.robot.cycle, lost_after=cfg.robot.lost_after)
     loop = GeneratorLoop(cfg, driver, None, VirtualClock())
     loop.open()
-    ctl = server.controller
     assert loop.play({"op": "play", "run_id": "b", "motion": motion.to_dict(), "start": list(motion.x0)})
     for _ in range(5000):
         if loop.mode == Mode.PLAYING:
             break
         loop.cycle()
-    first = len(ctl.received) - 1
+    first = len(server.arrived) - 1
     limited = cycles = 0
     pending = list(puts)
     plans = None  # the coupling's count of profiles put in use, at the last put
@@ -140,8 +141,8 @@ def _play(motion, coupling: bool, server: SimServer, puts: tuple = ()) -> dict:
     for _ in range(30):
         loop.cycle()
     loop.finish()
-    received = np.array(ctl.received[first:], dtype=float)
-    return {"p": received, "limited": limited / max(cycles, 1), "mode": loop.mode.value, "plan": plan_cycles}
+    sent = np.array(server.arrived[first:], dtype=float)
+    return {"p": sent, "limited": limited / max(cycles, 1), "mode": loop.mode.value, "plan": plan_cycles}
 
 
 def _metrics(motion, p: np.ndarray, dt: float, limits) -> dict:
@@ -328,7 +329,7 @@ def _puts_section(cases: list, limits, dt: float) -> dict:
         "title": "Played vs taught: goal and tau puts mid-motion",
         "note": (
             "The same taught cases, a put at 40 % of the phase, through the UDP simulated controller. path: "
-            "the largest distance of a received position from the motion's own reproduction, mm (a tau put "
+            "the largest distance of a position sent from the motion's own reproduction, mm (a tau put "
             "keeps the path, so it is the figure for tau; a goal put makes another path: '-'). final: "
             "distance of the last command from the goal, mm. limited: the fraction of cycles in which the "
             "ruckig limiter changed its target. a / j: the largest per-axis finite differences (stride 4 "
