@@ -1060,7 +1060,7 @@ def _run_text(r: dict[str, Any]) -> str:
     lines.append(f"  started {start}, {r.get('duration') or 0:.2f} s")
     if r.get("final_error") is not None:
         lines.append(f"  final error {1000 * r['final_error']:.3f} mm")
-    for k in ("fault", "why"):
+    for k in ("reason", "fault", "why"):
         if r.get(k):
             lines.append(f"  {k}: {_safe(r[k])}")
     whole = "whole" if r.get("complete") else f"cut short ({_safe(r.get('read_error'))})"

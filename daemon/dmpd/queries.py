@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import json
+import logging
 import os
 import time
 import uuid
@@ -21,8 +22,10 @@ from dmpd.bus.payloads import PlayRequest, decode_json, parse_play
 from dmpd.config import CameraConfig, Config
 from dmpd.errors import RequestError
 from dmpd.generator.messages import Accepted
-from dmpd.store import MotionStore, UnknownMotion
+from dmpd.store import MotionStore, StoreError, UnknownMotion
 from dmpd.supervisor import EventFn, GeneratorSupervisor
+
+log = logging.getLogger("dmpd")
 
 PLAY_REPLY_MARGIN = 0.25
 """Seconds before the client's deadline by which a play must have started: the reply's way back to the
@@ -150,6 +153,17 @@ class Plans:
         return kept[1] if kept is not None and kept[0] == signature else None
 
 
+@dataclasses.dataclass
+class _Attempt:
+    """What a play request got to before it was refused: for its short run record (``dmpd.runs.Refusal``)."""
+
+    run_id: str
+    motion: Any = None  # the Motion, once loaded
+    unknown: bool = False  # no such motion: not a play, no record
+    report: dict[str, Any] | None = None  # the dry run's, once planned
+    said: bool = False  # the refusal's error event was published already
+
+
 async def play(
     key: str,
     payload: bytes,
@@ -164,14 +178,40 @@ async def play(
     A request with a ``deadline`` (the client's CLOCK_REALTIME when it stops waiting) must start
     ``PLAY_REPLY_MARGIN`` before it: it becomes a CLOCK_MONOTONIC deadline here, checked before the motion is
     loaded, before it is handed over and by the generator on receipt; a play past it is refused (an error
-    event says so too: the client is no longer there to read the reply)."""
+    event says so too: the client is no longer there to read the reply).
+
+    A play that parsed and names a motion in the library, refused before anything moved (not feasible,
+    another run plays, late, FAULT, no generator), is said in an error event naming its ``run_id`` and
+    leaves a short run record (outcome ``refused``, ``dmpd.runs``); a malformed request, a motion not in
+    the library or a dry run leaves none."""
     req: PlayRequest = parse_play(key, decode_json(key, payload), config.workspace)
-    start_by = _start_by(key, req, event)
+    attempt = _Attempt(uuid.uuid4().hex[:12])
+    try:
+        return await _play(key, req, attempt, config, store, gen, event, plans)
+    except RequestError as e:
+        if not req.dry_run and not attempt.unknown:
+            await _refused(key, req, attempt, str(e), config, store, gen, event)
+        raise
+
+
+async def _play(
+    key: str,
+    req: PlayRequest,
+    attempt: _Attempt,
+    config: Config,
+    store: MotionStore,
+    gen: GeneratorSupervisor,
+    event: EventFn,
+    plans: Plans | None,
+) -> dict[str, Any]:
+    run_id = attempt.run_id
+    start_by = _start_by(key, req, attempt, event)
     gen.require(key)
     # a FAULT is refused by the generator itself (the status here may be a quarter second old)
     try:
-        motion = await asyncio.to_thread(store.load, req.motion)
+        motion = attempt.motion = await asyncio.to_thread(store.load, req.motion)
     except UnknownMotion:
+        attempt.unknown = True
         raise RequestError(
             f"{key}: no motion named {req.motion!r}; `dmpctl list` shows the library"
         ) from None
@@ -184,8 +224,10 @@ async def play(
         )
     signature = _plan_signature(req, motion, start, gen.status)
     report = plans.take(req.plan_id, signature) if not req.trajectory else None
+    reused = report is not None
     if report is None:
         report = await _dry_run(key, req, motion, start, config, gen)
+    attempt.report = report
     if req.dry_run:
         plan_id = plans.keep(signature, report) if signature[-1] else None
         return {"motion": req.motion, "dry_run": True, "plan_id": plan_id, **report}
@@ -194,11 +236,13 @@ async def play(
             f"{key}: {req.motion} not played: its plan is not feasible: {report['reason']} (nothing moved; "
             f"`dmpctl play {req.motion} --dry-run` shows the plan)"
         )
-        event("error", "play", reason, motion=req.motion, key=key, failure=report.get("failure"))
+        event(
+            "error", "play", reason, motion=req.motion, key=key, failure=report.get("failure"), run_id=run_id
+        )
+        attempt.said = True
         raise RequestError(reason)
     if start_by is not None and time.monotonic_ns() >= start_by:
-        _refuse_late(key, req, (time.monotonic_ns() - start_by) / 1e9, event)
-    run_id = uuid.uuid4().hex[:12]
+        _refuse_late(key, req, (time.monotonic_ns() - start_by) / 1e9, attempt, event)
     plan = {
         "run_id": run_id,
         "motion": motion.to_dict(),
@@ -210,6 +254,22 @@ async def play(
         "by": req.by,
     }
     goal = plan["goal"] if plan["goal"] is not None else gen.status.get("pending_goal")
+    tau = req.tau if req.tau is not None else motion.tau
+    asked = f", asked by {req.by}" if req.by else ""
+    event(  # before the generator has it: the run record's first word on the run
+        "debug",
+        "daemon",
+        f"play {req.motion} accepted as run {run_id}{asked}: handed to the generator",
+        run_id=run_id,
+        motion=req.motion,
+        plan_id=req.plan_id if reused else None,
+        goal=goal,
+        tau=tau,
+        expected_duration=report["duration_s"],
+        queue=req.queue,
+        replace=req.replace,
+        by=req.by or None,
+    )
     # the generator answers a refusal at once, a later start (queued, replacing) at once too, and reports a
     # run that starts now in its next status
     confirmed = await gen.play(key, plan, start_by)
@@ -219,7 +279,6 @@ async def play(
         goal = confirmed.goal if confirmed.goal is not None else goal
     elif confirmed is not None and confirmed.fields.get("goal") is not None:
         goal = confirmed.fields["goal"]  # the goal it really plays to (a goal put while idle)
-    tau = req.tau if req.tau is not None else motion.tau
     text = f"playing {req.motion}"
     if replaced:
         text += f", replacing run {replaced} (stopped smoothly first)"
@@ -250,6 +309,52 @@ async def play(
         "queued_after": after,
         "by": req.by or None,
     }
+
+
+async def _refused(
+    key: str,
+    req: PlayRequest,
+    attempt: _Attempt,
+    reason: str,
+    config: Config,
+    store: MotionStore,
+    gen: GeneratorSupervisor,
+    event: EventFn,
+) -> None:
+    """Say the refusal of a play (unless said already) and write its short run record (``runs.record``); a
+    request for a motion not in the library is no play: nothing is said or written."""
+    from dmpd.runs import Refusal
+
+    motion = attempt.motion
+    if motion is None:  # refused before it was loaded (late, no generator): is it a play at all?
+        try:
+            motion = await asyncio.to_thread(store.load, req.motion)
+        except (UnknownMotion, StoreError, OSError):
+            return
+    if not attempt.said:
+        event("error", "play", reason, motion=req.motion, key=key, run_id=attempt.run_id, refused=True)
+    if not config.runs.record:
+        return
+    report = attempt.report
+    plan = None
+    if report is not None:
+        plan = {k: report.get(k) for k in ("feasible", "reason", "duration_s", "failure", "from_moving")}
+    request = {
+        "motion": req.motion,
+        "goal": None if req.goal is None else req.goal.tolist(),
+        "tau": req.tau,
+        "start": req.start.tolist() if hasattr(req.start, "tolist") else req.start,
+        "queue": req.queue,
+        "replace": req.replace,
+        "by": req.by or None,
+        "plan_id": req.plan_id,
+        "deadline": req.deadline,
+    }
+    refusal = Refusal(attempt.run_id, motion.to_dict(), request, reason, plan)
+    try:
+        await asyncio.to_thread(gen.runs.refused, refusal)
+    except (OSError, ValueError) as e:  # a full disk: the refusal stands, its record is missing
+        log.error("run record of refused run %s not written: %s", attempt.run_id, e)
 
 
 def _plan_signature(req: PlayRequest, motion: Any, start: Any, st: dict[str, Any]) -> tuple[Any, ...]:
@@ -285,22 +390,23 @@ async def _dry_run(
     return report
 
 
-def _start_by(key: str, req: PlayRequest, event: EventFn) -> int | None:
+def _start_by(key: str, req: PlayRequest, attempt: _Attempt, event: EventFn) -> int | None:
     """The CLOCK_MONOTONIC ns by which the play must start (None: the request has no deadline)."""
     if req.deadline is None:
         return None
     left = req.deadline - time.time() - PLAY_REPLY_MARGIN
     if left <= 0:
-        _refuse_late(key, req, -left, event)
+        _refuse_late(key, req, -left, attempt, event)
     return time.monotonic_ns() + round(left * 1e9)
 
 
-def _refuse_late(key: str, req: PlayRequest, late: float, event: EventFn) -> None:
+def _refuse_late(key: str, req: PlayRequest, late: float, attempt: _Attempt, event: EventFn) -> None:
     reason = (
         f"{key}: {req.motion} not played: its deadline passed {late:.3f} s ago (the client gave up waiting, "
         "or its clock and this machine's disagree)"
     )
-    event("error", "play", reason, motion=req.motion, key=key)
+    event("error", "play", reason, motion=req.motion, key=key, run_id=attempt.run_id)
+    attempt.said = True
     raise RequestError(reason)
 
 
@@ -391,9 +497,13 @@ async def identify_arm(
     return reply
 
 
-def stop(key: str, gen: GeneratorSupervisor) -> dict[str, Any]:
-    """A get on ``stop``: a smooth stop, then hold."""
-    gen.require(key).stop()
+def stop(key: str, gen: GeneratorSupervisor, event: EventFn) -> dict[str, Any]:
+    """A get on ``stop``: a smooth stop, then hold (an info event names the run it stops, if one runs)."""
+    gp = gen.require(key)
+    run_id, motion = gen.status.get("run_id"), gen.status.get("motion")
+    gp.stop()
+    what = f"run {run_id} ({motion}) stops smoothly, then holds" if run_id else "nothing runs; the arm holds"
+    event("info", "stop", f"{key}: stop asked: {what}", key=key, run_id=run_id)
     return {"stopping": True, "mode": gen.status.get("mode")}
 
 

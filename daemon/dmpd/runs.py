@@ -17,8 +17,15 @@ it without a plugin (docs/foxglove_layout.json is a layout for it). The topics (
 - ``/tracking``: the divergence of each reply from the healthy-arm model, the arm's lag behind it and the
   model's prediction of the encoders;
 - ``/cycle``: the mode, lateness, compute, missed cycles and the obstacles in force;
-- ``/events``: the generator's events in order (mode changes with the current goal, accepted puts, refusals,
-  faults, the messages to the daemon: the end of the run with its outcome), each with its ``cycle``;
+- ``/events``: the generator's and the daemon's events in order, each with ``process`` (``generator`` or
+  ``daemon``: which process said it), its ``cycle`` and ``time``. The generator's: mode changes with the
+  current goal, accepted puts (goal, tau, obstacles: the generator takes those puts itself), refusals, faults,
+  the messages to the daemon (the end of the run with its outcome). The daemon's: every event it publishes
+  that names the run (``run_id``) or that it publishes while the run's file is open: the play handed to the
+  generator (who asked, the plan id, goal, tau, the expected duration), the play confirmed (replacing or
+  queued after which run), a stop asked, a play of another run (a replacement, a queued one, a refusal), the
+  run's end as the daemon reports it; a play's own events said before its first cycle (its hand-over) open
+  its file;
 - ``/arm/pose``, ``/command/pose``, ``/dmp/pose``: ``foxglove.PoseInFrame`` in frame ``base`` (the 3-D
   panel draws them).
 
@@ -33,13 +40,34 @@ readable up to the last drain (:func:`read_run` reads it with ``complete`` false
 ``recording``; the next start of dmpd marks such runs ``interrupted`` (:func:`recover`). A generator that
 dies ends its run as ``interrupted`` with the reason. Other runs' files are never opened for writing again.
 
-Retention: the newest ``runs.keep`` runs are kept; older ones are deleted when a run ends (as the live
-recordings of teaches are, ``teach.keep_recordings``).
+Clocks: a cycle record's time is the loop's CLOCK_MONOTONIC at the cycle's wake-up; the daemon stamps each of
+its events with its own CLOCK_MONOTONIC as it says it (:class:`DaemonEvent`, :meth:`RunWriter.note`): the
+same clock (one machine, the generator a child process), so the writer puts a daemon event before the first
+cycle that woke after it, and a generator event (said during a cycle's work) just before that cycle's record,
+at its time. Every message's log time is that monotonic time plus the file's offset onto Unix time (taken
+once, when the file opens), so all channels share one time line; an event's ``time`` is the Unix time its
+process said it (what the bus carried). A drain places only the cycles that woke before it began taking the
+daemon's events (the rest wait for the next drain), so no daemon event said before a cycle comes after it.
+A run's file, once the run has ended and the arm is at rest, waits for the daemon's report of the end
+(``END_REPORT_WAIT`` s of cycles at most) so that the report is its last event.
+
+A refused play (:class:`Refusal`, :meth:`RunWriter.refused`): a play request that parsed and names a motion
+in the library, refused before anything moved (its plan is not feasible, another run plays and neither
+replace nor queue was asked, its deadline passed, FAULT, the generator is not running or refuses it), leaves
+a short record: the daemon's events for it (its hand-over, if it got that far, and the refusal), the request
+and the plan's summary (the dry run's feasibility, reason, duration and first failure, with its pose) as
+metadata records ``request`` and ``plan``, the motion document attached, and a sidecar with outcome
+``refused`` and the ``reason``. A request that is not a play (a malformed document, a motion not in the
+library, a dry run) leaves none: the requester's error is in the reply.
+
+Retention: the newest ``runs.keep`` runs (refused plays included) are kept; older ones are deleted when a
+run ends or a refused play is recorded (as the live recordings of teaches are, ``teach.keep_recordings``).
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import math
@@ -66,7 +94,12 @@ TAIL = 10.0
 """Seconds of cycles a run's file keeps after its end at most, waiting for the arm to come to rest."""
 RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}")
 """What a run id (and so a file name) may be."""
-OUTCOMES = ("recording", "finished", "stopped", "fault", "interrupted")
+OUTCOMES = ("recording", "finished", "stopped", "fault", "interrupted", "refused")
+END_REPORT_WAIT = 1.0
+"""Seconds of cycles a run's file, its run ended and the arm at rest, waits for the daemon's report of the
+end before it closes without it."""
+HELD_RUNS = 16
+"""Runs whose daemon events said before their first cycle are kept (a queued play's hand-over, say)."""
 PROFILE = "dmpd-run"
 
 
@@ -156,7 +189,16 @@ TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
     ),
     "/events": (
         "dmpd.Event",
-        _object(level=_STR, source=_STR, message=_STR, time=_NUM, run_id=_STR, cycle=_INT, cut=_BOOL),
+        _object(
+            level=_STR,
+            source=_STR,
+            process=_STR,
+            message=_STR,
+            time=_NUM,
+            run_id=_STR,
+            cycle=_INT,
+            cut=_BOOL,
+        ),
     ),
     "/arm/pose": ("foxglove.PoseInFrame", _POSE_IN_FRAME),
     "/command/pose": ("foxglove.PoseInFrame", _POSE_IN_FRAME),
@@ -192,6 +234,38 @@ def _dumps(doc: Any) -> bytes:
     return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
 
 
+@dataclass(frozen=True)
+class DaemonEvent:
+    """One event the daemon published: ``doc`` is its document (``dmpd.bus.payloads.event``: level, source,
+    message, time, ...), ``monotonic_ns`` the daemon's CLOCK_MONOTONIC when it said it (the clock of the
+    generator's cycles)."""
+
+    monotonic_ns: int
+    doc: dict[str, Any]
+
+    @property
+    def run_id(self) -> str | None:
+        run_id = self.doc.get("run_id")
+        return run_id if isinstance(run_id, str) and run_id else None
+
+    @property
+    def ends_run(self) -> bool:
+        """The daemon's report that its run ended (``finished``)."""
+        return bool(self.doc.get("finished"))
+
+
+@dataclass(frozen=True)
+class Refusal:
+    """A play refused before anything moved, for its short record (see the module docstring): its run id,
+    the motion document, the request as the daemon read it, the reason, the plan's summary if planned."""
+
+    run_id: str
+    motion: dict[str, Any]
+    request: dict[str, Any]
+    reason: str
+    plan: dict[str, Any] | None = None
+
+
 @dataclass
 class _Open:
     """The run being written."""
@@ -208,19 +282,28 @@ class _Open:
     ended_at: int | None = None  # loop clock ns of the Finished message
     counts: dict[str, int] = field(default_factory=dict)
     sequence: int = 0
+    end_reported: bool = False  # the daemon's report of the run's end is in the file
 
 
 class RunWriter:
     """Writes the runs the generator's ring carries into ``root`` (see the module docstring); ``keep``:
-    runs kept. Thread-safe: ``drain`` runs in a worker thread, the rest on the daemon's loop."""
+    runs kept. ``daemon_events``: the daemon hands its events to :meth:`note` and the ring's cycles are on its
+    CLOCK_MONOTONIC (a generator process); without it (a loop in-process on a virtual clock) no daemon event
+    is placed and a run's file does not wait for the daemon's report of its end. Thread-safe: ``drain`` and
+    ``refused`` run in a worker thread, the rest on the daemon's loop (``note`` never waits for a drain)."""
 
     def __init__(
-        self, root: Path, keep: int, on_closed: Callable[[dict[str, Any]], None] | None = None
+        self,
+        root: Path,
+        keep: int,
+        on_closed: Callable[[dict[str, Any]], None] | None = None,
+        daemon_events: bool = False,
     ) -> None:
         self.root = root
         self.keep = keep
         self.on_closed = on_closed
         """Called (in the writer's thread) with a run's sidecar once its file is complete."""
+        self.daemon_events = daemon_events
         self.ring: CycleRing | None = None
         self.current: _Open | None = None
         self.lost = 0
@@ -228,6 +311,17 @@ class RunWriter:
         self._plans: dict[str, dict[str, Any]] = {}  # run id -> what the daemon asked (motion, goal, tau)
         self._recent: deque[tuple[int, bytes]] = deque(maxlen=64)  # events not in a run yet
         self._lock = threading.Lock()
+        # the daemon's events: said (note), taken by a drain (due: waiting for a later cycle), and those of a
+        # run whose file is not open yet (held: its hand-over while another run plays)
+        self._said: deque[DaemonEvent] = deque(maxlen=1024)
+        self._said_lock = threading.Lock()  # (held for an append or a swap only: never by a file's write)
+        self._cut_ns = 0  # when the last drain took the daemon's events
+        self._due: deque[DaemonEvent] = deque()
+        self._held: dict[str, list[tuple[DaemonEvent, int | None]]] = {}
+        self._filed: deque[str] = deque(maxlen=64)  # runs that have a file (their later events: not held)
+        # what a drain took but left for the next one (cycles that woke after it began, their events)
+        self._later_cycles: list[tuple[Any, ...]] = []
+        self._later_events: list[tuple[int, bytes]] = []
 
     # -- the daemon's side ----------------------------------------------------------------------------------
     def attach(self, ring: CycleRing | None) -> None:
@@ -235,6 +329,7 @@ class RunWriter:
         with self._lock:
             self.ring = ring
             self._recent.clear()
+            self._later_cycles, self._later_events = [], []
 
     def expect(self, plan: dict[str, Any]) -> None:
         """The daemon hands the generator ``plan``: keep its motion and request for the run's file."""
@@ -245,26 +340,48 @@ class RunWriter:
                 while len(self._plans) > 16:
                     self._plans.pop(next(iter(self._plans)))
 
+    def note(self, event: DaemonEvent) -> None:
+        """The daemon published ``event``: into the file of the run it names or of the run being recorded
+        (placed by its time among the cycles at the next drain)."""
+        if not self.daemon_events:
+            return
+        with self._said_lock:
+            if event.monotonic_ns < self._cut_ns:  # stamped before a drain began, handed in after: placed at
+                # that drain's start (microseconds later), never behind a cycle the drain wrote
+                event = dataclasses.replace(event, monotonic_ns=self._cut_ns)
+            self._said.append(event)
+
     def detach(self, why: str) -> None:
         """The generator is gone (``why``): what its ring still holds is written, the open run ends as
         interrupted."""
-        self.drain()
+        self.drain(final=True)
         with self._lock:
             self.ring = None
             if self.current is not None:
                 self._close("interrupted", {"why": why})
 
     # -- draining -------------------------------------------------------------------------------------------
-    def drain(self) -> None:
-        """Write what the ring holds that is new (called a few times a second, off the daemon's loop)."""
+    def drain(self, final: bool = False) -> None:
+        """Write what the ring holds that is new (called a few times a second, off the daemon's loop);
+        ``final``: the generator is gone, everything taken is written now."""
         with self._lock:
             ring = self.ring
             if ring is None:
                 return
+            cut = None
+            if self.daemon_events:
+                with self._said_lock:  # every daemon event said before ``cut`` is in _due from here on
+                    cut = self._cut_ns = time.monotonic_ns()
+                    self._due.extend(self._said)
+                    self._said.clear()
             cycles, events = ring.take()
             self.lost = ring.lost
+            cycles, events = self._later_cycles + cycles, self._later_events + events
+            self._later_cycles, self._later_events = [], []
+            if not final:
+                cycles, events = self._defer(cycles, events, cut)
             try:
-                self._dispatch(cycles, events)
+                self._dispatch(cycles, events, final)
                 if self.current is not None:
                     self.current.writer.flush()  # a chunk per drain: a kill loses at most one drain
             except OSError as e:
@@ -273,12 +390,30 @@ class RunWriter:
                 self.error = str(e)
                 self._abandon()
 
-    def _dispatch(self, cycles: list[tuple[Any, ...]], events: list[tuple[int, bytes]]) -> None:
+    def _defer(
+        self, cycles: list[tuple[Any, ...]], events: list[tuple[int, bytes]], cut: int | None
+    ) -> tuple[list[tuple[Any, ...]], list[tuple[int, bytes]]]:
+        """Keep for the next drain the cycles that woke at or after ``cut`` (a daemon event said since may
+        come before them) and the events said in the work of a cycle not placed now (its record is not in
+        the ring yet, or deferred): those are placed just before their cycle's record."""
+        # (a cycle record's tuple begins with its cycle number and its wake-up time: SLOT_STRUCT)
+        n = len(cycles)
+        if cut is not None:
+            n = next((i for i, values in enumerate(cycles) if values[1] >= cut), n)
+        self._later_cycles = cycles[n:]
+        placed = cycles[:n]
+        last = placed[-1][0] if placed else None
+        k = 0 if last is None else next((i for i, (c, _) in enumerate(events) if c + 1 > last), len(events))
+        self._later_events = events[k:]
+        return placed, events[:k]
+
+    def _dispatch(self, cycles: list[tuple[Any, ...]], events: list[tuple[int, bytes]], final: bool) -> None:
         pending = deque(events)
         for values in cycles:
             r = decode_cycle(values, reply=False)  # (the reply's fields: only for a record written)
             cycle = r["cycle"]
             run = r["run"]
+            self._place_daemon_events(r["t_ns"], cycle - 1)
             cur = self.current
             if run and (cur is None or cur.run_id != run):
                 if cur is not None:
@@ -286,7 +421,7 @@ class RunWriter:
                 self._open(r, pending)
                 cur = self.current
             while pending and pending[0][0] < cycle:  # an event said in the cycle before this record's end
-                self._event(*pending.popleft())
+                self._event(*pending.popleft(), t_ns=r["t_ns"])
             if cur is None:
                 continue
             if run == "" and r["last_run"] != cur.run_id:  # another run ended since: not this one's tail
@@ -294,12 +429,41 @@ class RunWriter:
                 continue
             decode_reply(values, r)
             self._cycle(cur, r)
-            if cur.ended_at is not None and not run and self._at_rest(r):
+            if cur.ended_at is not None and not run and self._at_rest(r) and self._end_reported(cur, r):
                 self._close(self._outcome(cur), {})
             elif cur.ended_at is not None and r["t_ns"] - cur.ended_at > TAIL * 1e9:
                 self._close(self._outcome(cur), {"tail": f"not at rest {TAIL:g} s after its end"})
-        while pending:
+        while pending:  # (final: an event whose cycle's record never came)
             self._event(*pending.popleft())
+        if final:
+            last = cycles[-1][0] if cycles else None
+            self._place_daemon_events(None, last)
+
+    def _end_reported(self, cur: _Open, r: dict[str, Any]) -> bool:
+        """Whether the file may close: the daemon's report of the end is in it, or it is not coming."""
+        if not self.daemon_events or cur.end_reported or cur.ended_at is None:
+            return True
+        return r["t_ns"] - cur.ended_at > END_REPORT_WAIT * 1e9
+
+    def _place_daemon_events(self, before_ns: int | None, cycle: int | None) -> None:
+        """Write the daemon's events said before ``before_ns`` (None: all taken), in ``cycle``'s period."""
+        due = self._due
+        while due and (before_ns is None or due[0].monotonic_ns < before_ns):
+            self._daemon_event(due.popleft(), cycle)
+
+    def _daemon_event(self, e: DaemonEvent, cycle: int | None) -> None:
+        cur = self.current
+        run_id = e.run_id
+        if cur is not None:
+            self._put(cur, "/events", e.monotonic_ns, {**e.doc, "process": "daemon", "cycle": cycle})
+            if e.ends_run and run_id == cur.run_id:
+                cur.end_reported = True
+        if run_id is not None and (cur is None or run_id != cur.run_id) and run_id not in self._filed:
+            held = self._held.setdefault(run_id, [])
+            if len(held) < 64:
+                held.append((e, cycle))
+            while len(self._held) > HELD_RUNS:
+                self._held.pop(next(iter(self._held)))
 
     @staticmethod
     def _at_rest(r: dict[str, Any]) -> bool:
@@ -312,14 +476,26 @@ class RunWriter:
         return cur.meta.get("outcome_seen") or "interrupted"
 
     # -- one file -------------------------------------------------------------------------------------------
-    def _open(self, r: dict[str, Any], pending: deque[tuple[int, bytes]]) -> None:
-        run_id = r["run"]
+    def _new_file(self, run_id: str, now: float) -> tuple[Path, IO[bytes], Writer, dict[str, int]]:
         safe = run_id if RUN_ID.fullmatch(run_id) else re.sub(r"[^A-Za-z0-9_.\-]", "_", run_id)[:128] or "run"
-        now = time.time()
         self.root.mkdir(parents=True, exist_ok=True)
         path = self.root / f"{time.strftime('%Y%m%d-%H%M%S', time.localtime(now))}-{safe}.mcap"
+        fp = open(path, "wb")  # noqa: SIM115 (closed by _close, or by refused)
+        writer = Writer(fp, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
+        writer.start(profile=PROFILE, library="dmpd")
+        channels = {}
+        for topic, (name, schema) in TOPICS.items():
+            sid = writer.register_schema(name=name, encoding="jsonschema", data=_dumps(schema))
+            channels[topic] = writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        self._filed.append(run_id)
+        return path, fp, writer, channels
+
+    def _open(self, r: dict[str, Any], pending: deque[tuple[int, bytes]]) -> None:
+        run_id = r["run"]
+        now = time.time()
         plan = self._plans.pop(run_id, {})
         motion = plan.get("motion") if isinstance(plan.get("motion"), dict) else None
+        path, fp, writer, channels = self._new_file(run_id, now)
         meta: dict[str, Any] = {
             "run_id": run_id,
             "motion": (motion or {}).get("name"),
@@ -329,19 +505,16 @@ class RunWriter:
             "file": path.name,
             "requested": {k: plan.get(k) for k in ("goal", "tau", "start", "queue") if k in plan},
         }
-        fp = open(path, "wb")  # noqa: SIM115 (closed by _close)
-        writer = Writer(fp, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
-        writer.start(profile=PROFILE, library="dmpd")
-        channels = {}
-        for topic, (name, schema) in TOPICS.items():
-            sid = writer.register_schema(name=name, encoding="jsonschema", data=_dumps(schema))
-            channels[topic] = writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
         offset = time.time_ns() - r["t_ns"]  # the loop's clock (monotonic) onto Unix time
         if motion is not None:
             writer.add_attachment(
                 now_ns := time.time_ns(), now_ns, "motion.json", "application/json", _dumps(motion)
             )
         self.current = _Open(run_id, path, meta, fp, writer, channels, offset, r["t_ns"], r["t_ns"])
+        for e, cycle in self._held.pop(
+            run_id, []
+        ):  # the daemon's words on it before it began (its hand-over)
+            self._put(self.current, "/events", e.monotonic_ns, {**e.doc, "process": "daemon", "cycle": cycle})
         for c, payload in list(self._recent):  # what was said as it began (the play's mode change)
             if c >= r["cycle"] - 1:
                 self._event(c, payload)
@@ -456,7 +629,9 @@ class RunWriter:
             "alarm": r["alarm"],
         }
 
-    def _event(self, cycle: int, payload: bytes) -> None:
+    def _event(self, cycle: int, payload: bytes, t_ns: int | None = None) -> None:
+        """A generator event said in the work of cycle ``cycle + 1``: at ``t_ns``, that cycle's wake-up (None:
+        the last cycle written)."""
         cur = self.current
         try:
             doc = json.loads(payload)
@@ -471,6 +646,7 @@ class RunWriter:
             return
         doc["cycle"] = cycle + 1  # said during the work of the cycle whose record carries cycle + 1
         doc["cut"] = cut
+        doc["process"] = "generator"
         if doc.get("message_op") == "finished" and doc.get("run_id") == cur.run_id:
             cur.ended_at = cur.last_t_ns
             outcome = "fault" if doc.get("fault") else "stopped" if doc.get("stopped") else "finished"
@@ -478,8 +654,7 @@ class RunWriter:
             cur.meta["final_error"] = doc.get("final_error")
             if doc.get("fault"):
                 cur.meta["fault"] = doc["fault"]
-        t = cur.last_t_ns
-        self._put(cur, "/events", t, doc)
+        self._put(cur, "/events", cur.last_t_ns if t_ns is None else max(t_ns, cur.last_t_ns), doc)
 
     def _close(self, outcome: str, extra: dict[str, Any]) -> None:
         cur, self.current = self.current, None
@@ -527,6 +702,62 @@ class RunWriter:
     def close(self, why: str = "dmpd stopped") -> None:
         """Write what is left and end the open run (as interrupted if it had not ended)."""
         self.detach(why)
+
+    def refused(self, refusal: Refusal) -> Path | None:
+        """Write the short record of a refused play (see the module docstring): the daemon's events that name
+        its run (noted before this call: the refusal's among them). Its path, or None when that run has a file
+        already (it began after all: a generator that died while the play waited for its confirmation)."""
+        with self._lock:
+            run_id = refusal.run_id
+            if run_id in self._filed:
+                return None
+            self._plans.pop(run_id, None)
+            with self._said_lock:
+                said = list(self._said)
+            events = [e for e, _ in self._held.pop(run_id, [])]
+            events += [e for e in (*self._due, *said) if e.run_id == run_id]
+            now = time.time()
+            path, fp, writer, channels = self._new_file(run_id, now)
+            offset = time.time_ns() - time.monotonic_ns()  # the daemon's clock onto Unix time
+            plan = refusal.plan
+            meta: dict[str, Any] = {
+                "run_id": run_id,
+                "motion": refusal.motion.get("name"),
+                "start": now,
+                "duration": 0.0,
+                "outcome": "refused",
+                "file": path.name,
+                "reason": refusal.reason,
+                "requested": refusal.request,
+                "plan": plan,
+                "counts": {"/events": len(events)},
+            }
+            try:
+                for n, e in enumerate(events, 1):
+                    t = e.monotonic_ns + offset
+                    doc = {**e.doc, "process": "daemon", "cycle": None}
+                    writer.add_message(
+                        channels["/events"], log_time=t, data=_dumps(doc), publish_time=t, sequence=n
+                    )
+                writer.add_attachment(
+                    now_ns := time.time_ns(),
+                    now_ns,
+                    "motion.json",
+                    "application/json",
+                    _dumps(refusal.motion),
+                )
+                writer.add_metadata("run", {k: json.dumps(v) for k, v in meta.items()})
+                writer.add_metadata("request", {k: json.dumps(v) for k, v in refusal.request.items()})
+                if plan is not None:
+                    writer.add_metadata("plan", {k: json.dumps(v) for k, v in plan.items()})
+                writer.finish()
+            finally:
+                fp.close()
+            atomic_write(sidecar_of(path), json.dumps(meta, indent=1, allow_nan=False) + "\n")
+            log.info("run record: %s refused: %s", run_id, path)
+            with contextlib.suppress(OSError):
+                prune(self.root, self.keep, self.writing)
+        return path
 
 
 # -- the records on disk -----------------------------------------------------------------------------------
@@ -678,6 +909,8 @@ class Run:
     attachments: dict[str, bytes]
     complete: bool
     error: str | None = None
+    records: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Every metadata record by its name (``run``, and a refused play's ``request`` and ``plan``)."""
 
 
 def read_run(source: str | Path | IO[bytes]) -> Run:
@@ -688,6 +921,7 @@ def read_run(source: str | Path | IO[bytes]) -> Run:
     times: dict[str, list[int]] = {t: [] for t in TOPICS}
     metadata: dict[str, Any] = {}
     attachments: dict[str, bytes] = {}
+    records: dict[str, dict[str, Any]] = {}
     complete, error = False, None
     from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
 
@@ -701,8 +935,10 @@ def read_run(source: str | Path | IO[bytes]) -> Run:
                 if topic is not None:
                     messages.setdefault(topic, []).append(json.loads(record.data))
                     times.setdefault(topic, []).append(record.log_time)
-            elif isinstance(record, Metadata) and record.name == "run":
-                metadata = {k: json.loads(v) for k, v in record.metadata.items()}
+            elif isinstance(record, Metadata):
+                records[record.name] = {k: json.loads(v) for k, v in record.metadata.items()}
+                if record.name == "run":
+                    metadata = records["run"]
             elif isinstance(record, Attachment):
                 attachments[record.name] = bytes(record.data)
             elif isinstance(record, DataEnd | Footer):
@@ -712,7 +948,7 @@ def read_run(source: str | Path | IO[bytes]) -> Run:
     finally:
         if isinstance(source, str | Path):
             fp.close()
-    return Run(messages, times, metadata, attachments, complete, error)
+    return Run(messages, times, metadata, attachments, complete, error, records)
 
 
 # -- teach records -----------------------------------------------------------------------------------------

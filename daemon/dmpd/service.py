@@ -291,6 +291,7 @@ class Daemon:
             query.reply_err(json.dumps({"error": message}))
 
     def _event(self, level: str, source: str, message: str, **extra: Any) -> None:
+        said = time.monotonic_ns()
         if level == "error" and source in ("generator", "daemon"):  # dmpd's own trouble: priority err
             log.error("%s: %s", source, message)
         elif level in ("error", "warning"):  # a refused request is the requester's, not an error of dmpd
@@ -299,10 +300,12 @@ class Daemon:
             # not every teach progress step: the journal is no progress bar
             context = " ".join(f"{k}={extra[k]}" for k in ("run_id", "motion", "goal", "name") if k in extra)
             log.info("%s: %s%s", source, message, f" ({context})" if context else "")
+        payload = event(level, source, message, **extra)
+        self.generator.runs.note(runs.DaemonEvent(said, json.loads(payload)))  # the run record's /events
         pub = self._events_pub
         if pub is not None:
             with contextlib.suppress(zenoh.ZError):
-                pub.put(event(level, source, message, **extra))
+                pub.put(payload)
 
     def _set_status(self, text: str) -> None:
         if text != self._status_text:
@@ -373,7 +376,7 @@ class Daemon:
         )
 
     async def _on_stop(self, query: zenoh.Query) -> dict[str, Any]:
-        return queries.stop(self.keys.stop, self.generator)
+        return queries.stop(self.keys.stop, self.generator, self._event)
 
     async def _on_ack(self, query: zenoh.Query) -> dict[str, Any]:
         return await queries.acknowledge(self.keys.ack, self.generator, self._event)

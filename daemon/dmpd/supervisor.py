@@ -6,7 +6,8 @@ attempts; a controller that does not answer keeps it trying, it is not a reason 
 generator's messages arrive on a pipe watched with ``loop.add_reader``; its newest status is kept here (the
 daemon reports it, never a bus sample). It also owns the run records' writer (:class:`dmpd.runs.RunWriter`):
 every ``RUN_DRAIN`` s, in a worker thread, what the generator's cycles put in its ring goes to the run's MCAP
-file. docs/service.md describes the behaviour seen from the bus.
+file, with the daemon's own events (the daemon notes each one it publishes: ``RunWriter.note``).
+docs/service.md describes the behaviour seen from the bus.
 """
 
 from __future__ import annotations
@@ -97,7 +98,7 @@ class GeneratorSupervisor:
         self._arm = model_file.arm_identity(robot.backend, robot.host, robot.port)
         self._arm_waiters: list[asyncio.Future[tuple[msg.ArmIdentified, str | None]]] = []
         self._joints_waiters: list[asyncio.Future[None]] = []
-        self.runs = RunWriter(config.runs_path(), config.runs.keep, self._run_recorded)
+        self.runs = RunWriter(config.runs_path(), config.runs.keep, self._run_recorded, daemon_events=True)
         """The run records' writer (``runs.record``); its ring is the running generator's."""
 
     # -- health --------------------------------------------------------------------------------------------
