@@ -263,7 +263,7 @@ async def _play(
         run_id=run_id,
         motion=req.motion,
         plan_id=req.plan_id if reused else None,
-        goal=goal,
+        goal=goal if goal is not None else [float(v) for v in motion.g],  # (the goal the generator takes)
         tau=tau,
         expected_duration=report["duration_s"],
         queue=req.queue,
@@ -501,9 +501,9 @@ def stop(key: str, gen: GeneratorSupervisor, event: EventFn) -> dict[str, Any]:
     """A get on ``stop``: a smooth stop, then hold (an info event names the run it stops, if one runs)."""
     gp = gen.require(key)
     run_id, motion = gen.status.get("run_id"), gen.status.get("motion")
-    gp.stop()
     what = f"run {run_id} ({motion}) stops smoothly, then holds" if run_id else "nothing runs; the arm holds"
-    event("info", "stop", f"{key}: stop asked: {what}", key=key, run_id=run_id)
+    event("info", "stop", f"{key}: stop asked: {what}", key=key, run_id=run_id)  # (said before it acts)
+    gp.stop()
     return {"stopping": True, "mode": gen.status.get("mode")}
 
 

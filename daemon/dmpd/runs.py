@@ -44,8 +44,9 @@ Clocks: a cycle record's time is the loop's CLOCK_MONOTONIC at the cycle's wake-
 its events with its own CLOCK_MONOTONIC as it says it (:class:`DaemonEvent`, :meth:`RunWriter.note`): the
 same clock (one machine, the generator a child process), so the writer puts a daemon event before the first
 cycle that woke after it, and a generator event (said during a cycle's work) just before that cycle's record,
-at its time. Every message's log time is that monotonic time plus the file's offset onto Unix time (taken
-once, when the file opens), so all channels share one time line; an event's ``time`` is the Unix time its
+at its time. Every message's log time is that monotonic time plus CLOCK_MONOTONIC's offset onto Unix time
+(CLOCK_REALTIME minus CLOCK_MONOTONIC, read together once, when the file opens), so all channels share one
+time line; an event's ``time`` is the Unix time its
 process said it (what the bus carried). A drain places only the cycles that woke before it began taking the
 daemon's events (the rest wait for the next drain), so no daemon event said before a cycle comes after it.
 A run's file, once the run has ended and the arm is at rest, waits for the daemon's report of the end
@@ -505,7 +506,9 @@ class RunWriter:
             "file": path.name,
             "requested": {k: plan.get(k) for k in ("goal", "tau", "start", "queue") if k in plan},
         }
-        offset = time.time_ns() - r["t_ns"]  # the loop's clock (monotonic) onto Unix time
+        # the loop's clock onto Unix time: CLOCK_MONOTONIC's offset now (a generator process's cycles); a loop
+        # on a virtual clock (no daemon) has its first record begin now
+        offset = time.time_ns() - (time.monotonic_ns() if self.daemon_events else r["t_ns"])
         if motion is not None:
             writer.add_attachment(
                 now_ns := time.time_ns(), now_ns, "motion.json", "application/json", _dumps(motion)
