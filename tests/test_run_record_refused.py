@@ -57,6 +57,8 @@ def _refused(d: DaemonProcess, capsys: Any, before: dict[str, Any], motion: str)
     assert new["outcome"] == "refused" and new["motion"] == motion and new["duration"] == 0.0
     code, out, _ = ctl(d, capsys, "runs", "show", new["run_id"])
     assert code == 0 and "refused" in out and new["reason"] in out, out
+    code, _, err = ctl(d, capsys, "plot", "--run", new["run_id"])  # nothing moved: nothing to draw
+    assert code == 1 and "refused before anything moved" in err, err
     return new
 
 

@@ -1104,6 +1104,12 @@ def _plot_run(c: Client, args: argparse.Namespace) -> int:
             "plot --run ID draws a recorded play: no motion name, --goal, --tau or --from with it"
         )
     summary = c.run(args.run)
+    if summary.get("outcome") == "refused":
+        run_id, name = summary["run_id"], summary.get("motion")
+        raise DmpdError(
+            f"run {run_id} was refused before anything moved ({summary.get('reason')}): nothing to draw; "
+            f"`dmpctl runs show {run_id}` shows it, `dmpctl plot {name}` the motion"
+        )
     run = read_run(io.BytesIO(c.run_file(summary["run_id"])))
     motion = demos = None
     if "motion.json" in run.attachments:
