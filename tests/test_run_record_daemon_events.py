@@ -80,8 +80,14 @@ def test_a_stopped_run_holds_the_daemons_events_in_order_with_the_generators(dae
     assert order[-1] < min(
         _index(evs, "generator", "-> STOPPING"), _index(evs, "generator", "message finished")
     )
-    end = evs[-1]  # the daemon's report of the end is the file's last word
-    assert end["process"] == "daemon" and end["finished"] and end["stopped"] and end["run_id"] == run_id
+    # the daemon's report of the end is its last word, after the generator said the run ended (only the stop
+    # ramp's coming to rest may follow it)
+    end = [e for e in evs if e["process"] == "daemon"][-1]
+    assert end["finished"] and end["stopped"] and end["run_id"] == run_id
+    assert evs.index(end) > _index(evs, "generator", "message finished")
+    assert all(
+        e["process"] == "generator" for e in evs[evs.index(end) + 1 :]
+    )  # (in the end's cycle, to rest)
     # one time line: the events' log times in order, the hand-over before the run's first cycle, the
     # daemon's report of the end after the cycle the generator said it in
     t = run.log_time["/events"]
@@ -111,11 +117,12 @@ def test_a_replaced_run_and_its_replacement_each_hold_the_daemons_words_on_it(da
     asked = [e for e in evs if e["process"] == "daemon" and e.get("run_id") == second["run_id"]]
     assert [e["source"] for e in asked] == ["daemon", "play"]
     assert asked[0]["replace"] is True and asked[1]["replaced"] == first["run_id"]
-    end = [e for e in evs if e.get("run_id") == first["run_id"]][-1]  # the last word on it: its end, as
-    assert end["process"] == "daemon" and end["finished"]  # the daemon reported it
+    end = [e for e in evs if e["process"] == "daemon" and e.get("run_id") == first["run_id"]][-1]
+    assert end["finished"]  # the daemon's last word on it: its end
     assert end["replaced_by"] == second["run_id"] and end["by"] == "operator-b"
     # the replacement's file begins with its own hand-over, said before its first cycle
     evs = new.messages["/events"]
-    assert evs[0]["process"] == "daemon" and "handed to the generator" in evs[0]["message"]
+    assert evs[0]["process"] == "daemon" and "handed to the generator" in evs[0]["message"], evs[:3]
     assert evs[0]["run_id"] == second["run_id"] and new.log_time["/events"][0] < new.log_time["/cycle"][0]
-    assert new.metadata["outcome"] == "finished" and evs[-1]["finished"] and evs[-1]["process"] == "daemon"
+    assert new.metadata["outcome"] == "finished"
+    assert [e for e in evs if e["process"] == "daemon"][-1]["finished"]

@@ -42,15 +42,18 @@ dies ends its run as ``interrupted`` with the reason. Other runs' files are neve
 
 Clocks: a cycle record's time is the loop's CLOCK_MONOTONIC at the cycle's wake-up; the daemon stamps each of
 its events with its own CLOCK_MONOTONIC as it says it (:class:`DaemonEvent`, :meth:`RunWriter.note`): the
-same clock (one machine, the generator a child process), so the writer puts a daemon event before the first
-cycle that woke after it, and a generator event (said during a cycle's work) just before that cycle's record,
-at its time. Every message's log time is that monotonic time plus CLOCK_MONOTONIC's offset onto Unix time
-(CLOCK_REALTIME minus CLOCK_MONOTONIC, read together once, when the file opens), so all channels share one
-time line; an event's ``time`` is the Unix time its
-process said it (what the bus carried). A drain places only the cycles that woke before it began taking the
-daemon's events (the rest wait for the next drain), so no daemon event said before a cycle comes after it.
-A run's file, once the run has ended and the arm is at rest, waits for the daemon's report of the end
-(``END_REPORT_WAIT`` s of cycles at most) so that the report is its last event.
+same clock (one machine, the generator a child process). The writer puts a daemon event before the first
+cycle that woke after it, and a generator event (said during a cycle's work) just before that cycle's
+record, at the time it was said: its own ``time`` (CLOCK_REALTIME) less CLOCK_REALTIME - CLOCK_MONOTONIC,
+kept within its cycle's work; a daemon event said in that work before it comes before it (a stop asked,
+then the generator's mode change to STOPPING). Every message's log time is that monotonic time plus the
+offset onto Unix time (CLOCK_REALTIME - CLOCK_MONOTONIC, read together once, when the file opens), so all
+channels share one time line, and an event's log time is the Unix time it was said (its ``time``, what the
+bus carried). A drain places only the cycles that woke before it began taking the daemon's events (the
+rest wait for the next drain), so no daemon event said before a cycle comes after it. A run's file, once
+the run has ended and the arm is at rest, waits for the daemon's report of the end (``END_REPORT_WAIT`` s
+of cycles at most) and ends with it; a run whose arm comes to rest after the report (a stop ramp) ends at
+rest, as before.
 
 A refused play (:class:`Refusal`, :meth:`RunWriter.refused`): a play request that parsed and names a motion
 in the library, refused before anything moved (its plan is not feasible, another run plays and neither
@@ -284,6 +287,7 @@ class _Open:
     counts: dict[str, int] = field(default_factory=dict)
     sequence: int = 0
     end_reported: bool = False  # the daemon's report of the run's end is in the file
+    resting: bool = False  # the run ended and the arm is at rest: only the daemon's report is awaited
 
 
 class RunWriter:
@@ -317,6 +321,9 @@ class RunWriter:
         self._said: deque[DaemonEvent] = deque(maxlen=1024)
         self._said_lock = threading.Lock()  # (held for an append or a swap only: never by a file's write)
         self._cut_ns = 0  # when the last drain took the daemon's events
+        self._realtime_offset = (
+            0  # CLOCK_REALTIME - CLOCK_MONOTONIC then (a generator event's "time" onto it)
+        )
         self._due: deque[DaemonEvent] = deque()
         self._held: dict[str, list[tuple[DaemonEvent, int | None]]] = {}
         self._filed: deque[str] = deque(maxlen=64)  # runs that have a file (their later events: not held)
@@ -373,6 +380,7 @@ class RunWriter:
             if self.daemon_events:
                 with self._said_lock:  # every daemon event said before ``cut`` is in _due from here on
                     cut = self._cut_ns = time.monotonic_ns()
+                    self._realtime_offset = time.time_ns() - cut
                     self._due.extend(self._said)
                     self._said.clear()
             cycles, events = ring.take()
@@ -410,19 +418,29 @@ class RunWriter:
 
     def _dispatch(self, cycles: list[tuple[Any, ...]], events: list[tuple[int, bytes]], final: bool) -> None:
         pending = deque(events)
-        for values in cycles:
+        for i, values in enumerate(cycles):
             r = decode_cycle(values, reply=False)  # (the reply's fields: only for a record written)
             cycle = r["cycle"]
             run = r["run"]
             self._place_daemon_events(r["t_ns"], cycle - 1)
             cur = self.current
+            if cur is not None and cur.resting and cur.end_reported:  # the report came: it is the last word
+                self._close(self._outcome(cur), {})
+                cur = None
             if run and (cur is None or cur.run_id != run):
                 if cur is not None:
                     self._close(self._outcome(cur), {})
                 self._open(r, pending)
                 cur = self.current
             while pending and pending[0][0] < cycle:  # an event said in the cycle before this record's end
-                self._event(*pending.popleft(), t_ns=r["t_ns"])
+                c, payload = pending.popleft()
+                t = r["t_ns"]
+                if self.daemon_events:  # when in the cycle's work: the daemon's words said before it first
+                    upto = cycles[i + 1][1] if i + 1 < len(cycles) else self._cut_ns
+                    t = self._said_in(payload, t, max(t, upto))
+                    self._place_daemon_events(t, cycle)
+                    cur = self.current
+                self._event(c, payload, t_ns=t)
             if cur is None:
                 continue
             if run == "" and r["last_run"] != cur.run_id:  # another run ended since: not this one's tail
@@ -430,8 +448,11 @@ class RunWriter:
                 continue
             decode_reply(values, r)
             self._cycle(cur, r)
-            if cur.ended_at is not None and not run and self._at_rest(r) and self._end_reported(cur, r):
-                self._close(self._outcome(cur), {})
+            if cur.ended_at is not None and not run and self._at_rest(r):
+                if self._end_reported(cur, r):
+                    self._close(self._outcome(cur), {})
+                else:  # at rest: closed once the daemon's report of the end is placed, before the next cycle
+                    cur.resting = True
             elif cur.ended_at is not None and r["t_ns"] - cur.ended_at > TAIL * 1e9:
                 self._close(self._outcome(cur), {"tail": f"not at rest {TAIL:g} s after its end"})
         while pending:  # (final: an event whose cycle's record never came)
@@ -439,6 +460,17 @@ class RunWriter:
         if final:
             last = cycles[-1][0] if cycles else None
             self._place_daemon_events(None, last)
+
+    def _said_in(self, payload: bytes, lo: int, hi: int) -> int:
+        """When a generator event was said, on CLOCK_MONOTONIC: its own ``time`` (CLOCK_REALTIME, the same
+        machine's) less the clocks' offset, within its cycle's work (from ``lo``, its wake-up, to ``hi``)."""
+        try:
+            said = json.loads(payload).get("time")
+        except (ValueError, AttributeError):
+            return lo
+        if not isinstance(said, int | float) or not math.isfinite(said):
+            return lo
+        return min(max(round(said * 1e9) - self._realtime_offset, lo), hi)
 
     def _end_reported(self, cur: _Open, r: dict[str, Any]) -> bool:
         """Whether the file may close: the daemon's report of the end is in it, or it is not coming."""

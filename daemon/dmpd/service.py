@@ -291,7 +291,6 @@ class Daemon:
             query.reply_err(json.dumps({"error": message}))
 
     def _event(self, level: str, source: str, message: str, **extra: Any) -> None:
-        said = time.monotonic_ns()
         if level == "error" and source in ("generator", "daemon"):  # dmpd's own trouble: priority err
             log.error("%s: %s", source, message)
         elif level in ("error", "warning"):  # a refused request is the requester's, not an error of dmpd
@@ -300,8 +299,9 @@ class Daemon:
             # not every teach progress step: the journal is no progress bar
             context = " ".join(f"{k}={extra[k]}" for k in ("run_id", "motion", "goal", "name") if k in extra)
             log.info("%s: %s%s", source, message, f" ({context})" if context else "")
+        said = time.monotonic_ns()  # (read with the event's "time": the run record's log time is both)
         payload = event(level, source, message, **extra)
-        self.generator.runs.note(runs.DaemonEvent(said, json.loads(payload)))  # the run record's /events
+        self.generator.runs.note(runs.DaemonEvent(said, json.loads(payload)))  # into the run record
         pub = self._events_pub
         if pub is not None:
             with contextlib.suppress(zenoh.ZError):
