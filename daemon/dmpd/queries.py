@@ -22,6 +22,7 @@ from dmpd.bus.payloads import PlayRequest, decode_json, parse_play
 from dmpd.config import CameraConfig, Config
 from dmpd.errors import RequestError
 from dmpd.generator.messages import Accepted
+from dmpd.runs import Refusal
 from dmpd.store import MotionStore, StoreError, UnknownMotion
 from dmpd.supervisor import EventFn, GeneratorSupervisor
 
@@ -323,8 +324,6 @@ async def _refused(
 ) -> None:
     """Say the refusal of a play (unless said already) and write its short run record (``runs.record``); a
     request for a motion not in the library is no play: nothing is said or written."""
-    from dmpd.runs import Refusal
-
     motion = attempt.motion
     if motion is None:  # refused before it was loaded (late, no generator): is it a play at all?
         try:

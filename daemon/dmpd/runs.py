@@ -321,9 +321,8 @@ class RunWriter:
         self._said: deque[DaemonEvent] = deque(maxlen=1024)
         self._said_lock = threading.Lock()  # (held for an append or a swap only: never by a file's write)
         self._cut_ns = 0  # when the last drain took the daemon's events
-        self._realtime_offset = (
-            0  # CLOCK_REALTIME - CLOCK_MONOTONIC then (a generator event's "time" onto it)
-        )
+        # CLOCK_REALTIME - CLOCK_MONOTONIC then (a generator event's "time" onto the cycles' clock)
+        self._realtime_offset = 0
         self._due: deque[DaemonEvent] = deque()
         self._held: dict[str, list[tuple[DaemonEvent, int | None]]] = {}
         self._filed: deque[str] = deque(maxlen=64)  # runs that have a file (their later events: not held)
@@ -424,7 +423,7 @@ class RunWriter:
             run = r["run"]
             self._place_daemon_events(r["t_ns"], cycle - 1)
             cur = self.current
-            if cur is not None and cur.resting and cur.end_reported:  # the report came: it is the last word
+            if cur is not None and cur.resting and cur.end_reported:  # at rest, the report in: ends here
                 self._close(self._outcome(cur), {})
                 cur = None
             if run and (cur is None or cur.run_id != run):
