@@ -299,10 +299,13 @@ class Daemon:
             # not every teach progress step: the journal is no progress bar
             context = " ".join(f"{k}={extra[k]}" for k in ("run_id", "motion", "goal", "name") if k in extra)
             log.info("%s: %s%s", source, message, f" ({context})" if context else "")
+        said = time.monotonic_ns()  # (read with the event's "time": the run record's log time is both)
+        payload = event(level, source, message, **extra)
+        self.generator.runs.note(runs.DaemonEvent(said, json.loads(payload)))  # into the run record
         pub = self._events_pub
         if pub is not None:
             with contextlib.suppress(zenoh.ZError):
-                pub.put(event(level, source, message, **extra))
+                pub.put(payload)
 
     def _set_status(self, text: str) -> None:
         if text != self._status_text:
@@ -373,7 +376,7 @@ class Daemon:
         )
 
     async def _on_stop(self, query: zenoh.Query) -> dict[str, Any]:
-        return queries.stop(self.keys.stop, self.generator)
+        return queries.stop(self.keys.stop, self.generator, self._event)
 
     async def _on_ack(self, query: zenoh.Query) -> dict[str, Any]:
         return await queries.acknowledge(self.keys.ack, self.generator, self._event)
