@@ -10,11 +10,29 @@ q = (0, 0, 90, 0, 90, 0) deg is the upright arm with the flange pointing down at
 
 Orientation is MELFA's A, B, C: fixed-axis X-Y-Z angles, ``R = Rz(C) Ry(B) Rx(A)``.
 
-Inverse kinematics is damped least squares (Levenberg-Marquardt, Wampler 1986) on the 6-D pose error
+Inverse kinematics, closed form (:func:`closed_form_solutions`, for arms shaped like the RV-3SB: d2 = d3 =
+d5 = 0, a4 = a5 = a6 = 0, the alphas above; a spherical wrist). The wrist centre ``p_w = p - d6 z_6`` gives
+J1 = atan2(w_y, w_x) (or that + pi, the arm reaching back over its base); in the J1 plane, with
+``u = w_x c1 + w_y s1 - a1`` and ``v = d1 - w_z`` (frame 1's y axis points down),
+
+    u = a2 c2 + L cos(th2 + th3 + phi),   v = a2 s2 + L sin(th2 + th3 + phi),   L = hypot(a3, d4),
+    phi = atan2(d4, a3)
+
+a two-link arm: ``cos(th3 + phi) = (u^2 + v^2 - a2^2 - L^2) / (2 a2 L)`` (elbow up or down), then th2.
+The wrist: ``R_3^T R = Rz(th4) Ry(-th5) Rz(th6)`` (Z-Y-Z angles; two solutions, th5 of either sign), with
+th4 + th6 alone determined at th5 = 0, the wrist singularity. Of the up to 8 solutions :func:`inverse`
+takes the one nearest the previous joint values (each joint within pi of its previous value), as a
+controller keeps its arm configuration, if every joint moved by at most ``CLOSED_FORM_STEP`` and |J5| is at
+least ``CLOSED_FORM_J5``, and if the forward kinematics of it meets the pose within the tolerances.
+
+Otherwise (a flip of configuration, the wrist near its singularity, a pose out of reach, another arm) it is
+damped least squares (Levenberg-Marquardt, Wampler 1986) on the 6-D pose error
 ``e = [p* - p; log(R* R^T)]`` with the geometric Jacobian J:
 ``dq = J^T (J J^T + lambda^2 I)^-1 W e``, iterated from the previous joint values (warm start), which keeps
 the solution on the current arm configuration as a controller does; it stops at 1 um and 1 urad (a few
-float32 steps of the packet), which one iteration reaches at normal speeds. No I/O here.
+float32 steps of the packet), which one iteration reaches at normal speeds. Near J5 = 0 it fails to hold the
+orientation about the forearm, which the simulator reports as the wrist singularity's alarm. The closed
+form costs about a sixth of an iteration (the simulator solves twice a cycle). No I/O here.
 """
 
 from __future__ import annotations
@@ -25,6 +43,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 DEG = math.pi / 180.0
+_RV_ALPHA = (-90 * DEG, 0.0, -90 * DEG, 90 * DEG, -90 * DEG, 0.0)
+CLOSED_FORM_STEP = 0.3
+"""rad: the closed form's nearest solution is taken only if no joint moved by more than this from the previous
+values (a step a warm-started iteration follows on the same configuration); beyond, the iteration decides."""
+CLOSED_FORM_J5 = 2.0 * DEG
+"""|J5| below which the iteration decides (near the wrist singularity, where it fails as a controller
+does)."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +66,8 @@ class Arm:
     name: str = "arm"
     _cos_alpha: np.ndarray = field(init=False, repr=False, compare=False)
     _sin_alpha: np.ndarray = field(init=False, repr=False, compare=False)
+    closed_form: bool = field(init=False, repr=False, compare=False)
+    """The arm has the RV-3SB's shape (see the module docstring), so :func:`closed_form_solutions` applies."""
 
     def __post_init__(self) -> None:
         for name in ("d", "a", "alpha", "offset", "q_min", "q_max", "qd_max"):
@@ -48,6 +75,14 @@ class Arm:
                 raise ValueError(f"Arm.{name}: needs 6 values, got {len(getattr(self, name))}")
         object.__setattr__(self, "_cos_alpha", np.cos(np.asarray(self.alpha)))
         object.__setattr__(self, "_sin_alpha", np.sin(np.asarray(self.alpha)))
+        shaped = (
+            self.d[1] == self.d[2] == self.d[4] == 0.0
+            and self.a[3] == self.a[4] == self.a[5] == 0.0
+            and all(abs(x - y) < 1e-12 for x, y in zip(self.alpha, _RV_ALPHA, strict=True))
+            and self.a[1] > 0.0
+            and math.hypot(self.a[2], self.d[3]) > 0.0
+        )
+        object.__setattr__(self, "closed_form", shaped)
 
 
 RV3SB = Arm(
@@ -106,11 +141,51 @@ def abc_of(rot: np.ndarray) -> tuple[float, float, float]:
     return a, b, c
 
 
+Rows = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+
+
+def flange(arm: Arm, q: np.ndarray, links: int = 6) -> tuple[tuple[float, float, float], Rows]:
+    """Position (mm) and rotation (rows) of frame ``links`` (6: the flange) for joint values q: the chain
+    of :func:`frames` in scalar arithmetic, no arrays (the simulator needs it every cycle)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    px = py = pz = 0.0
+    for i in range(links):
+        th = float(q[i]) + arm.offset[i]
+        ct, st = math.cos(th), math.sin(th)
+        ca, sa = float(arm._cos_alpha[i]), float(arm._sin_alpha[i])
+        a, d = arm.a[i], arm.d[i]
+        # T <- T A_i,  A_i = [[ct, -st ca, st sa, a ct], [st, ct ca, -ct sa, a st], [0, sa, ca, d]]
+        act, ast = a * ct, a * st
+        px, py, pz = (
+            px + r00 * act + r01 * ast + r02 * d,
+            py + r10 * act + r11 * ast + r12 * d,
+            pz + r20 * act + r21 * ast + r22 * d,
+        )
+        r00, r01, r02 = (
+            r00 * ct + r01 * st,
+            (r01 * ct - r00 * st) * ca + r02 * sa,
+            (r00 * st - r01 * ct) * sa + r02 * ca,
+        )
+        r10, r11, r12 = (
+            r10 * ct + r11 * st,
+            (r11 * ct - r10 * st) * ca + r12 * sa,
+            (r10 * st - r11 * ct) * sa + r12 * ca,
+        )
+        r20, r21, r22 = (
+            r20 * ct + r21 * st,
+            (r21 * ct - r20 * st) * ca + r22 * sa,
+            (r20 * st - r21 * ct) * sa + r22 * ca,
+        )
+    return (px, py, pz), ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22))
+
+
 def forward(arm: Arm, q: np.ndarray) -> np.ndarray:
     """Flange pose (x, y, z mm, a, b, c rad) of joint values q (rad)."""
-    t = frames(arm, q)[6]
-    a, b, c = abc_of(t[:3, :3])
-    return np.array([t[0, 3], t[1, 3], t[2, 3], a, b, c])
+    (x, y, z), rot = flange(arm, q)
+    b = math.atan2(-rot[2][0], math.hypot(rot[0][0], rot[1][0]))
+    a = math.atan2(rot[2][1], rot[2][2])
+    c = math.atan2(rot[1][0], rot[0][0])
+    return np.array([x, y, z, a, b, c])
 
 
 def wrist_reach(arm: Arm, pose: np.ndarray) -> tuple[float, float, float]:
@@ -143,6 +218,88 @@ def _rotation_log(rot: np.ndarray) -> np.ndarray:
     return vee * (angle / (2.0 * math.sin(angle)))
 
 
+def closed_form_solutions(arm: Arm, pose: np.ndarray) -> list[list[float]]:
+    """Every joint solution of a flange pose (mm, rad) for an arm of the RV-3SB's shape (``arm.closed_form``;
+    module docstring): up to 8 (shoulder front or back, elbow up or down, wrist of either sign), as joint
+    values (th - offset, not wrapped); none out of reach. At J5 = 0 each wrist gives one of the many (th4
+    taken 0). Joint ranges are not checked here."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rotation_abc(pose[3], pose[4], pose[5]).tolist()
+    d1, d4, d6 = arm.d[0], arm.d[3], arm.d[5]
+    a1, a2, a3 = arm.a[0], arm.a[1], arm.a[2]
+    off = arm.offset
+    wx, wy, wz = float(pose[0]) - d6 * r02, float(pose[1]) - d6 * r12, float(pose[2]) - d6 * r22
+    fore = math.hypot(a3, d4)
+    phi = math.atan2(d4, a3)
+    base = math.atan2(wy, wx)
+    out: list[list[float]] = []
+    for th1 in (base, base + math.pi):
+        c1, s1 = math.cos(th1), math.sin(th1)
+        u = wx * c1 + wy * s1 - a1
+        v = d1 - wz
+        cos_elbow = (u * u + v * v - a2 * a2 - fore * fore) / (2.0 * a2 * fore)
+        if not -1.0 <= cos_elbow <= 1.0:
+            continue
+        for psi in (math.acos(cos_elbow), -math.acos(cos_elbow)):
+            th3 = psi - phi
+            th2 = math.atan2(v, u) - math.atan2(fore * math.sin(psi), a2 + fore * math.cos(psi))
+            # R_3 = Rz(th1) Rx(-90) Rz(th2 + th3) Rx(-90) (alpha2 = 0: th2 and th3 act as one)
+            #     = [[c1 c23, s1, -c1 s23], [s1 c23, -c1, -s1 s23], [-s23, 0, -c23]];  m = R_3^T R
+            c23, s23 = math.cos(th2 + th3), math.sin(th2 + th3)
+            x0, x1, x2 = c1 * c23, s1 * c23, -s23  # R_3's columns
+            y0, y1 = s1, -c1
+            z0, z1, z2 = -c1 * s23, -s1 * s23, -c23
+            m00 = x0 * r00 + x1 * r10 + x2 * r20
+            m02 = x0 * r02 + x1 * r12 + x2 * r22
+            m10 = y0 * r00 + y1 * r10
+            m12 = y0 * r02 + y1 * r12
+            m20 = z0 * r00 + z1 * r10 + z2 * r20
+            m21 = z0 * r01 + z1 * r11 + z2 * r21
+            m22 = z0 * r02 + z1 * r12 + z2 * r22
+            sin_beta = math.hypot(m02, m12)
+            for sign in (1.0, -1.0):  # m = Rz(th4) Ry(beta) Rz(th6), beta = -th5
+                beta = math.atan2(sign * sin_beta, m22)
+                if sin_beta > 1e-12:
+                    th4 = math.atan2(sign * m12, sign * m02)
+                    th6 = math.atan2(sign * m21, -sign * m20)
+                else:  # J5 = 0 (or 180 deg): only th4 + th6 (or th6 - th4) is fixed
+                    th4 = 0.0
+                    th6 = math.atan2(m10, m00) if m22 > 0.0 else -math.atan2(m10, -m00)
+                out.append(
+                    [th1 - off[0], th2 - off[1], th3 - off[2], th4 - off[3], -beta - off[4], th6 - off[5]]
+                )
+    return out
+
+
+def _closed_form_near(
+    arm: Arm, pose: np.ndarray, target_r: np.ndarray, q_start: np.ndarray
+) -> IKResult | None:
+    """:func:`inverse`'s closed form (module docstring): the solution nearest ``q_start``, or None."""
+    sols = closed_form_solutions(arm, pose)
+    if not sols:
+        return None
+    # each joint within pi of where it was (the controller's joints are not wrapped)
+    near = np.array(sols)
+    near -= q_start
+    near += math.pi
+    near %= 2.0 * math.pi
+    near -= math.pi
+    steps = np.abs(near).max(axis=1)
+    k = int(steps.argmin())
+    best = q_start + near[k]
+    if steps[k] > CLOSED_FORM_STEP or abs(math.sin(best[4] + arm.offset[4])) < math.sin(CLOSED_FORM_J5):
+        return None
+    (x, y, z), rot = flange(arm, best)
+    pos_err = math.sqrt((pose[0] - x) ** 2 + (pose[1] - y) ** 2 + (pose[2] - z) ** 2)
+    # the angle of E = R* R^T: atan2 of |vee(E)| / 2 and (trace E - 1) / 2
+    t = target_r.tolist()
+    e = [
+        [t[i][0] * rot[j][0] + t[i][1] * rot[j][1] + t[i][2] * rot[j][2] for j in range(3)] for i in range(3)
+    ]
+    vee = math.sqrt((e[2][1] - e[1][2]) ** 2 + (e[0][2] - e[2][0]) ** 2 + (e[1][0] - e[0][1]) ** 2)
+    rot_err = math.atan2(vee / 2.0, (e[0][0] + e[1][1] + e[2][2] - 1.0) / 2.0)
+    return IKResult(best, True, pos_err, rot_err, 0)
+
+
 @dataclass
 class IKResult:
     """Outcome of :func:`inverse`: joints, convergence, residual position (mm) and orientation (rad) error."""
@@ -165,7 +322,9 @@ def inverse(
     damping: float = 1.0,
     orientation_weight: float = 300.0,
 ) -> IKResult:
-    """Joint values for a flange pose (mm, rad) by damped least squares from ``q_start`` (warm start).
+    """Joint values for a flange pose (mm, rad) nearest ``q_start`` (warm start): the closed form where it
+    applies, else damped least squares from ``q_start`` (module docstring). ``iterations`` is 0 for the
+    closed form.
 
     ``orientation_weight`` (mm per rad) scales the rotation error so that both parts of e are comparable;
     ``damping`` is lambda in mm. Joint ranges are not enforced here (the controller checks them).
@@ -173,6 +332,14 @@ def inverse(
     target_p = np.asarray(pose[:3], dtype=float)
     target_r = rotation_abc(pose[3], pose[4], pose[5])
     q = np.array(q_start, dtype=float)
+    if arm.closed_form:
+        near = _closed_form_near(arm, pose, target_r, q)
+        if (
+            near is not None
+            and near.position_error <= position_tol
+            and near.orientation_error <= orientation_tol
+        ):
+            return near
     weight = np.array([1.0, 1.0, 1.0, orientation_weight, orientation_weight, orientation_weight])
     jac = np.empty((6, 6))
     lam2 = damping * damping * np.eye(6)
