@@ -356,15 +356,34 @@ async def _refused(
         log.error("run record of refused run %s not written: %s", attempt.run_id, e)
 
 
+PLAN_JOINTS_RESOLUTION = 6
+"""Decimals (rad) to which the arm's joints must agree for a plan to be reused: 1 urad, a tenth of an encoder
+pulse. The controller's joints of one and the same hold move in their last float32 bits (the hold's pose
+goes over the wire in float32: after the first MOVE the joints of the home pose read 2e-8 rad instead of
+0), which is the same plan; compared exactly, the play planned again (and a long one ran out of its get's
+time)."""
+PLAN_HOLD_RESOLUTION = 7
+"""Decimals (m) to which the generator's hold must agree for a plan to be reused: 0.1 um, a tenth of the
+wire's resolution."""
+
+
+def _rounded(values: Any, decimals: int) -> Any:
+    # (+ 0.0: a -0.0 is the same joint as 0.0, but not the same JSON)
+    return None if values is None else [round(float(v), decimals) + 0.0 for v in values]
+
+
 def _plan_signature(req: PlayRequest, motion: Any, start: Any, st: dict[str, Any]) -> tuple[Any, ...]:
     """What a plan depends on: the motion document, goal (or the pending one), tau, start, and the arm at
-    rest where it was planned (its last element: False while it moves, when no plan is reused)."""
+    rest where it was planned (its last element: False while it moves, when no plan is reused), its hold
+    and joints to ``PLAN_HOLD_RESOLUTION`` and ``PLAN_JOINTS_RESOLUTION``."""
     arm = st.get("arm") or {}
     goal = req.goal.tolist() if req.goal is not None else st.get("pending_goal")
     at_rest = st.get("mode") in ("IDLE", "HOLD")
+    hold = _rounded(st.get("x"), PLAN_HOLD_RESOLUTION)
+    joints = _rounded(arm.get("joints"), PLAN_JOINTS_RESOLUTION)
     return (
         json.dumps(motion.to_dict(), sort_keys=True),
-        json.dumps([goal, req.tau, start, st.get("x"), arm.get("joints")]),
+        json.dumps([goal, req.tau, start, hold, joints]),
         at_rest,
     )
 
