@@ -221,12 +221,17 @@ def _cycle_loop(
     conn: Any,
     port: int | None = None,
     record: bool = False,
+    prefix: str = "dmp",
+    tau: float = 60.0,
+    loop_class: Any = None,
 ) -> Any:
     """A loop as the generator process builds it (bus session, pipe, no record of the commands), playing
     the bench's slow motion, past its approach; the in-process simulated controller, or with ``port`` the
     UDP one there. ``record``: with the run record's ring (as the daemon gives it; nobody drains it here,
-    the cycle's side costs the same either way)."""
-    from dmpd.config import Config, GeneratorConfig, RobotConfig, WorkspaceConfig
+    the cycle's side costs the same either way). ``prefix``: its keys (loops side by side on one session
+    each take their own goal puts); ``tau``: the play's duration (s); ``loop_class``: GeneratorLoop or a
+    subclass (a variant of a part to compare)."""
+    from dmpd.config import Config, GeneratorConfig, RobotConfig, WorkspaceConfig, ZenohConfig
     from dmpd.generator import GeneratorLoop, VirtualClock, make_backend_for
     from dmpd.generator.record import CycleRing, ring_size
     from dmpd.generator.stats import CycleStats
@@ -236,6 +241,7 @@ def _cycle_loop(
         Config(),
         workspace=WorkspaceConfig(min=(0.30, -0.22, 0.25), max=(0.47, 0.22, 0.52)),
         generator=GeneratorConfig(temporal_coupling=coupling),
+        zenoh=ZenohConfig(prefix=prefix),
     )
     if port is not None:
         cfg = dataclasses.replace(cfg, robot=RobotConfig(backend="melfa", port=port))
@@ -243,9 +249,10 @@ def _cycle_loop(
     if isinstance(backend, InProcessSim):
         backend.controller.record = False
     ring = CycleRing(bytearray(ring_size()), init=True) if record else None
-    loop = GeneratorLoop(cfg, backend, session, VirtualClock(), conn, keep=cycles, ring=ring)
+    cls = GeneratorLoop if loop_class is None else loop_class
+    loop = cls(cfg, backend, session, VirtualClock(), conn, keep=cycles, ring=ring)
     loop.open()
-    loop.play({"op": "play", "run_id": "c", "motion": motion, "start": [0.33, -0.10, 0.32], "tau": 60.0})
+    loop.play({"op": "play", "run_id": "c", "motion": motion, "start": [0.33, -0.10, 0.32], "tau": tau})
     for _ in range(round(10.0 / loop.dt)):  # the approach (a FAULT on a loaded machine never ends it)
         if loop.mode.value == "PLAYING":
             break
@@ -407,6 +414,161 @@ def _compute_back_to_back(motion: dict, cycles: int) -> list[list]:
     return rows
 
 
+RECORD_VARIANTS = (("run record off", False, None), ("run record on", True, None))
+"""The A/B of the run record's cost: (name, with the ring, loop class: None for GeneratorLoop)."""
+
+
+def _ab_rounds(
+    motion: dict, coupling: bool, variants: Any, rounds: int, round_cycles: int
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Loops side by side in this process, one per variant (``(name, record, loop_class)``), each as
+    ``_cycle_loop`` builds it (the in-process simulated controller, its own keys on one Zenoh session, its
+    own pipe), playing the same motion with the same goal puts (one every 15 of its cycles); they take
+    turns in ``rounds`` rounds of ``round_cycles`` cycles each, the order rotated and reversed round by
+    round, so that a slow drift of the machine's load falls on all alike. The compute is the loop's own
+    (``CycleStats``, as the generator measures it: wake-up to the end of the record, robot I/O excluded).
+    Returns the compute and the run record's part (ns, shape (variants, rounds, round_cycles); the part is
+    the compute minus the ``compute_ns`` the record carries, which the loop measured just before it: the
+    record's cost as the cycle's compute counts it, with no timer of the bench's in the cycle; 0 without a
+    ring) and each loop's mode at the end (PLAYING: the whole run was the play)."""
+    import zenoh
+
+    from dmpd.bus.session import daemon_config
+    from dmpd.config import ZenohConfig
+    from dmpd.generator.record import FLAG_EXTRA
+
+    total = rounds * round_cycles
+    n = len(variants)
+    compute = np.zeros((n, rounds, round_cycles), dtype=np.int64)
+    part = np.zeros_like(compute)
+    session = zenoh.open(daemon_config(ZenohConfig(listen=(_free_endpoint(),))))
+    loops: list[Any] = []
+    pubs: list[Any] = []
+    pipes = [multiprocessing.Pipe() for _ in variants]
+    try:
+        for i, (_, record, cls) in enumerate(variants):
+            reader, conn = pipes[i]
+            tau = total * 0.0071 * 1.5 + 20.0  # (the play outlasts the rounds, slowed or not)
+            loop = _cycle_loop(motion, total, coupling, session, conn, None, record, f"ab{i}/dmp", tau, cls)
+            loops.append(loop)
+            pubs.append(session.declare_publisher(loop.keys.goal))
+            while reader.poll():
+                reader.recv()
+        done = [0] * n
+        for r in range(rounds):
+            order = [(j + r) % n for j in range(n)]
+            if (r // n) % 2:
+                order.reverse()
+            for i in order:
+                loop, pub, reader = loops[i], pubs[i], pipes[i][0]
+                start = done[i]
+                gc.collect()
+                gc.freeze()
+                gc.disable()
+                try:
+                    for k in range(start, start + round_cycles):
+                        if k % 15 == 0:
+                            pub.put(str(GOALS[(k // 15) % 2]))
+                        loop.cycle()
+                        while reader.poll():
+                            reader.recv()
+                finally:
+                    gc.enable()
+                    gc.unfreeze()
+                done[i] = start + round_cycles
+                compute[i, r] = loop.stats.all_compute[start : start + round_cycles]
+                if loop.ring is not None:
+                    records, _ = loop.ring.take()
+                    before = [v[3] for v in records if not v[6] & FLAG_EXTRA][-round_cycles:]
+                    part[i, r] = compute[i, r] - np.array(before, dtype=np.int64)
+        modes = [loop.mode.value for loop in loops]
+    finally:
+        for loop, pub in zip(loops, pubs, strict=False):
+            loop.finish()
+            loop.close()
+            pub.undeclare()
+        session.close()
+        for reader, conn in pipes:
+            reader.close()
+            conn.close()
+    return compute, part, modes
+
+
+def _bootstrap_ratio(a: np.ndarray, b: np.ndarray, resamples: int = 2000, seed: int = 1) -> np.ndarray:
+    """95 % intervals of the ratios p50(a) / p50(b) and p99(a) / p99(b) (rows: p50, p99; columns: low,
+    high), ``a`` and ``b`` of shape (rounds, cycles): rounds resampled with replacement, the same rounds
+    for both (a round of one ran next to the same round of the other: the pairing keeps the drift out)."""
+    rng = np.random.default_rng(seed)
+    rounds = a.shape[0]
+    ratios = np.empty((2, resamples))
+    chunk = 100
+    for b0 in range(0, resamples, chunk):
+        m = min(chunk, resamples - b0)
+        idx = rng.integers(0, rounds, size=(m, rounds))
+        pa = np.percentile(a[idx].reshape(m, -1), (50, 99), axis=1)
+        pb = np.percentile(b[idx].reshape(m, -1), (50, 99), axis=1)
+        ratios[:, b0 : b0 + m] = pa / pb
+    return np.percentile(ratios, (2.5, 97.5), axis=1).T
+
+
+def _record_ab(motion: dict, quick: bool, variants: Any = RECORD_VARIANTS) -> dict:
+    """The run record's cost against the 5 % of issue 23: the whole cycle's compute with the record off and
+    on, A/B in rounds (``_ab_rounds``), temporal coupling off and on; the first rounds (warm-up) left out."""
+    rounds, round_cycles, warm = (100, 60, 10) if quick else (600, 60, 30)
+    rows: list[list[Any]] = []
+    modes: set[str] = set()
+    for coupling in (False, True):
+        compute, part, end = _ab_rounds(motion, coupling, variants, rounds, round_cycles)
+        modes.update(end)
+        compute, part = compute[:, warm:] / 1e3, part[:, warm:] / 1e3
+        base = np.percentile(compute[0], (50, 99))
+        for i, (name, record, _) in enumerate(variants):
+            p = np.percentile(compute[i], (50, 99))
+            if i:
+                ci = _bootstrap_ratio(compute[i], compute[0])
+                ratio = [f"{p[q] / base[q]:.3f} [{ci[q, 0]:.3f}, {ci[q, 1]:.3f}]" for q in (0, 1)]
+            else:
+                ratio = ["-", "-"]
+            rec = np.percentile(part[i], (50, 99)) if record else None
+            rows.append(
+                [
+                    "on" if coupling else "off",
+                    name,
+                    f"{compute[i].size}",
+                    f"{p[0]:.1f}",
+                    f"{p[1]:.1f}",
+                    *ratio,
+                    f"{rec[0]:.1f}" if rec is not None else "-",
+                    f"{rec[1]:.1f}" if rec is not None else "-",
+                ]
+            )
+    played = "the play ran through every round" if modes == {"PLAYING"} else f"modes at the end: {modes}"
+    return {
+        "title": "Run record's cost: the cycle's compute with the record off and on, A/B in rounds",
+        "note": f"In one process, loops side by side as the generator process builds them (in-process "
+        f"simulated controller, virtual clock, gc frozen and disabled), one per row, playing the same motion"
+        f" with the same goal puts (one every 15 cycles, each loop on its own keys), taking turns in "
+        f"{rounds} rounds of {round_cycles} cycles (the order alternated round by round), the first {warm} "
+        f"rounds left out (warm-up); {played}. Compute as the generator measures it (wake-up to the end of "
+        f"the record, robot I/O excluded), us. Ratios against the first row of its coupling, with the 95 % "
+        f"interval of a paired bootstrap over the rounds (2000 resamples). The record's part: the compute "
+        f"minus what the record carries as the compute before it (no timer of the bench's in the cycle). "
+        f"Goal (issue 23): p99 ratio <= 1.05. Load average {os.getloadavg()[0]:.2f} when written.",
+        "columns": [
+            "temporal coupling",
+            "loop",
+            "cycles",
+            "p50 us",
+            "p99 us",
+            "ratio p50 [95 % CI]",
+            "ratio p99 [95 % CI]",
+            "record part p50 us",
+            "record part p99 us",
+        ],
+        "rows": rows,
+    }
+
+
 def _p(ns: np.ndarray) -> list[str]:
     p = np.percentile(ns / 1e3, (50, 99))
     return [f"{p[0]:.1f}", f"{p[1]:.1f}"]
@@ -467,6 +629,7 @@ def run(quick: bool = False, soak: float | None = None) -> list[dict]:
     )
     back_to_back = _compute_back_to_back(motion, 1000 if quick else 5000)
     floor = _floor_rows(3.0 if quick else 20.0)
+    record_ab = _record_ab(motion, quick)
     return [
         {
             "title": "Machine floor: the generator's wait around an empty loop",
@@ -498,6 +661,7 @@ def run(quick: bool = False, soak: float | None = None) -> list[dict]:
             "columns": ["controller", "temporal coupling", "part", "cycles", "p50 us", "p99 us"],
             "rows": back_to_back,
         },
+        record_ab,
         {
             "title": "Generator cycle timing",
             "note": note,
@@ -520,3 +684,15 @@ def run(quick: bool = False, soak: float | None = None) -> list[dict]:
             "rows": rows,
         },
     ]
+
+
+if __name__ == "__main__":  # the run record's A/B alone: python -m bench.bench_generator record [--quick]
+    import sys
+
+    if "record" not in sys.argv[1:]:
+        raise SystemExit("usage: python -m bench.bench_generator record [--quick] (all: python -m bench generator)")
+    sec = _record_ab(_motion_dict(), quick="--quick" in sys.argv)
+    print(sec["title"])
+    print(sec["note"])
+    for row in [sec["columns"], *sec["rows"]]:
+        print(" | ".join(str(c) for c in row))
