@@ -690,7 +690,7 @@ if __name__ == "__main__":  # the run record's A/B alone: python -m bench.bench_
     import sys
 
     if "record" not in sys.argv[1:]:
-        raise SystemExit("usage: python -m bench.bench_generator record [--quick] (all: python -m bench generator)")
+        raise SystemExit("usage: python -m bench.bench_generator record [--quick]")
     sec = _record_ab(_motion_dict(), quick="--quick" in sys.argv)
     print(sec["title"])
     print(sec["note"])
