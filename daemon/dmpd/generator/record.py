@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from dmpd.generator.limiter import LimiterMode
 from dmpd.generator.modes import Mode
 from dmpd.robot import codec
 from dmpd.robot.session import MxtSession
@@ -152,6 +153,7 @@ CUT = b'..."cut"'
 NAN = math.nan
 _NAN3 = np.full(3, NAN).tobytes()
 _NO_REPLY = b""  # (struct pads it with zeros)
+_HOLD = LimiterMode.HOLD
 _pack = SLOT_STRUCT.pack_into
 _pack_count = _COUNT.pack_into
 
@@ -249,9 +251,12 @@ class Recording:
         self._rec_last_run = b""
         self._rec_mode: Any = None
         self._rec_mode_index = 0
+        self._rec_dmp_mode = False  # the mode is one where a DMP may run (PLAYING, SETTLING)
         self._rec_gain = self.config.generator.phase_stop_gain
         self._rec_integ: Any = None  # the integrator whose motion's alpha is cached
         self._rec_alpha = NAN
+        self._rec_coupling: Any = None  # the coupling (with the integrator) whose vectors are cached
+        self._rec_vectors: tuple[Any, ...] = ()
         # the replies the backend read but did not return, a list it keeps (cleared in place): looked up once
         self._rec_superseded: list[Any] | None = getattr(self.backend, "superseded", None)
 
@@ -287,32 +292,39 @@ class Recording:
         if mode is not self._rec_mode:  # (an Enum's hash and value are Python code: once per change)
             self._rec_mode = mode
             self._rec_mode_index = MODES.index(mode.value)
+            self._rec_dmp_mode = mode is Mode.PLAYING or mode is Mode.SETTLING
         flags = (
             (FLAG_SENT if sent is not None else 0)
             | (FLAG_LIMITED if lim.limited else 0)
             | (FLAG_LANDING if self._landing else 0)
-            | (FLAG_AT_REST if lim.at_rest else 0)
+            | (FLAG_AT_REST if lim.mode is _HOLD else 0)  # (lim.at_rest, without a property's call)
             | (FLAG_BLIND_STOP if self._blind_stop else 0)
         )
         c = sent if sent is not None else _NO_COMMAND
         integ = self.integ
-        if integ is not None and (mode is Mode.PLAYING or mode is Mode.SETTLING):
+        if integ is not None and self._rec_dmp_mode:
             coupling = self.coupling
             flags |= FLAG_DMP
+            if integ is not self._rec_integ or coupling is not self._rec_coupling:
+                if integ is not self._rec_integ:  # the phase's rate: the writer works out the progress from s
+                    played = plan if plan is not None else last
+                    self._rec_alpha = played.motion.alpha if played is not None else NAN
+                self._rec_integ, self._rec_coupling = integ, coupling
+                # the DMP's vectors: arrays the integrator and the coupling hold for their lifetime and
+                # write in place (the goal filter's offset: g = target + offset)
+                target, offset = integ.goal_state
+                moving = (coupling.x, coupling.v) if coupling is not None else (integ.x, integ.xd)
+                self._rec_vectors = (*moving, offset, target)
             if coupling is not None:
                 flags |= FLAG_COUPLING
-                x, xd, r, tau = coupling.x, coupling.v, coupling.time_scale, coupling.tau
+                r, tau = coupling.time_scale, coupling.tau
             else:
-                x, xd, r, tau = integ.x, integ.xd, 1.0, integ.tau
-            target, offset = integ.goal_state  # (the goal filter's offset: g = target + offset)
+                r, tau = 1.0, integ.tau
+            x, xd, offset, target = self._rec_vectors
             # (tobytes: one copy into a bytes object, which pack_into copies on; cheaper than a slice
             # assignment into the ring, which builds a memoryview per vector)
             x, xd, offset, target = x.tobytes(), xd.tobytes(), offset.tobytes(), target.tobytes()
             e = self.tracking_error
-            if integ is not self._rec_integ:  # the phase's rate: the writer works out the progress from s
-                self._rec_integ = integ
-                played = plan if plan is not None else last
-                self._rec_alpha = played.motion.alpha if played is not None else NAN
             s, alpha, factor = integ.s, self._rec_alpha, 1.0 / (1.0 + self._rec_gain * e * e)
         else:
             x = xd = offset = target = _NAN3
