@@ -17,6 +17,22 @@ recording through ``dmpd.vision.track_recording``: PNG decode, the ball tracker 
 Lateness is wake-up minus deadline; a wake-up later than a cycle counts the skipped cycles as missed.
 Compute is the cycle's own work (inputs, DMP, limiter, publishing), without the simulated controller's
 model, which runs in the cycle here but in the controller on a real robot.
+
+The run record's cost (``_record_ab``, the section "Run record's cost ..."; alone: ``python -m
+bench.bench_generator record [--quick]``, ~1 min quick, ~4 min full on the 2-core VM): issue 23 asks that
+the cycle's compute p99 with the record on stay within 5 % of the same loop's with it off. Two loops in
+this process, as the generator builds them (in-process simulated controller, virtual clock, gc frozen and
+disabled), one without a ring and one with, play the same motion with the same goal puts (each on its own
+keys), taking turns in rounds of 60 cycles (600 rounds, 100 quick; the order alternated round by round, so
+that a slow drift of the machine's load falls on both alike), the first rounds (30, 10 quick) left out as
+warm-up; temporal coupling off and on. The compute is the loop's own (wake-up to the end of the record,
+robot I/O excluded, as ``CycleStats`` records it). Per case: p50 and p99 of each loop, the ratios on / off
+with the 95 % interval of a paired bootstrap over the rounds (the same rounds resampled for both), and the
+record's own part: the compute minus the compute the record carries (measured just before it), so no timer
+of the bench's is in the cycle. ``_ab_rounds`` takes any loop classes (a variant of a part against
+another). A full run (load average 1.6-1.7, other work on both cores): p99 ratio 1.036 [1.015, 1.063]
+coupling off, 1.021 [0.996, 1.050] on; p50 ratio 1.082 / 1.054; the record's part p50 8.2 / 10.8 us, p99
+17.0 / 26.5 us (docs/generator.md, "The cycle's cost").
 """
 
 from __future__ import annotations
