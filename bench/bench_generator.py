@@ -450,7 +450,7 @@ def _ab_rounds(
     import zenoh
 
     from dmpd.bus.session import daemon_config
-    from dmpd.config import ZenohConfig
+    from dmpd.config import RobotConfig, ZenohConfig
     from dmpd.generator.record import FLAG_EXTRA
 
     total = rounds * round_cycles
@@ -464,7 +464,7 @@ def _ab_rounds(
     try:
         for i, (_, record, cls) in enumerate(variants):
             reader, conn = pipes[i]
-            tau = total * 0.0071 * 1.5 + 20.0  # (the play outlasts the rounds, slowed or not)
+            tau = total * RobotConfig().cycle * 1.5 + 20.0  # (the play outlasts the rounds, slowed or not)
             loop = _cycle_loop(motion, total, coupling, session, conn, None, record, f"ab{i}/dmp", tau, cls)
             loops.append(loop)
             pubs.append(session.declare_publisher(loop.keys.goal))
