@@ -34,6 +34,7 @@ PARTS: dict[str, str] = {
     "dmpd.dmp": "maths",
     "dmpd.motion": "maths",
     "dmpd.learn": "maths",
+    "dmpd.smoothing": "maths",
     "dmpd.align": "maths",
     "dmpd.bus": "adapters",
     "dmpd.config": "adapters",

@@ -5,7 +5,8 @@ Pipeline of `clean` (each step on the real, irregular timestamps; a 15 Hz camera
 1. outliers: a point far from the running median of its neighbours (window 5) is dropped, then a point far
    from a first smoothing spline; "far" is ``max(outlier_sigmas * 1.4826 * MAD, outlier_floor)``;
 2. smoothing: one cubic smoothing spline per axis (scipy ``make_smoothing_spline``, penalty by generalised
-   cross-validation), so velocity and acceleration are the spline's derivatives, not differences of noise;
+   cross-validation, searched on one eigendecomposition for all axes: `dmpd.smoothing`), so velocity and
+   acceleration are the spline's derivatives, not differences of noise;
 3. rest at both ends: the movement lies between the first instant the smoothed path leaves a ball around
    its start and the last instant it is outside a ball around its end (radius ``rest_noise_factor`` times
    the noise, estimated from the spline's residuals, or ``rest_travel_fraction`` of the travel, >= 1 mm).
@@ -34,12 +35,12 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.interpolate import make_smoothing_spline
 from scipy.ndimage import median_filter
 
 from dmpd.dmp import Integrator, alpha_for_final_phase, design_matrix, fit_weights, forcing_target, make_basis
 from dmpd.dmp.integrator import DEFAULT_DT
 from dmpd.motion import MIN_SAMPLES, Demonstration, Motion  # the record lives in motion (no scipy)
+from dmpd.smoothing import smoothing_splines
 
 REST_WEIGHT = 100.0  # spline weight of the rest samples (their mean): pins the spline still there
 DEFAULT_K = 150.0
@@ -86,7 +87,7 @@ class Match:
 def _splines(
     t: NDArray[np.float64], x: NDArray[np.float64], weights: NDArray[np.float64] | None = None
 ) -> list[Any]:
-    return [make_smoothing_spline(t, x[:, d], w=weights) for d in range(x.shape[1])]
+    return smoothing_splines(t, x, weights)
 
 
 def evaluate_splines(splines: list[Any], t: NDArray[np.float64], nu: int = 0) -> NDArray[np.float64]:
