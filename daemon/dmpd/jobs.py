@@ -3,18 +3,21 @@
 ``dmpd.service.Daemon`` routes gets on ``teach`` and ``recognize`` here. :class:`Jobs` checks the request
 (the name, the library, the sources), holds the job running (``current``: what ``status`` shows under
 ``teaching``), runs ``dmpd.teaching.teach`` or ``recognize`` in a worker thread with a progress callback
-that publishes events, and turns a failure into the error the requester sees (nothing stored).
+that publishes events, and turns a failure into the error the requester sees (nothing stored). The teaching
+stack (the learner, scipy's splines, OpenCV: half of the daemon's import time, ~0.5 s) is imported in a worker
+thread on the first teach or recognize, not when dmpd starts: a daemon that only plays never loads it.
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import math
 import threading
 from collections.abc import Callable
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
-from dmpd import teaching
 from dmpd.bus import PayloadError
 from dmpd.bus.payloads import TeachRequest, decode_json, parse_teach
 from dmpd.config import Config
@@ -22,6 +25,9 @@ from dmpd.errors import Cancelled, RequestError, in_thread
 from dmpd.queries import permission_denied
 from dmpd.store import MotionStore, StoreError
 from dmpd.supervisor import EventFn
+
+if TYPE_CHECKING:
+    from dmpd.teaching import Job
 
 log = logging.getLogger("dmpd")
 
@@ -45,6 +51,7 @@ class Jobs:
 
     async def teach(self, key: str, payload: bytes, config: Config) -> dict[str, Any]:
         req: TeachRequest = parse_teach(key, decode_json(key, payload))
+        teaching = await asyncio.to_thread(_teaching)
         if self.current is not None:
             raise RequestError(f"{key}: already teaching {self.current['name']!r}; wait for it to finish")
         if self.store.read_only is not None:
@@ -99,6 +106,7 @@ class Jobs:
         data = decode_json(key, payload) if payload.strip() else {}
         if not isinstance(data, dict) or set(data) - {"source"}:
             raise PayloadError(key, "payload", 'expected {"source"?: "camera" or a recording directory}')
+        teaching = await asyncio.to_thread(_teaching)
         source = teaching.resolve_source(key, data.get("source", "camera"), config)
         if self.current is not None:
             raise RequestError(
@@ -117,8 +125,8 @@ class Jobs:
             self.current = None
         return {"source": teaching.source_text(source), "ranking": ranking}
 
-    def _job(self, config: Config, live_seconds: float) -> teaching.Job:
-        return teaching.Job(config, self._progress, self.cancelled, live_seconds)
+    def _job(self, config: Config, live_seconds: float) -> Job:
+        return _teaching().Job(config, self._progress, self.cancelled, live_seconds)
 
     def _progress(self, name: str, stage: str, fraction: float, message: str, **extra: Any) -> None:
         """Called from the worker: publish a progress event; raise Cancelled when the daemon stops."""
@@ -129,3 +137,11 @@ class Jobs:
         if current is not None:
             current.update(stage=stage, progress=round(frac, 4))
         self._event("info", "teach", message, name=name, stage=stage, progress=round(frac, 4), **extra)
+
+
+def _teaching() -> ModuleType:
+    """``dmpd.teaching``, imported on first use (the module docstring): call it in a worker thread the first
+    time (its import takes ~0.5 s), after that it is the module already loaded."""
+    from dmpd import teaching
+
+    return teaching
