@@ -198,9 +198,9 @@ def events(daemon: DaemonProcess, request: pytest.FixtureRequest) -> Iterator[Fu
             "dmp/state", lambda s: states.put(json.loads(s.payload.to_bytes()))
         ),
     ]
-    # a play long enough to outlast the battery, planned first (a dry run of two minutes of motion takes
-    # seconds: longer than a play's get waits), then played by its plan
-    play = {"motion": "wave", "tau": 120.0, "goal": [0.45, 0.1, 0.3]}
+    # a play long enough to outlast the battery (~80 s; the battery takes 5-10 s), planned first (a dry run
+    # of a long motion takes seconds: longer than a play's get waits), then played by its plan
+    play = {"motion": "wave", "tau": 40.0, "goal": [0.45, 0.1, 0.3]}
     ok, plan = daemon.get("dmp/play", {**play, "dry_run": True}, timeout=150.0)
     assert ok and plan["feasible"] and plan["plan_id"], plan
     ok, r = daemon.get("dmp/play", {**play, "plan_id": plan["plan_id"]})

@@ -165,7 +165,9 @@ def test_a_real_full_file_system_keeps_the_old_motion(tmp_path):
         old, old_demo = motion("wave")
         lib.save(old, [old_demo])
         before = _snapshot(lib_dir)
-        new, new_demo = motion("wave", bend=0.01, n=3000)  # ~200 KB of JSON: more than the 64 KB disk
+        new, _ = motion("wave", bend=0.01)
+        new_demo = demonstration(bend=0.01, n=3000)  # ~200 KB of JSON: more than the 64 KB disk (stored as
+        # given; learning from all 3000 samples took 13 s of this test and is not what it is about)
         with pytest.raises(StoreWriteError, match=r"No space left on device \(ENOSPC\)"):
             lib.save(new, [new_demo], overwrite=True)
         assert _snapshot(lib_dir) == before
