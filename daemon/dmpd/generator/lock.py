@@ -41,7 +41,8 @@ its arrival's boundary: once locked, the arrival the lock predicts (the one near
 that a reply delayed by jitter is still paired by its boundary; before, the arrival itself. A guard
 ``g = GUARD T`` allows for the controller's own latency between its boundary and its reply. With an echoing
 controller the reply answers the newest packet sent before it (it follows its packet by the round trip).
-L is measured at the session's start from the first NULL's round trip (``start(sent, arrived)``).
+L is measured at the session's start from a NULL's round trip (``start(sent, arrived)``): the UDP driver's
+second NULL, sent half a cycle after the first reply, whose round trip is L + 1/2 cycles.
 """
 
 from __future__ import annotations

@@ -165,6 +165,7 @@ class MelfaDriver:
                 sent = self._silence.sent_ns
                 state = self._await(self._session.hold_from, OPEN_WAIT_CYCLES * self.cycle, give_up)
                 if state is not None:
+                    sent, state = self._half_cycle_null(sent, state, give_up)
                     self.opened_sent_ns = sent
                     log.info("MXT session open with %s:%d", *self.peer)
                     return state
@@ -177,6 +178,24 @@ class MelfaDriver:
             f"open: no MXT reply from {self.peer[0]}:{self.peer[1]} within {self.open_timeout:g} s "
             f"(is the Mxt program running, the key switch on AUTOMATIC, the address right?){why}"
         )
+
+    def _half_cycle_null(self, sent: int, state: RobotState, give_up: float) -> tuple[int, RobotState]:
+        """The round trip the lock takes the reply delay L from (``ArmLock.start``: L = rtt // cycle): that of
+        a NULL sent half a cycle after the first reply. The first NULL left at any phase of the controller's
+        cycle and waited up to a whole cycle for its boundary, so a fraction of a millisecond of latency made
+        its rtt a cycle longer (L one too many) whenever it left just after a boundary. Half a cycle after a
+        reply, a NULL is taken at the next boundary: rtt = (L + 1/2) cycles, half a cycle of margin on either
+        side. (sent, state) of the first NULL if the second is not answered in time, or on a virtual clock
+        (``bind_clock``: there a reply's arrival is when it was read, no phase of the controller's)."""
+        if not self._stamped:
+            return sent, state
+        half = round(self.cycle * 0.5e9)
+        wait_ns = state.arrival_ns + half - time.monotonic_ns()
+        if wait_ns > 0:
+            time.sleep(wait_ns / 1e9)
+        self._send(self._session.null())
+        again = self._await(self._session.hold_from, OPEN_WAIT_CYCLES * self.cycle, give_up)
+        return (self._silence.sent_ns, again) if again is not None else (sent, state)
 
     def _bind(self) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
