@@ -80,12 +80,13 @@ def test_freeze_stops_the_arm_and_the_replies_say_nothing(server: SimServer) -> 
 def test_drop_every_kth_reply(server: SimServer) -> None:
     server.inject(drop_every=3)
     with _driver(server) as d:
-        start = d.open().position  # the NULL's reply is the first
+        start = d.open().position  # its two NULLs' replies are the first two (the second NULL measures the
+        # reply delay, half a cycle after the first reply)
         answered = []
         for _ in range(6):
             d.send(start)
             answered.append(d.receive(WAIT) is not None)
-    assert answered == [True, False, True, True, False, True]
+    assert answered == [False, True, True, False, True, True]
 
 
 def test_a_late_reply_is_taken_when_it_comes_and_a_newer_one_supersedes_it(server: SimServer) -> None:
