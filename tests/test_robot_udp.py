@@ -158,7 +158,8 @@ def test_garbage_to_simulator_is_dropped(server: SimServer, caplog: pytest.LogCa
 
 
 class _ScriptedController:
-    """A SimController on a plain UDP socket that sends scripted datagrams around each reply."""
+    """A SimController on a plain UDP socket that sends scripted datagrams around each reply; ``reply_wait``
+    (if set) is called with each datagram's arrival (time.monotonic) before its reply goes out."""
 
     def __init__(self) -> None:
         self.controller = SimController()
@@ -169,6 +170,7 @@ class _ScriptedController:
         self.before_reply: list[bytes] = []
         self.after_reply: list[bytes] = []
         self.served = threading.Event()
+        self.reply_wait: Callable[[float], None] | None = None
         self.running = True
         self.thread = threading.Thread(target=self._serve, daemon=True)
         self.thread.start()
@@ -179,9 +181,12 @@ class _ScriptedController:
                 data, sender = self.sock.recvfrom(2048)
             except TimeoutError:
                 continue
+            arrived = time.monotonic()
             before, self.before_reply = self.before_reply, []
             after, self.after_reply = self.after_reply, []
             reply = self.controller.exchange(data, sender)
+            if self.reply_wait is not None:
+                self.reply_wait(arrived)
             for extra in before:
                 self.sock.sendto(extra, sender)
             if reply is not None:
