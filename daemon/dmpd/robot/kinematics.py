@@ -121,6 +121,10 @@ def frames(arm: Arm, q: np.ndarray) -> np.ndarray:
     return out
 
 
+Rows = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+"""A 3x3 rotation as its rows (what :func:`flange` gives)."""
+
+
 def rotation_abc(a: float, b: float, c: float) -> np.ndarray:
     """R = Rz(c) Ry(b) Rx(a), MELFA's A, B, C."""
     ca, sa, cb, sb, cc, sc = math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(c), math.sin(c)
@@ -133,23 +137,21 @@ def rotation_abc(a: float, b: float, c: float) -> np.ndarray:
     )
 
 
-def abc_of(rot: np.ndarray) -> tuple[float, float, float]:
-    """A, B, C of a rotation matrix (inverse of :func:`rotation_abc`; B in [-pi/2, pi/2])."""
-    b = math.atan2(-rot[2, 0], math.hypot(rot[0, 0], rot[1, 0]))
-    a = math.atan2(rot[2, 1], rot[2, 2])
-    c = math.atan2(rot[1, 0], rot[0, 0])
+def abc_of(rot: np.ndarray | Rows) -> tuple[float, float, float]:
+    """A, B, C of a rotation matrix, an array or its rows (inverse of :func:`rotation_abc`; B in
+    [-pi/2, pi/2])."""
+    b = math.atan2(-rot[2][0], math.hypot(rot[0][0], rot[1][0]))
+    a = math.atan2(rot[2][1], rot[2][2])
+    c = math.atan2(rot[1][0], rot[0][0])
     return a, b, c
 
 
-Rows = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
-
-
-def flange(arm: Arm, q: np.ndarray, links: int = 6) -> tuple[tuple[float, float, float], Rows]:
-    """Position (mm) and rotation (rows) of frame ``links`` (6: the flange) for joint values q: the chain
-    of :func:`frames` in scalar arithmetic, no arrays (the simulator needs it every cycle)."""
+def flange(arm: Arm, q: np.ndarray) -> tuple[tuple[float, float, float], Rows]:
+    """Position (mm) and rotation (rows) of the flange for joint values q: the chain of :func:`frames` in
+    scalar arithmetic, no arrays (the simulator needs it every cycle)."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     px = py = pz = 0.0
-    for i in range(links):
+    for i in range(6):
         th = float(q[i]) + arm.offset[i]
         ct, st = math.cos(th), math.sin(th)
         ca, sa = float(arm._cos_alpha[i]), float(arm._sin_alpha[i])
@@ -182,10 +184,7 @@ def flange(arm: Arm, q: np.ndarray, links: int = 6) -> tuple[tuple[float, float,
 def forward(arm: Arm, q: np.ndarray) -> np.ndarray:
     """Flange pose (x, y, z mm, a, b, c rad) of joint values q (rad)."""
     (x, y, z), rot = flange(arm, q)
-    b = math.atan2(-rot[2][0], math.hypot(rot[0][0], rot[1][0]))
-    a = math.atan2(rot[2][1], rot[2][2])
-    c = math.atan2(rot[1][0], rot[0][0])
-    return np.array([x, y, z, a, b, c])
+    return np.array([x, y, z, *abc_of(rot)])
 
 
 def wrist_reach(arm: Arm, pose: np.ndarray) -> tuple[float, float, float]:
